@@ -1,0 +1,50 @@
+# flockctl — make verbs. `make train` and `make test` create .venv on first use.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup train audit test test-slow lint format type bench clean
+
+setup: $(STAMP)
+
+# torch is pinned and installed first: the CPU build of 2.13.0 is available locally,
+# an unpinned torch would pull a multi-GB CUDA build.
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet torch==2.13.0
+	$(PIP) install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+# The main job on the default config. Until training lands it is the reward audit.
+train: $(STAMP)
+	$(VENV)/bin/flockctl reward audit
+
+audit: $(STAMP)
+	$(VENV)/bin/flockctl reward audit
+
+# pytest exits 5 when it collects nothing; say so instead of failing with a bare code.
+test: $(STAMP)
+	@$(PY) -m pytest -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check flockctl tests benchmarks
+	$(VENV)/bin/ruff format --check flockctl tests benchmarks
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format flockctl tests benchmarks
+	$(VENV)/bin/ruff check --fix flockctl tests benchmarks
+
+type: $(STAMP)
+	$(VENV)/bin/mypy
+
+bench: $(STAMP)
+	$(PY) benchmarks/sim_throughput.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

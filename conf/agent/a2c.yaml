@@ -1,0 +1,12 @@
+# A2C: synchronous advantage actor-critic, short rollouts.
+algo: a2c
+learning_rate: 7.0e-4
+gamma: 0.99
+net_arch: [64, 64]
+activation: tanh
+params:           # SB3 A2C constructor arguments
+  n_steps: 8
+  gae_lambda: 1.0
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5

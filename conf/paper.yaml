@@ -1,0 +1,15 @@
+# The paper's setup: its reward (constants corrected, SPEC §3.1), centralised A2C, sigmoid.
+defaults:
+  - env: default
+  - scenario: uniform
+  - reward: paper
+  - agent: paper
+  - train: default
+  - eval: default
+  - baseline: default
+  - audit: default
+  - _self_
+
+experiment: paper
+env:
+  control: central

@@ -1,0 +1,15 @@
+# Decentralised: one per-drone policy shared by all drones, delivery reward, PPO (SPEC §3.3).
+defaults:
+  - env: default
+  - scenario: uniform
+  - reward: delivery
+  - agent: ppo
+  - train: default
+  - eval: default
+  - baseline: default
+  - audit: default
+  - _self_
+
+experiment: shared
+env:
+  control: shared

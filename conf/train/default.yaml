@@ -1,0 +1,1 @@
+# Default budget: 200k timesteps over 8 parallel flocks (schema defaults).

@@ -1,0 +1,102 @@
+"""Reward audit: score scripted strategies under a reward config, side by side (SPEC §3.2).
+
+A reward is only as good as the behaviour it ranks first. Three scripted controllers fly the
+same seeded scenes:
+
+- ``straight``: the constant ``baseline.gains`` for every drone and step; lands early.
+- ``loiter``: the same flight, but a drone that comes within ``audit.loiter_distance`` of its
+  destination brakes (pure damping) and hovers there, airborne, until step
+  ``audit.loiter_until``; then it flies in with the baseline gains and lands late.
+- ``never``: pure damping from the start; the drones hover at their starts and never arrive.
+
+Under ``reward=paper`` loitering out-scores straight arrival (the paper's drone 3, which
+"chooses to flock rather than arrive"); under ``reward=delivery`` straight arrival wins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flockctl.config import Config
+from flockctl.rollout import Controller, Episode, rollout, seeds_from
+from flockctl.sim import FlockSim
+from flockctl.types import FloatArray
+
+STRATEGIES = ("straight", "loiter", "never")
+
+
+def constant(gains: FloatArray) -> Controller:
+    """Controller that applies one gain vector (5,) to every drone at every step."""
+    g = np.asarray(gains, dtype=np.float64)
+
+    def act(sim: FlockSim) -> FloatArray:
+        return np.broadcast_to(g, (sim.batch, sim.n, 5))
+
+    return act
+
+
+def _brake(sim: FlockSim) -> FloatArray:
+    """Pure damping at the largest K_d: decelerate and hover."""
+    g = np.zeros(5)
+    g[4] = sim.params.gain_high[4]
+    return g
+
+
+def loiter(cfg: Config) -> Controller:
+    """Fly with the baseline gains, hover near the destination until ``loiter_until``, land."""
+    base = np.asarray(cfg.baseline.gains, dtype=np.float64)
+    a_max = cfg.env.a_max if cfg.env.a_max is not None else np.inf
+
+    def act(sim: FlockSim) -> FloatArray:
+        gains = np.broadcast_to(base, (sim.batch, sim.n, 5)).copy()
+        dist = np.linalg.norm(sim.destinations - sim.positions, axis=-1)
+        speed2 = (sim.velocities**2).sum(axis=-1)
+        # Brake early enough to stop at loiter_distance: stopping distance v²/(2 a_max).
+        near = dist <= cfg.audit.loiter_distance + speed2 / (2 * a_max)
+        hold = near & (sim.t < cfg.audit.loiter_until)[:, None]
+        gains[hold] = _brake(sim)
+        return gains
+
+    return act
+
+
+def never(sim: FlockSim) -> FloatArray:
+    """Hover in place: pure damping for every drone."""
+    return np.broadcast_to(_brake(sim), (sim.batch, sim.n, 5))
+
+
+def controllers(cfg: Config) -> dict[str, Controller]:
+    """The scripted strategies of the audit, by name."""
+    return {"straight": constant(np.asarray(cfg.baseline.gains)), "loiter": loiter(cfg),
+            "never": never}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class AuditRow:
+    """Aggregate of one strategy over the audit seeds."""
+
+    strategy: str
+    mean_return: float
+    std_return: float
+    arrival: float  # mean fraction of drones landed at the end
+    steps: float  # mean episode length
+
+    @classmethod
+    def of(cls, strategy: str, episodes: list[Episode]) -> AuditRow:
+        """Aggregate a strategy's episodes."""
+        r = np.array([e.ret for e in episodes])
+        return cls(
+            strategy=strategy,
+            mean_return=float(r.mean()),
+            std_return=float(r.std(ddof=1)) if len(r) > 1 else 0.0,
+            arrival=float(np.mean([e.arrived for e in episodes])),
+            steps=float(np.mean([e.steps for e in episodes])),
+        )
+
+
+def audit(cfg: Config) -> list[AuditRow]:
+    """Score every strategy on seeds ``audit.seed_offset + k``, k < ``audit.episodes``."""
+    seeds = seeds_from(cfg.audit.seed_offset, cfg.audit.episodes)
+    return [AuditRow.of(name, rollout(cfg, c, seeds)) for name, c in controllers(cfg).items()]

@@ -1,0 +1,46 @@
+"""`flockctl reward ...`: inspect what a reward config rewards."""
+
+from __future__ import annotations
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from flockctl.audit import audit as run_audit
+from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
+
+app = typer.Typer(
+    name="reward",
+    no_args_is_help=True,
+    help="Inspect the configured reward.\n\nExample: flockctl reward audit reward=paper",
+)
+
+
+@app.command("audit")
+def audit(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
+    """Score scripted strategies (straight arrival, loiter then land late, never arrive).
+
+    Every strategy flies the same seeds (audit.seed_offset + k for k < audit.episodes) under
+    the configured reward; the table shows mean return ± std, arrival fraction and steps.
+    Under reward=paper loitering beats straight arrival; under reward=delivery it does not.
+
+    Example: flockctl reward audit reward=paper audit.episodes=20
+    """
+    cfg, _ = load_or_exit(conf, overrides)
+    rows = run_audit(cfg)
+    table = Table(
+        title=f"reward audit: preset {cfg.reward.preset}, {cfg.env.n_drones} drones, "
+        f"{cfg.audit.episodes} seeds from {cfg.audit.seed_offset}"
+    )
+    for col in ("strategy", "return (mean ± std)", "arrival", "steps", "rank"):
+        table.add_column(col, justify="left" if col == "strategy" else "right")
+    ranked = sorted(rows, key=lambda r: r.mean_return, reverse=True)
+    for r in rows:
+        table.add_row(
+            r.strategy,
+            f"{r.mean_return:.1f} ± {r.std_return:.1f}",
+            f"{r.arrival:.2f}",
+            f"{r.steps:.0f}",
+            str(ranked.index(r) + 1),
+        )
+    Console().print(table)

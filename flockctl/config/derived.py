@@ -1,0 +1,34 @@
+"""Constants derived from the config (SPEC §3.1); computed on use, never written back."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flockctl.config.schema import EnvConfig, RewardConfig
+
+
+@dataclass(frozen=True)
+class RewardConstants:
+    """Reward constants of one world."""
+
+    h: float
+    """Map diagonal [m]."""
+    k_f: float
+    """Flocking decay constant [1/m]."""
+    k_e: float
+    """Endpoint decay constant [1/m]."""
+    k_p: float
+    """Penalty growth rate [1/step]: r_p(t) = a·exp(k_p·t) reaches 2 at t = t_max."""
+
+
+def reward_constants(env: EnvConfig, reward: RewardConfig) -> RewardConstants:
+    """h, k_f, k_e, k_p of SPEC §3.1; an explicit `reward.k_f`/`reward.k_e` wins."""
+    h = math.hypot(env.width, env.height)
+    # k = ln(1/r_t)/ρ: the exponential term falls to r_t at the reference distance ρ. The
+    # paper's k = ln(r_t)/ρ has the wrong sign (SPEC §3.1).
+    decay = math.log(1.0 / reward.r_t)
+    k_f = reward.k_f if reward.k_f is not None else decay / (reward.flock_frac * h)
+    k_e = reward.k_e if reward.k_e is not None else decay / (reward.endpoint_frac * h)
+    k_p = math.log(2.0 / reward.a) / env.t_max
+    return RewardConstants(h=h, k_f=k_f, k_e=k_e, k_p=k_p)

@@ -1,0 +1,176 @@
+"""One-line config errors: unknown keys with a suggestion, pydantic errors named by dotted key."""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Callable, Iterator
+from functools import cache
+from typing import Any, Literal, get_args, get_origin
+
+import annotated_types as at
+from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
+from pydantic_core import ErrorDetails
+
+from flockctl.config.schema import Config
+
+
+class ConfigError(Exception):
+    """A bad config: the message is one line naming the key; the CLI exits with code 2."""
+
+
+def _walk_schema(model: type[BaseModel], prefix: str) -> Iterator[tuple[str, FieldInfo]]:
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        yield key, field
+        sub = field.annotation
+        if isinstance(sub, type) and issubclass(sub, BaseModel):
+            yield from _walk_schema(sub, f"{key}.")
+
+
+@cache
+def schema_keys() -> tuple[str, ...]:
+    """Every valid dotted key of `Config`, sub-model keys such as `env.action` included."""
+    return tuple(key for key, _ in _walk_schema(Config, ""))
+
+
+@cache
+def free_keys() -> tuple[str, ...]:
+    """Dotted keys of dict fields, whose own keys are free (e.g. `agent.params`)."""
+    return tuple(key for key, f in _walk_schema(Config, "") if get_origin(f.annotation) is dict)
+
+
+def is_known_key(key: str) -> bool:
+    """True if `key` is a schema key or lies under a free dict field."""
+    return key in schema_keys() or any(key.startswith(f"{k}.") for k in free_keys())
+
+
+def unknown_key_message(key: str, where: str | None = None) -> str:
+    """`unknown key 'x' [in FILE] — did you mean 'y'?`, the hint only when a key is close."""
+    msg = f"unknown key '{key}'" + (f" in {where}" if where else "")
+    parent, _, leaf = key.rpartition(".")
+    siblings = [k for k in schema_keys() if k.rpartition(".")[0] == parent]
+    if siblings:  # the parent is valid: only a sibling can be meant
+        names = {k.rpartition(".")[2]: k for k in siblings}
+        close = [names[n] for n in difflib.get_close_matches(leaf, names, n=1, cutoff=0.6)]
+    else:
+        close = difflib.get_close_matches(key, schema_keys(), n=1, cutoff=0.6)
+    return msg + (f" — did you mean '{close[0]}'?" if close else "")
+
+
+def show(value: Any) -> str:
+    """A value as the user would type it: strings quoted, None as null, bools lower case."""
+    if isinstance(value, str):
+        return f"'{value}'"
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
+def _num(x: Any) -> str:
+    return (
+        str(int(x)) if isinstance(x, int | float) and math.isfinite(x) and x == int(x) else str(x)
+    )
+
+
+def _constraints(annotation: Any) -> Iterator[Any]:
+    """annotated-types constraints and Literal types nested anywhere in an annotation."""
+    if get_origin(annotation) is Literal:
+        yield annotation
+        return
+    for arg in get_args(annotation):
+        if isinstance(arg, FieldInfo):
+            yield from arg.metadata
+        elif isinstance(arg, at.BaseMetadata):
+            yield arg
+        else:
+            yield from _constraints(arg)
+
+
+def allowed(field: FieldInfo | None) -> str:
+    """The allowed values of a field, e.g. `> 0 and <= 10` or `one of: a, b`; '' if free."""
+    if field is None:
+        return ""
+    parts: list[str] = []
+    for c in [*field.metadata, *_constraints(field.annotation)]:
+        if get_origin(c) is Literal:
+            return "one of: " + ", ".join(str(v) for v in get_args(c))
+        for attr, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            if isinstance(c, getattr(at, attr.capitalize())):
+                parts.append(f"{op} {_num(getattr(c, attr))}")
+    if type(None) in get_args(field.annotation) and parts:
+        return " and ".join(parts) + ", or null"
+    return " and ".join(parts)
+
+
+def _resolve(loc: tuple[int | str, ...]) -> tuple[str, FieldInfo | None, bool]:
+    """Dotted key and field of a pydantic error location; True if a union branch was dropped."""
+    model: type[BaseModel] | None = Config
+    parts: list[str] = []
+    field: FieldInfo | None = None
+    free_next = tagged = False
+    for part in loc:
+        if isinstance(part, int):
+            continue  # tuple/list index: report the field itself
+        if model is not None and part in model.model_fields:
+            field = model.model_fields[part]
+            parts.append(part)
+            ann = field.annotation
+            model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+            free_next = get_origin(ann) is dict
+        elif free_next or model is not None:
+            parts.append(part)  # a free dict key, or an unknown key (extra_forbidden)
+            free_next = False
+            model = None
+        else:
+            tagged = True  # pydantic names the union member it tried, e.g. 'int'
+    return ".".join(parts), field, tagged
+
+
+_TYPE_WORDS = {
+    "int": "an integer",
+    "float": "a number",
+    "bool": "true or false",
+    "string": "a string",
+    "list": "a list",
+    "tuple": "a list",
+    "dict": "a mapping",
+    "model": "a mapping",
+}
+
+
+def _describe(err: ErrorDetails, field: FieldInfo | None, tagged: bool) -> str:
+    kind, value = err["type"], err["input"]
+    if tagged:
+        return f"expected a number, string, true/false or null, got {show(value)}"
+    if kind == "literal_error":
+        return f"expected {allowed(field)}; got {show(value)}"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        return f"must be {allowed(field)}, got {show(value)}"
+    if kind == "finite_number":
+        rng = allowed(field)
+        return "must be a finite number" + (f" {rng}" if rng else "") + f", got {show(value)}"
+    if kind in ("missing", "too_short", "too_long") and isinstance(value, list | tuple):
+        want = len(get_args(field.annotation)) if field else "?"
+        return f"expected a list of {want} values, got {len(value)}: {show(list(value))}"
+    if kind == "value_error":
+        return err["msg"].removeprefix("Value error, ")
+    word = _TYPE_WORDS.get(kind.split("_")[0])
+    if word and kind.endswith(("_type", "_parsing", "_from_float")):
+        return f"expected {word}, got {show(value)}"
+    return f"{err['msg'].lower()}, got {show(value)}"
+
+
+def validation_message(exc: ValidationError, origin: Callable[[str], str | None]) -> str:
+    """One line for the first error of `exc`; `origin(key)` names the file that set the key."""
+    err = exc.errors(include_url=False)[0]
+    key, field, tagged = _resolve(err["loc"])
+    where = origin(key) if key else None
+    if err["type"] == "extra_forbidden":
+        return unknown_key_message(key, where)
+    text = _describe(err, field, tagged)
+    suffix = f" (in {where})" if where else ""
+    return f"{key}: {text}{suffix}" if key else f"{text}{suffix}"

@@ -1,0 +1,261 @@
+"""Typed config schema (SPEC §9.1): defaults and one-line docs live here, YAML holds presets only.
+
+Every model is frozen and rejects unknown keys. Units are given in brackets in each field's
+docstring; pydantic reads these docstrings as the field descriptions.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
+
+GAIN_NAMES: tuple[str, str, str, str, str] = ("K_a", "K_s", "K_al", "K_c", "K_d")
+"""Gain order of every action and gain vector (SPEC §2.3)."""
+
+Gains = tuple[float, float, float, float, float]
+"""Five gains in the order of `GAIN_NAMES`."""
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+def _not_bool(value: Any) -> Any:
+    # Lax mode would read `env.n_drones=true` as 1.
+    if isinstance(value, bool):
+        raise PydanticCustomError("int_type", "Input should be a valid integer")
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_not_bool)]
+"""An integer that does not accept true/false."""
+
+
+class Strict(BaseModel):
+    """Base of every config model: frozen, unknown keys and non-finite numbers rejected."""
+
+    # strict=False so YAML ints become floats; lax mode still rejects 2.5 or "abc" for an int.
+    model_config = ConfigDict(
+        extra="forbid",
+        frozen=True,
+        allow_inf_nan=False,
+        strict=False,
+        use_attribute_docstrings=True,
+    )
+
+
+class ActionLimits(Strict):
+    """Per-gain clipping limits of the action, order K_a, K_s, K_al, K_c, K_d."""
+
+    low: Gains = (0.0, 0.0, 0.0, 0.0, 0.0)
+    """Lower gain limits [gain units]."""
+    high: Gains = (20.0, 20.0, 20.0, 20.0, 20.0)
+    """Upper gain limits [gain units]."""
+
+    @model_validator(mode="after")
+    def _low_le_high(self) -> ActionLimits:
+        for name, lo, hi in zip(GAIN_NAMES, self.low, self.high, strict=True):
+            if lo > hi:
+                raise ValueError(f"low > high for {name} ({lo} > {hi})")
+        return self
+
+
+class ObsConfig(Strict):
+    """Observation options (SPEC §4.1)."""
+
+    normalize: bool = True
+    """Scale observations to roughly unit range [-]."""
+    frame: Literal["paper", "relative"] = "paper"
+    """Observation frame: the paper's layout or positions relative to each drone."""
+
+
+class EnvConfig(Strict):
+    """The simulated world (SPEC §2)."""
+
+    n_drones: Int = Field(default=9, ge=1, le=100_000)
+    """Number of drones N [-]."""
+    width: float = Field(default=100.0, gt=0)
+    """Map width [m]."""
+    height: float = Field(default=100.0, gt=0)
+    """Map height [m]."""
+    dt: float = Field(default=0.1, gt=0, le=10)
+    """Integration step [s]."""
+    t_max: Int = Field(default=800, ge=1)
+    """Episode limit, also the penalty's T_max [steps]."""
+    perception_radius: float = Field(default=25.0, ge=0)
+    """Perception radius r_p [m]."""
+    v_max: PositiveFloat | None = 10.0
+    """Speed limit [m/s]; null disables it."""
+    a_max: PositiveFloat | None = 10.0
+    """Acceleration limit [m/s²]; null disables it."""
+    arrival_radius: float = Field(default=2.0, ge=0)
+    """Distance to the destination at which a drone lands [m]."""
+    margin: float = Field(default=5.0, ge=0)
+    """Distance of sampled starts and destinations from the map edge [m] (SPEC §2.6)."""
+    min_separation: float = Field(default=2.0, ge=0)
+    """Minimum distance between sampled starts, and between destinations [m]."""
+    min_trip: float = Field(default=0.3, ge=0, lt=1)
+    """Minimum start-to-destination distance as a fraction of the map diagonal h [-]."""
+    collision_radius: float = Field(default=0.5, ge=0)
+    """Distance below which two drones count as colliding, for metrics only [m]."""
+    control: Literal["central", "shared"] = "central"
+    """One policy for the whole flock (central) or one per-drone policy shared by all."""
+    action: ActionLimits = Field(default_factory=ActionLimits)
+    """Gain limits of the action."""
+    obs: ObsConfig = Field(default_factory=ObsConfig)
+    """Observation options."""
+
+    @model_validator(mode="after")
+    def _margin_fits(self) -> EnvConfig:
+        if not (2 * self.margin < self.width and 2 * self.margin < self.height):
+            raise ValueError(
+                f"2*margin must be < width and < height "
+                f"(margin {self.margin}, width {self.width}, height {self.height})"
+            )
+        return self
+
+
+class ScenarioConfig(Strict):
+    """How starts and destinations are sampled (SPEC §2.6)."""
+
+    name: Literal["uniform", "crossing", "corridor"] = "uniform"
+    """Sampling scenario."""
+    spread: float = Field(default=0.15, gt=0, le=1)
+    """Size of the start/destination regions of crossing and corridor [fraction of map side]."""
+
+
+class RewardConfig(Strict):
+    """Reward preset and constants (SPEC §3); k_f, k_e, k_p are derived in `derived.py`."""
+
+    preset: Literal["paper", "delivery"] = "delivery"
+    """Reward preset: the paper's (§3.1) or delivery, where arriving earlier is never worse."""
+    r_t: float = Field(default=0.05, gt=0, lt=1)
+    """Threshold value of the exponential terms at the reference distance [-]."""
+    flock_frac: float = Field(default=0.2, gt=0)
+    """Flocking reference distance as a fraction of the map diagonal h [-]."""
+    endpoint_frac: float = Field(default=0.6, gt=0)
+    """Endpoint reference distance as a fraction of the map diagonal h [-]."""
+    k_f: PositiveFloat | None = None
+    """Flocking decay constant [1/m]; null derives it from r_t and flock_frac."""
+    k_e: PositiveFloat | None = None
+    """Endpoint decay constant [1/m]; null derives it from r_t and endpoint_frac."""
+    a: float = Field(default=0.01, gt=0, lt=2)
+    """Penalty at t = 0; the penalty grows to 2 at t_max [-]."""
+    w_arrival: float = Field(default=1.0, ge=0)
+    """Weight of the paper's episodic arrival reward [-]."""
+    flock_norm: Literal["others", "flockmates"] = "others"
+    """Normaliser of the flocking term: N−1 others, or the drone's flockmates."""
+    flock_weight: float = Field(default=1.0, ge=0)
+    """Flocking weight w_f of the delivery preset [-]."""
+    endpoint_weight: float = Field(default=1.0, ge=0)
+    """Endpoint weight w_e of the delivery preset [-]."""
+    landing_bonus: float = Field(default=10.0, ge=0)
+    """Reward on a drone's landing step in the delivery preset [-]."""
+    credit_lambda: float = Field(default=1.0, ge=0, le=1)
+    """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (SPEC §3.3)."""
+
+
+AgentParam = int | float | str | bool | None
+
+
+class AgentConfig(Strict):
+    """The learning algorithm and its policy network."""
+
+    algo: Literal["ppo", "a2c", "sac", "td3"] = "ppo"
+    """Stable-Baselines3 algorithm."""
+    learning_rate: float = Field(default=3e-4, gt=0)
+    """Optimiser learning rate [-]."""
+    gamma: float = Field(default=0.99, gt=0, le=1)
+    """Discount factor γ [-]."""
+    net_arch: list[Annotated[Int, Field(ge=1)]] = Field(default_factory=lambda: [64, 64])
+    """Hidden layer widths of the policy and value networks [units]."""
+    activation: Literal["tanh", "relu", "sigmoid"] = "tanh"
+    """Hidden layer activation."""
+    torch_threads: Int = Field(default=1, ge=1)
+    """Torch intra-op threads [-]."""
+    params: dict[str, AgentParam] = Field(default_factory=dict)
+    """Extra keyword arguments of the SB3 algorithm constructor (e.g. n_steps)."""
+
+
+class TrainConfig(Strict):
+    """Training budget and its periodic side jobs."""
+
+    total_timesteps: Int = Field(default=200_000, ge=1)
+    """Training budget [env steps, summed over parallel flocks]."""
+    n_envs: Int = Field(default=8, ge=1)
+    """Parallel flocks B [-]."""
+    eval_every: Int = Field(default=20_000, ge=1)
+    """Evaluation period [timesteps]."""
+    eval_episodes: Int = Field(default=5, ge=1)
+    """Episodes per periodic evaluation [-]."""
+    checkpoint_every: Int = Field(default=20_000, ge=1)
+    """Checkpoint period [timesteps]."""
+    progress: bool = True
+    """Show a progress bar."""
+    tensorboard: bool = False
+    """Also write TensorBoard logs."""
+
+
+class EvalConfig(Strict):
+    """Evaluation of a trained model."""
+
+    episodes: Int = Field(default=10, ge=1)
+    """Evaluation episodes [-]."""
+    seed_offset: Int = Field(default=10_000, ge=0)
+    """Episode k (k = 0..episodes−1) is reset with seed seed_offset + k [-]."""
+    deterministic: bool = True
+    """Use the policy's deterministic action."""
+    record_mcap: bool = True
+    """Record evaluation episodes as MCAP files."""
+
+
+class BaselineConfig(Strict):
+    """Constant-gain baseline."""
+
+    gains: Gains = (5.0, 20.0, 1.0, 0.1, 0.25)
+    """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
+
+
+class AuditConfig(Strict):
+    """Reward audit of scripted strategies (SPEC §3.2).
+
+    `loiter_until` is not checked against `env.t_max`: with `loiter_until >= t_max` the
+    loitering strategy simply never lands.
+    """
+
+    episodes: Int = Field(default=10, ge=1)
+    """Episodes per strategy [-]."""
+    seed_offset: Int = Field(default=20_000, ge=0)
+    """Episode k is reset with seed seed_offset + k [-]."""
+    loiter_until: Int = Field(default=720, ge=1)
+    """Step at which loitering drones go in to land [steps]."""
+    loiter_distance: float = Field(default=4.0, gt=0)
+    """Hover distance of loitering drones from their destination [m]."""
+
+
+class Config(Strict):
+    """Root of the experiment config."""
+
+    # Lets `experiment=123` on the command line mean the name "123".
+    model_config = ConfigDict(coerce_numbers_to_str=True)
+
+    experiment: str = "default"
+    """Experiment name, used to name runs."""
+    seed: Int = Field(default=0, ge=0)
+    """Base random seed [-]."""
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    """The simulated world."""
+    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
+    """Start and destination sampling."""
+    reward: RewardConfig = Field(default_factory=RewardConfig)
+    """Reward preset and constants."""
+    agent: AgentConfig = Field(default_factory=AgentConfig)
+    """Learning algorithm."""
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    """Training budget."""
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    """Evaluation."""
+    baseline: BaselineConfig = Field(default_factory=BaselineConfig)
+    """Constant-gain baseline."""
+    audit: AuditConfig = Field(default_factory=AuditConfig)
+    """Reward audit."""

@@ -1,0 +1,145 @@
+"""``flockctl/Flock-v0``: the paper's centralised environment over one ``FlockSim`` flock."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from flockctl.config import Config, load_config
+from flockctl.sim import FlockSim, SimParams
+from flockctl.sim import kernels as K
+from flockctl.types import Float32Array
+
+
+def observation_bounds(params: SimParams) -> tuple[Float32Array, Float32Array]:
+    """(D,) per-component bounds of one drone's observation (±inf where unbounded).
+
+    Bounded: V_E (unit vector), V_C (inside r_p), v and V_Al (|v| ≤ v_max when set) and the
+    flockmate count; V_S grows as 1/d and positions may leave the map.
+    """
+    e = params.env
+    norm = e.obs.normalize
+    inf = np.inf
+    v_lim = (1.0 if norm else e.v_max) if e.v_max is not None else inf
+    c_lim = 1.0 if norm and e.perception_radius > 0 else e.perception_radius
+    per_axis = [1.0, inf, 2 * v_lim, c_lim, v_lim] + [inf] * (2 if e.obs.frame == "paper" else 1)
+    n_hi = 1.0 if norm else float(params.n_drones - 1)
+    hi = np.array(per_axis * 2 + [n_hi], dtype=np.float32)
+    lo = -hi
+    lo[-1] = 0.0
+    return lo, hi
+
+
+class FlockEnv(gym.Env[Float32Array, Float32Array]):
+    """N drones flown by one centralised agent that sets every drone's five gains each step.
+
+    ## Description
+    Boids separation, alignment and cohesion, attraction to each drone's own destination and
+    damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (SPEC §2, paper eq. 16);
+    double-integrator dynamics with speed and acceleration limits; drones land on arrival.
+
+    ## Action Space
+    ``Box(low, high, (N, 5), float32)`` in gain units, order ``K_a K_s K_al K_c K_d``, limits
+    ``env.action.low/high`` (default 0-20). Out-of-range gains are clipped; landed drones
+    ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
+
+    ## Observation Space
+    ``Box((N, 15), float32)``, per drone ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, V_Ey V_Sy V_Aly
+    V_Cy v_y p_y g_y, |F_i|]`` (SPEC §4.1); ``env.obs.frame=relative`` gives ``(N, 13)`` with
+    ``g − p`` instead of ``p, g``. Normalised by default (scales in ``kernels.observe``); raw
+    values are in ``info``.
+
+    ## Rewards
+    Team reward = mean over drones of the preset's per-drone reward (SPEC §3): ``delivery``
+    (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
+    (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
+    ``info["reward_terms"]``.
+
+    ## Starting State
+    Starts and destinations sampled in the map shrunk by ``env.margin`` (or the scenario's
+    regions) with minimum separation and trip length, velocities 0; or posed with
+    ``reset(options={"positions": P, "velocities": V, "destinations": G})``.
+
+    ## Episode End
+    Terminated when every drone has landed; truncated after ``env.t_max`` steps.
+
+    ## Arguments
+    ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3", "reward=paper"])``;
+    ``conf`` names an experiment file or folder, ``config`` passes a resolved ``Config``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        conf: str | Path | None = None,
+        overrides: Sequence[str] = (),
+        config: Config | None = None,
+    ) -> None:
+        self.config = config if config is not None else load_config(conf, overrides)
+        self.params = SimParams.from_config(self.config)
+        self.sim = FlockSim(self.params, batch=1, scenario=self.config.scenario)
+        n = self.params.n_drones
+        lo, hi = self.params.gain_low, self.params.gain_high
+        self.action_space = spaces.Box(
+            low=np.tile(lo, (n, 1)).astype(np.float32),
+            high=np.tile(hi, (n, 1)).astype(np.float32),
+            dtype=np.float32,
+        )
+        o_lo, o_hi = observation_bounds(self.params)
+        self.observation_space = spaces.Box(
+            low=np.tile(o_lo, (n, 1)), high=np.tile(o_hi, (n, 1)), dtype=np.float32
+        )
+        self._needs_reset = True
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Float32Array, dict[str, Any]]:
+        """Start an episode; ``seed`` seeds ``self.np_random``, ``options`` may pose the scene."""
+        super().reset(seed=seed)
+        self.sim.reset([self.np_random], options=options)
+        self._needs_reset = False
+        s = self.sim
+        info = {
+            "positions": s.positions[0].copy(),
+            "velocities": s.velocities[0].copy(),
+            "destinations": s.destinations[0].copy(),
+            "landed": s.landed[0].copy(),
+            "flockmates": s.flockmates[0].astype(np.int64),
+        }
+        return s.obs[0].copy(), info
+
+    def step(
+        self, action: Float32Array
+    ) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
+        """Apply the (N, 5) gains for one step of ``env.dt`` seconds."""
+        if self._needs_reset:
+            raise RuntimeError("FlockEnv.step called before reset() or after the episode ended")
+        s = self.sim
+        s.step(np.asarray(action, dtype=np.float64)[None])
+        terminated, truncated = bool(s.terminated[0]), bool(s.truncated[0])
+        self._needs_reset = terminated or truncated
+        terms = s.terms[0]
+        info = {
+            "positions": s.positions[0].copy(),
+            "velocities": s.velocities[0].copy(),
+            "destinations": s.destinations[0].copy(),
+            "landed": s.landed[0].copy(),
+            "gains": s.gains[0].copy(),
+            "u": s.u[0].copy(),
+            "guidance": s.guidance_prev[0].copy(),
+            "flockmates": s.flockmates_prev[0].astype(np.int64),
+            "reward_terms": {
+                "flock": terms[:, K.TERM_FLOCK].copy(),
+                "endpoint": terms[:, K.TERM_ENDPOINT].copy(),
+                "penalty": float(s.penalty[0]),
+                "arrival": terms[:, K.TERM_ARRIVAL].copy(),
+                "total": terms[:, K.TERM_TOTAL].copy(),
+            },
+        }
+        return s.obs[0].copy(), float(s.reward[0]), terminated, truncated, info

@@ -1,0 +1,150 @@
+"""The batched simulator: B flocks of N drones stepped together by the compiled kernels.
+
+``FlockSim`` owns the state and every output buffer, so a step allocates nothing; the
+environments (gymnasium, SB3 VecEnvs, PettingZoo) are thin glue over one instance. Outputs are
+views into buffers that the next step overwrites: copy what you keep.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from flockctl.config import ScenarioConfig
+from flockctl.sim import kernels as K
+from flockctl.sim.params import GAIN_NAMES, N_GAINS, SimParams
+from flockctl.sim.scene import make_scene
+from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
+
+
+class SimulationDiverged(RuntimeError):
+    """The state became non-finite or exploded, or an action was not finite."""
+
+
+class FlockSim:
+    """B independent flocks of N drones under the guidance law of SPEC §2, rewarded per §3.
+
+    State (float64): ``positions``, ``velocities``, ``destinations`` (B, N, 2), ``landed``
+    (B, N), ``t`` (B,) steps taken. After ``step``: ``obs`` (B, N, D) float32, ``reward``
+    (B,) team reward, ``terms`` (B, N, 4) per-drone (r_f, r_e, arrival, total), ``penalty``
+    (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and ``u`` (B, N, 2) as applied,
+    ``guidance_prev`` (B, N, 5, 2) and ``flockmates_prev`` (B, N) that produced this step's
+    control; ``guidance``/``flockmates`` are those of the current state.
+    """
+
+    def __init__(
+        self, params: SimParams, batch: int = 1, scenario: ScenarioConfig | None = None
+    ) -> None:
+        if batch < 1:
+            raise ValueError(f"batch must be >= 1, got {batch}")
+        self.params = params
+        self.scenario = scenario or ScenarioConfig()
+        self.batch = b = batch
+        self.n = n = params.n_drones
+        self._prm = params.pack()
+        self._lo = params.gain_low
+        self._hi = params.gain_high
+        self.positions: FloatArray = np.zeros((b, n, 2))
+        self.velocities: FloatArray = np.zeros((b, n, 2))
+        self.destinations: FloatArray = np.zeros((b, n, 2))
+        self.landed: BoolArray = np.zeros((b, n), dtype=np.bool_)
+        self.t: IntArray = np.zeros(b, dtype=np.int64)
+        self._order: IntArray = np.tile(np.arange(n, dtype=np.int64), (b, 1))
+        self.guidance: FloatArray = np.zeros((b, n, N_GAINS, 2))
+        self.flockmates: FloatArray = np.zeros((b, n))
+        self.guidance_prev: FloatArray = np.zeros((b, n, N_GAINS, 2))
+        self.flockmates_prev: FloatArray = np.zeros((b, n))
+        self._flock_all: FloatArray = np.zeros((b, n))
+        self._flock_mates: FloatArray = np.zeros((b, n))
+        self.gains: FloatArray = np.zeros((b, n, N_GAINS))
+        self.u: FloatArray = np.zeros((b, n, 2))
+        self.new_landed: BoolArray = np.zeros((b, n), dtype=np.bool_)
+        self.terms: FloatArray = np.zeros((b, n, K.N_TERMS))
+        self.penalty: FloatArray = np.zeros(b)
+        self.reward: FloatArray = np.zeros(b)
+        self.terminated: BoolArray = np.zeros(b, dtype=np.bool_)
+        self.truncated: BoolArray = np.zeros(b, dtype=np.bool_)
+        self._status: IntArray = np.zeros((b, 2), dtype=np.int64)
+        self._scratch: Float32Array = np.zeros((2, n), dtype=np.float32)
+        self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
+
+    def reset(
+        self,
+        rngs: Sequence[np.random.Generator],
+        which: Sequence[int] | None = None,
+        options: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Start new episodes in flocks ``which`` (default all), one generator per flock.
+
+        ``options`` may pose the scene (``positions``, ``velocities``, ``destinations``,
+        arrays N×2); what it leaves out is sampled under SPEC §2.6.
+        """
+        idx = list(range(self.batch)) if which is None else list(which)
+        if len(rngs) != len(idx):
+            raise ValueError(f"reset needs one generator per flock: {len(idx)} != {len(rngs)}")
+        mask = np.zeros(self.batch, dtype=np.bool_)
+        env = self.params.env
+        for b, rng in zip(idx, rngs, strict=True):
+            pos, vel, dest = make_scene(rng, env, self.scenario, self.params.h, options)
+            self.positions[b], self.velocities[b], self.destinations[b] = pos, vel, dest
+            self.landed[b] = False
+            self.t[b] = 0
+            self._order[b] = np.arange(self.n)
+            mask[b] = True
+        self.new_landed[mask] = False
+        self.terms[mask] = 0.0
+        self.reward[mask] = 0.0
+        self.penalty[mask] = 0.0
+        self.terminated[mask] = False
+        self.truncated[mask] = False
+        K.refresh_batch(
+            self._prm, mask, self.positions, self.velocities, self.destinations, self.landed,
+            self._order, self.guidance, self.flockmates, self._flock_all, self._flock_mates,
+            self._scratch, self.obs,
+        )  # fmt: skip
+
+    def step(self, gains: FloatArray | Float32Array) -> None:
+        """Advance every flock one step with ``gains`` (B, N, 5) in gain units (clipped).
+
+        Raises ``SimulationDiverged`` naming the step, flock and drone if an action is not
+        finite or the state becomes non-finite or explodes.
+        """
+        gains = np.asarray(gains)
+        if gains.shape != (self.batch, self.n, N_GAINS):
+            raise ValueError(
+                f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"
+            )
+        if gains.dtype != np.float64:
+            gains = gains.astype(np.float64)
+        K.step_batch(
+            self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
+            self.destinations, self.landed, self.t, self._order, self.guidance, self.flockmates,
+            self.guidance_prev, self.flockmates_prev, self._flock_all, self._flock_mates,
+            self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward,
+            self.terminated, self.truncated, self._status, self._scratch, self.obs,
+        )  # fmt: skip
+        # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
+        self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
+        self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
+        if self._status[:, 0].any():
+            self._raise_status(gains)
+
+    def _raise_status(self, gains: FloatArray) -> None:
+        """Turn the kernel's status flags into one clear error."""
+        b = int(np.flatnonzero(self._status[:, 0])[0])
+        code, i = (int(x) for x in self._status[b])
+        where = f"step {int(self.t[b])}, flock {b}, drone {i}"
+        if code == K.STATUS_BAD_ACTION:
+            shown = ", ".join(f"{n}={g:g}" for n, g in zip(GAIN_NAMES, gains[b, i], strict=True))
+            raise SimulationDiverged(f"non-finite gains at {where}: {shown}")
+        env = self.params.env
+        limits = "off" if env.v_max is None or env.a_max is None else "on"
+        k_max = float(self._hi.max())
+        raise SimulationDiverged(
+            f"simulation diverged at {where}: position {self.positions[b, i].tolist()}, "
+            f"velocity {self.velocities[b, i].tolist()}. Likely cause: gain × dt too large "
+            f"(max gain {k_max:g} × dt {env.dt:g} = {k_max * env.dt:g}) with the speed/"
+            f"acceleration limits {limits} (env.v_max={env.v_max}, env.a_max={env.a_max})"
+        )

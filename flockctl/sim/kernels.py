@@ -1,0 +1,494 @@
+"""Compiled maths of the flock: guidance, control, dynamics, reward, observation (SPEC §2-4).
+
+Every function here works on one flock's arrays shaped ``(N, ...)``; the ``*_batch`` kernels at
+the bottom loop over the flocks of a ``(B, N, ...)`` batch and call them. The fused
+``step_batch`` is the only path the environments take; the other batch kernels exist so that
+each stage can be called and tested on its own, and they run the very same inner functions.
+
+Why numba: one step of 9 drones is a few hundred flops, so numpy's per-call overhead (about a
+microsecond per operation) would dominate; and at N = 1000 the flocking reward is a million
+pairwise exponentials per step, which needs a vectorised loop with no temporaries.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flockctl.sim import params as P
+
+# fastmath without "nnan"/"ninf": the divergence check below relies on isfinite.
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+F32 = np.float32
+_EXP_CLAMP = F32(-87.0)
+_INV64 = F32(1.0 / 64.0)
+_C2, _C3, _C4 = F32(1.0 / 2.0), F32(1.0 / 6.0), F32(1.0 / 24.0)
+_C5, _C6, _C7 = F32(1.0 / 120.0), F32(1.0 / 720.0), F32(1.0 / 5040.0)
+_ONE32 = F32(1.0)
+_ZERO32 = F32(0.0)
+
+EXPLODE = 1e9  # |p| [m] or |v| [m/s] beyond which a state counts as diverged
+STATUS_OK, STATUS_BAD_ACTION, STATUS_DIVERGED = 0, 1, 2
+
+# Columns of the per-drone reward-term array.
+TERM_FLOCK, TERM_ENDPOINT, TERM_ARRIVAL, TERM_TOTAL = 0, 1, 2, 3
+N_TERMS = 4
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def exp32(x: float) -> float:
+    """exp(x) for x <= 0 in float32 without a libm call, so the pair loop vectorises.
+
+    exp(x) = exp(x/64)^64: a degree-7 Taylor polynomial at x/64 and six squarings. Relative
+    error < 1e-6 for x >= -20 (the range where terms are not negligible), absolute error below
+    1e-9 everywhere; x is clamped at -87, where float32 underflows.
+    """
+    y = max(x, _EXP_CLAMP) * _INV64
+    p = _ONE32 + y * (_ONE32 + y * (_C2 + y * (_C3 + y * (_C4 + y * (_C5 + y * (_C6 + y * _C7))))))
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    return p * p
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def flock_sums_all(x32: np.ndarray, y32: np.ndarray, k_f: float, out: np.ndarray) -> None:
+    """(N,) ``out[i] = Σ_{j≠i} exp(−k_f·||p_i − p_j||)`` over every other drone (eq. 22).
+
+    All N² pairs in float32: a branch-free loop that LLVM vectorises (sqrt and exp32 both
+    vectorise). Landed drones count too, as SPEC §3.1 says.
+    """
+    n = x32.shape[0]
+    kf = F32(k_f)
+    for i in range(n):
+        xi = x32[i]
+        yi = y32[i]
+        s = _ZERO32
+        for j in range(n):
+            dx = xi - x32[j]
+            dy = yi - y32[j]
+            s += exp32(-kf * math.sqrt(dx * dx + dy * dy))
+        # The j = i term is exactly 1 (sqrt(0) = 0, exp32(0) = 1); removing it afterwards
+        # keeps the loop free of a select, which costs 2.5x in throughput.
+        out[i] = s - _ONE32
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def sort_by_x(pos: np.ndarray, order: np.ndarray) -> None:
+    """Insertion-sort ``order`` (N,) by x; O(N) per step because drones move little."""
+    n = pos.shape[0]
+    for a in range(1, n):
+        k = order[a]
+        xk = pos[k, 0]
+        c = a - 1
+        while c >= 0 and pos[order[c], 0] > xk:
+            order[c + 1] = order[c]
+            c -= 1
+        order[c + 1] = k
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def guidance(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    r_p: float,
+    k_f: float,
+    by_mates: bool,
+    order: np.ndarray,
+    out_v: np.ndarray,
+    out_cnt: np.ndarray,
+    out_rfm: np.ndarray,
+) -> None:
+    """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (SPEC §2.2-2.3).
+
+    Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
+    place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than
+    O(N²). With ``by_mates``, ``out_rfm[i]`` receives ``Σ_{j∈F_i} exp(−k_f d_ij)`` for the
+    ``flockmates`` reward normaliser. Coincident drones are flockmates but add no separation (no NaN).
+    """
+    n = pos.shape[0]
+    sort_by_x(pos, order)
+    for i in range(n):
+        for m in range(1, 4):
+            out_v[i, m, 0] = 0.0
+            out_v[i, m, 1] = 0.0
+        out_cnt[i] = 0.0
+        out_rfm[i] = 0.0
+    rp2 = r_p * r_p
+    for a in range(n):
+        i = order[a]
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        air_i = not landed[i]
+        for c in range(a + 1, n):
+            j = order[c]
+            dx = pos[j, 0] - xi
+            if dx > r_p:
+                break
+            dy = pos[j, 1] - yi
+            d2 = dx * dx + dy * dy
+            if d2 > rp2:
+                continue
+            inv = 1.0 / d2 if d2 > 0.0 else 0.0
+            e = math.exp(-k_f * math.sqrt(d2)) if by_mates else 0.0
+            if not landed[j]:  # j is a flockmate of i
+                out_cnt[i] += 1.0
+                out_v[i, 1, 0] -= dx * inv
+                out_v[i, 1, 1] -= dy * inv
+                out_v[i, 2, 0] += vel[j, 0]
+                out_v[i, 2, 1] += vel[j, 1]
+                out_v[i, 3, 0] += pos[j, 0]
+                out_v[i, 3, 1] += pos[j, 1]
+                out_rfm[i] += e
+            if air_i:  # i is a flockmate of j
+                out_cnt[j] += 1.0
+                out_v[j, 1, 0] += dx * inv
+                out_v[j, 1, 1] += dy * inv
+                out_v[j, 2, 0] += vel[i, 0]
+                out_v[j, 2, 1] += vel[i, 1]
+                out_v[j, 3, 0] += xi
+                out_v[j, 3, 1] += yi
+                out_rfm[j] += e
+    for i in range(n):
+        c = out_cnt[i]
+        if c > 0.0:
+            # V_Al = mean of mates' velocities − own (eq. 8); V_C = mean over F_i ∪ {i} − own (eq. 9)
+            out_v[i, 2, 0] = out_v[i, 2, 0] / c - vel[i, 0]
+            out_v[i, 2, 1] = out_v[i, 2, 1] / c - vel[i, 1]
+            out_v[i, 3, 0] = (out_v[i, 3, 0] + pos[i, 0]) / (c + 1.0) - pos[i, 0]
+            out_v[i, 3, 1] = (out_v[i, 3, 1] + pos[i, 1]) / (c + 1.0) - pos[i, 1]
+        gx = dest[i, 0] - pos[i, 0]
+        gy = dest[i, 1] - pos[i, 1]
+        gn = math.sqrt(gx * gx + gy * gy)
+        inv_g = 1.0 / gn if gn > 0.0 else 0.0
+        out_v[i, 0, 0] = gx * inv_g  # V_E, unit vector to the destination (eq. 4)
+        out_v[i, 0, 1] = gy * inv_g
+        out_v[i, 4, 0] = vel[i, 0]  # V_d = v_i, damped by −K_d (eq. 16)
+        out_v[i, 4, 1] = vel[i, 1]
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def control(
+    gains: np.ndarray,
+    v: np.ndarray,
+    landed: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    a_max: float,
+    out_gains: np.ndarray,
+    out_u: np.ndarray,
+) -> int:
+    """(N, 2) ``u_i = K_a V_E + K_s V_S + K_al V_Al + K_c V_C − K_d V_d``, saturated (eq. 16).
+
+    Gains are clipped to ``[lo, hi]``; landed drones get zero gains and zero ``u``. Returns
+    the index of the first drone whose gains are not finite, or −1.
+    """
+    n = gains.shape[0]
+    bad = -1
+    for i in range(n):
+        if landed[i]:
+            for m in range(5):
+                out_gains[i, m] = 0.0
+            out_u[i, 0] = 0.0
+            out_u[i, 1] = 0.0
+            continue
+        ux = 0.0
+        uy = 0.0
+        for m in range(5):
+            g = gains[i, m]
+            if not np.isfinite(g):
+                bad = i if bad < 0 else bad
+                g = 0.0
+            g = min(max(g, lo[m]), hi[m])
+            out_gains[i, m] = g
+            sign = -1.0 if m == 4 else 1.0
+            ux += sign * g * v[i, m, 0]
+            uy += sign * g * v[i, m, 1]
+        un = math.sqrt(ux * ux + uy * uy)
+        if un > a_max:
+            ux *= a_max / un
+            uy *= a_max / un
+        out_u[i, 0] = ux
+        out_u[i, 1] = uy
+    return bad
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def integrate(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    v_max: float,
+    arrival: float,
+    out_new: np.ndarray,
+) -> int:
+    """Semi-implicit Euler step with landing, in place (SPEC §2.5); marks landings in ``out_new``.
+
+    ``v ← sat(v + u dt, v_max)``, ``p ← p + v dt``; a drone within ``arrival`` of its
+    destination lands: velocity 0, position frozen. Every drone's update reads only its own
+    pre-step state and its ``u`` (computed from the pre-step flock), so the update order does
+    not matter. Returns the first drone whose state is non-finite or exploding, or −1.
+    """
+    n = pos.shape[0]
+    bad = -1
+    for i in range(n):
+        out_new[i] = False
+        if landed[i]:
+            continue
+        vx = vel[i, 0] + u[i, 0] * dt
+        vy = vel[i, 1] + u[i, 1] * dt
+        vn = math.sqrt(vx * vx + vy * vy)
+        if vn > v_max:
+            vx *= v_max / vn
+            vy *= v_max / vn
+        px = pos[i, 0] + vx * dt
+        py = pos[i, 1] + vy * dt
+        if not (
+            abs(px) < EXPLODE and abs(py) < EXPLODE and abs(vx) < EXPLODE and abs(vy) < EXPLODE
+        ):  # also catches NaN
+            bad = i if bad < 0 else bad
+        dx = px - dest[i, 0]
+        dy = py - dest[i, 1]
+        pos[i, 0] = px
+        pos[i, 1] = py
+        if dx * dx + dy * dy <= arrival * arrival:
+            landed[i] = True
+            out_new[i] = True
+            vx = 0.0
+            vy = 0.0
+        vel[i, 0] = vx
+        vel[i, 1] = vy
+    return bad
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def rewards(
+    prm: np.ndarray,
+    pos: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    new: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    cnt: np.ndarray,
+    t: int,
+    done: bool,
+    out_terms: np.ndarray,
+) -> tuple[float, float]:
+    """Per-drone reward terms of preset ``paper`` or ``delivery`` (SPEC §3); returns (penalty, team).
+
+    ``out_terms[i]`` = (r_f, r_e, arrival, total). ``flock_all`` is Σ over all others,
+    ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is post-step and
+    ``new`` marks this step's landings, so ``landed & ~new`` were already on the ground.
+    """
+    n = pos.shape[0]
+    penalty = prm[P.PEN_A] * math.exp(prm[P.K_P] * t)  # r_p(t) = a·exp(k_p t), t ≥ 1
+    k_e = prm[P.K_E]
+    delivery = prm[P.PRESET] == 1.0
+    by_mates = prm[P.FLOCK_NORM] == 1.0
+    w_f = prm[P.W_F]
+    w_e = prm[P.W_E]
+    team = 0.0
+    for i in range(n):
+        if by_mates:
+            r_f = flock_mates[i] / cnt[i] if cnt[i] > 0.0 else 0.0
+        else:
+            r_f = flock_all[i] / (n - 1) if n > 1 else 0.0
+        dx = pos[i, 0] - dest[i, 0]
+        dy = pos[i, 1] - dest[i, 1]
+        r_e = math.exp(-k_e * math.sqrt(dx * dx + dy * dy))
+        arrival = 0.0
+        if delivery:
+            if landed[i] and not new[i]:
+                total = 0.0  # on the ground: no cost, no reward
+            else:
+                total = w_f * r_f + w_e * r_e - penalty - (w_f + w_e)  # always < 0
+                if new[i]:
+                    arrival = prm[P.BONUS]
+        else:
+            total = r_f + r_e - penalty
+            if done and landed[i]:
+                arrival = prm[P.W_ARRIVAL]  # episodic term: mean over drones gives w·(1/N)Σ landed
+        total += arrival
+        out_terms[i, TERM_FLOCK] = r_f
+        out_terms[i, TERM_ENDPOINT] = r_e
+        out_terms[i, TERM_ARRIVAL] = arrival
+        out_terms[i, TERM_TOTAL] = total
+        team += total
+    return penalty, team / n
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def observe(
+    prm: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """(N, 15) or (N, 13) float32 observation in the paper's layout (SPEC §4.1).
+
+    Paper frame: ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, (same for y), |F_i|]``; relative frame
+    replaces ``p, g`` by ``g − p``. Normalised scales: V_E and V_S as they are (unit vector,
+    1/m), V_Al and v by ``v_max`` (10 m/s when off), V_C by ``r_p``, p and g by the map width
+    (x) and height (y), g − p by the diagonal h, |F_i| by N − 1.
+    """
+    n = pos.shape[0]
+    norm = prm[P.NORMALIZE] == 1.0
+    s_v = 1.0 / prm[P.V_REF] if norm else 1.0
+    s_c = 1.0 / prm[P.R_P] if norm and prm[P.R_P] > 0.0 else 1.0
+    s_n = (1.0 / (n - 1) if n > 1 else 0.0) if norm else 1.0
+    relative = prm[P.FRAME] == 1.0
+    half = 6 if relative else 7
+    for i in range(n):
+        for ax in range(2):
+            o = ax * half
+            out[i, o + 0] = v[i, 0, ax]
+            out[i, o + 1] = v[i, 1, ax]
+            out[i, o + 2] = v[i, 2, ax] * s_v
+            out[i, o + 3] = v[i, 3, ax] * s_c
+            out[i, o + 4] = vel[i, ax] * s_v
+        out[i, 2 * half] = cnt[i] * s_n
+    if relative:
+        s_h = 1.0 / prm[P.H] if norm else 1.0
+        for i in range(n):
+            out[i, 5] = (dest[i, 0] - pos[i, 0]) * s_h
+            out[i, 11] = (dest[i, 1] - pos[i, 1]) * s_h
+    else:
+        s_x = 1.0 / prm[P.WIDTH] if norm else 1.0
+        s_y = 1.0 / prm[P.HEIGHT] if norm else 1.0
+        for i in range(n):
+            out[i, 5] = pos[i, 0] * s_x
+            out[i, 6] = dest[i, 0] * s_x
+            out[i, 12] = pos[i, 1] * s_y
+            out[i, 13] = dest[i, 1] * s_y
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def _refresh_one(
+    prm: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    x32: np.ndarray,
+    y32: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """Guidance, flockmates, pairwise flocking sums and observation of one flock's state."""
+    by_mates = prm[P.FLOCK_NORM] == 1.0
+    guidance(pos, vel, dest, landed, prm[P.R_P], prm[P.K_F], by_mates, order, v, cnt, flock_mates)
+    if not by_mates:
+        for i in range(pos.shape[0]):
+            x32[i] = pos[i, 0]
+            y32[i] = pos[i, 1]
+        flock_sums_all(x32, y32, prm[P.K_F], flock_all)
+    observe(prm, pos, vel, dest, v, cnt, obs)
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def refresh_batch(
+    prm: np.ndarray,
+    which: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    scratch: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """Recompute guidance and observation of the flocks with ``which[b]`` set (after a reset)."""
+    for b in range(pos.shape[0]):
+        if which[b]:
+            _refresh_one(
+                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
+                flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
+            )  # fmt: skip
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def step_batch(
+    prm: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gains: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    t: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    v_new: np.ndarray,
+    cnt_new: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    out_gains: np.ndarray,
+    out_u: np.ndarray,
+    new: np.ndarray,
+    terms: np.ndarray,
+    penalty: np.ndarray,
+    team: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    status: np.ndarray,
+    scratch: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """One step of B flocks (B, N, ...): control, dynamics, landing, reward, observation.
+
+    ``v``/``cnt`` hold the guidance of the current state (it drives this step's control);
+    the guidance of the new state goes to ``v_new``/``cnt_new`` (the caller swaps the two
+    buffers, so nothing is copied). The pairwise pass over the new state serves the reward of this step and the
+    control of the next, so it runs once per step. ``status[b] = (code, drone)`` flags a
+    non-finite action or a diverged state; the caller raises.
+    """
+    n_max = prm[P.T_MAX]
+    for b in range(pos.shape[0]):
+        status[b, 0] = STATUS_OK
+        status[b, 1] = -1
+        bad = control(gains[b], v[b], landed[b], lo, hi, prm[P.A_MAX], out_gains[b], out_u[b])
+        if bad >= 0:
+            status[b, 0] = STATUS_BAD_ACTION
+            status[b, 1] = bad
+        bad = integrate(
+            pos[b], vel[b], dest[b], landed[b], out_u[b],
+            prm[P.DT], prm[P.V_MAX], prm[P.ARRIVAL], new[b],
+        )  # fmt: skip
+        if bad >= 0 and status[b, 0] == STATUS_OK:
+            status[b, 0] = STATUS_DIVERGED
+            status[b, 1] = bad
+        t[b] += 1
+        _refresh_one(
+            prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
+            flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
+        )  # fmt: skip
+        terminated[b] = landed[b].all()
+        truncated[b] = (not terminated[b]) and t[b] >= n_max
+        penalty[b], team[b] = rewards(
+            prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt_new[b],
+            t[b], terminated[b] or truncated[b], terms[b],
+        )  # fmt: skip

@@ -1,0 +1,126 @@
+"""Numeric parameters of the simulator, packed for the compiled kernels.
+
+The kernels take one flat ``float64`` array instead of a dozen scalars: numba's dispatcher
+types an array in nanoseconds, a tuple of scalars in microseconds, and the fused step is
+called tens of thousands of times per second. The index constants below name every slot;
+``SimParams`` is the readable Python view, built from the typed config in one place.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flockctl.config import Config, EnvConfig, RewardConfig
+from flockctl.config.derived import reward_constants
+from flockctl.types import FloatArray
+
+# Slots of the packed parameter vector (see ``SimParams.pack``).
+DT = 0  # time step [s]
+R_P = 1  # perception radius r_p [m]
+V_MAX = 2  # speed limit [m/s], +inf when disabled
+A_MAX = 3  # acceleration limit [m/s^2], +inf when disabled
+ARRIVAL = 4  # landing distance [m]
+T_MAX = 5  # episode limit and penalty horizon [steps]
+K_F = 6  # flocking reward constant [1/m]
+K_E = 7  # endpoint reward constant [1/m]
+PEN_A = 8  # penalty start a
+K_P = 9  # penalty growth [1/step]
+W_ARRIVAL = 10  # episodic arrival weight (preset paper)
+W_F = 11  # flocking weight (preset delivery)
+W_E = 12  # endpoint weight (preset delivery)
+BONUS = 13  # landing bonus (preset delivery)
+PRESET = 14  # 0 = paper, 1 = delivery
+FLOCK_NORM = 15  # 0 = others (N - 1), 1 = flockmates |F_i|
+NORMALIZE = 16  # 1 = normalised observation
+FRAME = 17  # 0 = paper (absolute p, g), 1 = relative (g - p)
+WIDTH = 18  # map width [m]
+HEIGHT = 19  # map height [m]
+H = 20  # map diagonal h [m]
+V_REF = 21  # velocity scale of the observation [m/s]
+N_SLOTS = 22
+
+PRESETS = ("paper", "delivery")
+FLOCK_NORMS = ("others", "flockmates")
+FRAMES = ("paper", "relative")
+
+N_GAINS = 5
+GAIN_NAMES = ("K_a", "K_s", "K_al", "K_c", "K_d")
+GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
+
+
+def obs_dim(frame: str) -> int:
+    """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one."""
+    return 15 if frame == "paper" else 13
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Everything the kernels need, derived from ``env`` and ``reward`` config (SPEC §2-4)."""
+
+    n_drones: int
+    env: EnvConfig
+    reward: RewardConfig
+    h: float
+    k_f: float
+    k_e: float
+    k_p: float
+    gain_low: FloatArray
+    gain_high: FloatArray
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> SimParams:
+        """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per SPEC §3.1)."""
+        return cls.from_parts(cfg.env, cfg.reward)
+
+    @classmethod
+    def from_parts(cls, env: EnvConfig, reward: RewardConfig) -> SimParams:
+        """Derive the numeric parameters from the two config groups the simulator reads."""
+        k = reward_constants(env, reward)
+        return cls(
+            n_drones=env.n_drones,
+            env=env,
+            reward=reward,
+            h=k.h,
+            k_f=k.k_f,
+            k_e=k.k_e,
+            k_p=k.k_p,
+            gain_low=np.asarray(env.action.low, dtype=np.float64),
+            gain_high=np.asarray(env.action.high, dtype=np.float64),
+        )
+
+    @property
+    def obs_dim(self) -> int:
+        """Per-drone observation length."""
+        return obs_dim(self.env.obs.frame)
+
+    def pack(self) -> FloatArray:
+        """The flat parameter vector the kernels read, slots named by this module's constants."""
+        e, r = self.env, self.reward
+        p = np.zeros(N_SLOTS, dtype=np.float64)
+        p[DT] = e.dt
+        p[R_P] = e.perception_radius
+        p[V_MAX] = math.inf if e.v_max is None else e.v_max
+        p[A_MAX] = math.inf if e.a_max is None else e.a_max
+        p[ARRIVAL] = e.arrival_radius
+        p[T_MAX] = e.t_max
+        p[K_F] = self.k_f
+        p[K_E] = self.k_e
+        p[PEN_A] = r.a
+        p[K_P] = self.k_p
+        p[W_ARRIVAL] = r.w_arrival
+        p[W_F] = r.flock_weight
+        p[W_E] = r.endpoint_weight
+        p[BONUS] = r.landing_bonus
+        p[PRESET] = PRESETS.index(r.preset)
+        p[FLOCK_NORM] = FLOCK_NORMS.index(r.flock_norm)
+        p[NORMALIZE] = float(e.obs.normalize)
+        p[FRAME] = FRAMES.index(e.obs.frame)
+        p[WIDTH] = e.width
+        p[HEIGHT] = e.height
+        p[H] = self.h
+        # Velocities are scaled by v_max; with the limit off, by 10 m/s (the default limit).
+        p[V_REF] = 10.0 if e.v_max is None else e.v_max
+        return p

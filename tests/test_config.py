@@ -1,0 +1,326 @@
+"""Config layer: every YAML composes, defaults match SPEC §9.1, overrides and one-line errors."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from flockctl.config import (
+    Config,
+    ConfigError,
+    EnvConfig,
+    RewardConfig,
+    compose,
+    load_config,
+    reward_constants,
+    to_yaml,
+)
+from flockctl.config.errors import validation_message
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+EXPERIMENTS = sorted(p.stem for p in CONF.glob("*.yaml"))
+GROUP_OPTIONS = sorted(
+    (group.name, option.stem)
+    for group in CONF.iterdir()
+    if group.is_dir()
+    for option in group.glob("*.yaml")
+)
+
+
+def _leaves(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            out.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _get(cfg: Config, dotted: str) -> Any:
+    node: Any = cfg.model_dump(mode="json")
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+@pytest.fixture
+def conf_copy(tmp_path: Path) -> Path:
+    """A writable copy of the repository's conf/."""
+    return Path(shutil.copytree(CONF, tmp_path / "conf"))
+
+
+# --- every YAML composes -------------------------------------------------------------------
+
+
+def test_conf_has_the_expected_files() -> None:
+    assert {"default", "paper", "shared", "smoke"} <= set(EXPERIMENTS)
+    assert ("reward", "paper") in GROUP_OPTIONS
+    assert ("agent", "td3") in GROUP_OPTIONS
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_experiment_composes(name: str) -> None:
+    cfg, source = compose(CONF / f"{name}.yaml")
+    assert cfg.experiment == name
+    assert source.experiment == name
+    assert source.config_dir == CONF
+    assert source.config_file == CONF / f"{name}.yaml"
+
+
+@pytest.mark.parametrize(("group", "option"), GROUP_OPTIONS)
+def test_every_group_option_swaps_into_default(group: str, option: str) -> None:
+    cfg = load_config(CONF, [f"{group}={option}"])
+    preset = yaml.safe_load((CONF / group / f"{option}.yaml").read_text()) or {}
+    for key, value in _leaves(preset, f"{group}.").items():
+        assert _get(cfg, key) == pytest.approx(value), key
+
+
+def test_experiment_presets() -> None:
+    paper = load_config(CONF / "paper.yaml")
+    assert (paper.reward.preset, paper.agent.algo, paper.agent.activation) == (
+        "paper",
+        "a2c",
+        "sigmoid",
+    )
+    assert paper.env.control == "central"
+    assert load_config(CONF / "shared.yaml").env.control == "shared"
+    smoke = load_config(CONF / "smoke.yaml")
+    assert smoke.train.total_timesteps <= 1000
+    assert smoke.audit.loiter_until < smoke.env.t_max
+
+
+# --- defaults -----------------------------------------------------------------------------
+
+SPEC_DEFAULTS = {
+    "env.n_drones": 9,
+    "env.width": 100,
+    "env.height": 100,
+    "env.dt": 0.1,
+    "env.t_max": 800,
+    "env.perception_radius": 25,
+    "env.v_max": 10,
+    "env.a_max": 10,
+    "env.arrival_radius": 2,
+    "env.margin": 5,
+    "env.min_separation": 2,
+    "env.min_trip": 0.3,
+    "env.collision_radius": 0.5,
+    "env.action.low": [0, 0, 0, 0, 0],
+    "env.action.high": [20, 20, 20, 20, 20],
+    "env.obs.normalize": True,
+    "env.obs.frame": "paper",
+    "reward.preset": "delivery",
+    "reward.r_t": 0.05,
+    "reward.flock_frac": 0.2,
+    "reward.endpoint_frac": 0.6,
+    "reward.k_f": None,
+    "reward.k_e": None,
+    "reward.a": 0.01,
+    "reward.w_arrival": 1.0,
+    "reward.flock_norm": "others",
+    "reward.flock_weight": 1,
+    "reward.endpoint_weight": 1,
+    "reward.landing_bonus": 10,
+    "baseline.gains": [5, 20, 1, 0.1, 0.25],
+    "seed": 0,
+}
+
+
+@pytest.mark.parametrize("cfg", [Config(), load_config()], ids=["schema", "conf/default.yaml"])
+def test_defaults_match_spec(cfg: Config) -> None:
+    for key, value in SPEC_DEFAULTS.items():
+        assert _get(cfg, key) == value, key
+
+
+def test_default_yaml_holds_presets_only() -> None:
+    """conf/default.yaml composes to the schema defaults, apart from the SB3 kwargs."""
+    composed = load_config().model_dump(exclude={"agent": {"params"}})
+    assert composed == Config().model_dump(exclude={"agent": {"params"}})
+
+
+def test_every_field_is_documented() -> None:
+    def models(model: type[Any]) -> list[type[Any]]:
+        subs = [f.annotation for f in model.model_fields.values()]
+        nested = [s for s in subs if isinstance(s, type) and hasattr(s, "model_fields")]
+        return [model, *(m for sub in nested for m in models(sub))]
+
+    for model in models(Config):
+        for name, field in model.model_fields.items():
+            assert field.description, f"{model.__name__}.{name}"
+
+
+def test_config_is_frozen() -> None:
+    cfg = Config()
+    with pytest.raises(ValidationError):
+        cfg.env.n_drones = 3
+
+
+# --- derived constants --------------------------------------------------------------------
+
+
+def test_derived_constants_of_the_default_world() -> None:
+    cfg = load_config()
+    c = reward_constants(cfg.env, cfg.reward)
+    h = 100 * math.sqrt(2)
+    assert c.h == pytest.approx(h)
+    assert c.k_f == pytest.approx(math.log(20) / (0.2 * h))
+    assert c.k_e == pytest.approx(math.log(20) / (0.6 * h))
+    assert c.k_p == pytest.approx(math.log(200) / 800)
+    assert cfg.reward.k_f is None  # not written back
+
+
+def test_explicit_decay_constants_win() -> None:
+    c = reward_constants(EnvConfig(), RewardConfig(k_f=0.3, k_e=0.02))
+    assert (c.k_f, c.k_e) == (0.3, 0.02)
+
+
+# --- overrides ----------------------------------------------------------------------------
+
+
+def test_overrides() -> None:
+    cfg, source = compose(
+        None,
+        [
+            "reward=paper",
+            "reward.k_f=0.3",  # named by no YAML file: the schema supplies the key
+            "env.v_max=null",
+            "env.action.low=[0,0,0,0,1]",
+            "reward.a=1e-2",
+            "env.n_drones=3",
+            "agent.params.n_steps=64",
+            "agent.params.new_kwarg=true",
+        ],
+    )
+    assert cfg.reward.preset == "paper"
+    assert cfg.reward.k_f == 0.3
+    assert cfg.env.v_max is None
+    assert cfg.env.action.low == (0, 0, 0, 0, 1)
+    assert cfg.reward.a == 0.01
+    assert isinstance(cfg.reward.a, float)
+    assert cfg.env.n_drones == 3
+    assert cfg.agent.params["n_steps"] == 64
+    assert cfg.agent.params["new_kwarg"] is True
+    assert source.overrides[0] == "reward=paper"
+
+
+def test_ints_become_floats() -> None:
+    cfg = load_config(None, ["env.width=50", "env.dt=1"])
+    assert isinstance(cfg.env.width, float)
+    assert cfg.env.dt == 1.0
+
+
+def test_numeric_experiment_name_is_a_string() -> None:
+    assert load_config(None, ["experiment=2024"]).experiment == "2024"
+
+
+def test_to_yaml_round_trips(tmp_path: Path) -> None:
+    cfg = load_config(CONF / "paper.yaml", ["env.v_max=null", "agent.params.n_steps=16"])
+    file = tmp_path / "resolved.yaml"
+    file.write_text(to_yaml(cfg))
+    assert load_config(file) == cfg
+
+
+# --- errors -------------------------------------------------------------------------------
+
+ERRORS = [
+    (["reward.k_ff=1"], ["unknown key 'reward.k_ff'", "did you mean 'reward.k_f'?"]),
+    (["+reward.k_ff=1"], ["unknown key 'reward.k_ff'"]),
+    (["reward.zzzz=1"], ["unknown key 'reward.zzzz'"]),
+    (["env.n_drones=abc"], ["env.n_drones: expected an integer, got 'abc'"]),
+    (["env.n_drones=2.5"], ["env.n_drones: expected an integer, got 2.5"]),
+    (["env.n_drones=true"], ["env.n_drones: expected an integer, got true"]),
+    (["env.n_drones=-3"], ["env.n_drones", ">= 1 and <= 100000", "-3"]),
+    (["env.dt=0"], ["env.dt", "> 0 and <= 10", "got 0"]),
+    (["env.dt=nan"], ["env.dt", "finite", "> 0 and <= 10", "nan"]),
+    (["env.dt=inf"], ["env.dt", "finite"]),
+    (["env.v_max=-1"], ["env.v_max", "> 0", "null", "-1"]),
+    (["env.min_trip=1"], ["env.min_trip", ">= 0 and < 1"]),
+    (["scenario.name=ring"], ["scenario.name", "uniform, crossing, corridor", "'ring'"]),
+    (["env.obs.normalize=maybe"], ["env.obs.normalize", "true or false"]),
+    (["env.action.low=[1,2]"], ["env.action.low", "5 values"]),
+    (["agent.params.x=[1]"], ["agent.params.x"]),
+    (
+        ["env.action.low=[0,5,0,0,0]", "env.action.high=[1,1,1,1,1]"],
+        ["env.action: low > high for K_s (5.0 > 1.0)"],
+    ),
+    (["env.margin=60"], ["env", "2*margin"]),
+    (["reward=foo"], ["unknown option 'foo' for group 'reward' (choose from: delivery, paper)"]),
+    (["env.n_drones"], ["malformed override 'env.n_drones'"]),
+    (["env.n_drones=[1,"], ["malformed override"]),
+    (["=3"], ["malformed override '=3'"]),
+    (["env.dt=1,2"], ["sweep"]),
+]
+
+
+@pytest.mark.parametrize(("overrides", "parts"), ERRORS, ids=[" ".join(e[0]) for e in ERRORS])
+def test_errors_are_one_line_and_name_the_key(overrides: list[str], parts: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(None, overrides)
+    msg = str(info.value)
+    assert "\n" not in msg
+    for part in parts:
+        assert part in msg
+
+
+def test_missing_config_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"config file not found: .*nope\.yaml"):
+        load_config(tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match=r"config file not found: .*default\.yaml"):
+        load_config(tmp_path)  # a folder without default.yaml
+
+
+def test_unknown_key_in_group_file_names_the_file(conf_copy: Path) -> None:
+    with (conf_copy / "reward" / "paper.yaml").open("a") as f:
+        f.write("k_ff: 3\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(conf_copy / "paper.yaml")
+    msg = str(info.value)
+    assert "unknown key 'reward.k_ff'" in msg
+    assert str(Path("reward") / "paper.yaml") in msg
+    assert "did you mean 'reward.k_f'?" in msg
+
+
+def test_unknown_key_in_experiment_file_names_the_file(conf_copy: Path) -> None:
+    text = (conf_copy / "shared.yaml").read_text()
+    (conf_copy / "shared.yaml").write_text(text.replace("control: shared", "contrl: shared"))
+    with pytest.raises(ConfigError) as info:
+        load_config(conf_copy / "shared.yaml")
+    assert "unknown key 'env.contrl' in" in str(info.value)
+    assert "shared.yaml" in str(info.value)
+    assert "did you mean 'env.control'?" in str(info.value)
+
+
+def test_bad_value_in_file_names_the_file_but_not_when_overridden(conf_copy: Path) -> None:
+    (conf_copy / "train" / "smoke.yaml").write_text("n_envs: 0\n")
+    with pytest.raises(ConfigError, match=r"train\.n_envs: must be >= 1, got 0 \(in .*smoke"):
+        load_config(conf_copy / "smoke.yaml")
+    with pytest.raises(ConfigError) as info:
+        load_config(conf_copy, ["train.n_envs=0"])
+    assert "(in " not in str(info.value)
+
+
+def test_invalid_yaml_is_one_line(conf_copy: Path) -> None:
+    (conf_copy / "eval" / "default.yaml").write_text("episodes: [1\n")
+    with pytest.raises(ConfigError, match=r"invalid YAML in .*default\.yaml") as info:
+        load_config(conf_copy)
+    assert "\n" not in str(info.value)
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_dt_is_accepted_exactly_in_range(dt: float) -> None:
+    try:
+        Config.model_validate({"env": {"dt": dt}})
+    except ValidationError as exc:
+        assert not 0 < dt <= 10
+        assert validation_message(exc, lambda key: None).startswith("env.dt: must be")
+    else:
+        assert 0 < dt <= 10
