@@ -23,10 +23,10 @@ import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from flockctl.config import Config  # noqa: E402
-from flockctl.sim import FlockSim, SimParams  # noqa: E402
+from flockctl.config import Config
+from flockctl.sim import FlockSim, SimParams
 
 CASES = ((9, 1), (9, 64), (9, 1024), (200, 16), (1000, 1))
 TARGETS = {(9, 64): 1_000_000, (1000, 1): 1_250}  # env-steps/s on one core (issue #2)
@@ -82,7 +82,11 @@ def main() -> None:
     print(f"{'N':>6} {'B':>6} {'env-steps/s':>14} {'drone-steps/s':>15} {'target':>12}")
     for r in rows:
         target = TARGETS.get((r["n_drones"], r["batch"]))
-        verdict = "" if target is None else f"{target:>8,} {'ok' if r['env_steps_per_s'] >= target else 'MISS'}"
+        verdict = (
+            ""
+            if target is None
+            else f"{target:>8,} {'ok' if r['env_steps_per_s'] >= target else 'MISS'}"
+        )
         print(f"{r['n_drones']:>6} {r['batch']:>6} {r['env_steps_per_s']:>14,.0f} "
               f"{r['drone_steps_per_s']:>15,.0f} {verdict:>12}")  # fmt: skip
 

@@ -1,8 +1,10 @@
 """The `flockctl` command.
 
 Each command group lives in its own file of this folder and exposes a `typer.Typer` named
-`app` (with `name=` set); add the module to `_COMMANDS` to register it. Commands load their
-config with `flockctl.cli._common.load_args`, which turns a bad config into exit code 2.
+`app` (with `name=` set); add the module to `_COMMANDS` to register it. Commands take the
+`ConfArg`/`OverridesArg` parameters of `flockctl.cli._common` and load their config with
+`load_or_exit(conf, overrides)`, which turns a bad config into `error: ...` and exit code 2.
+Every help text carries an `Example:` line (tests/test_cli_config.py checks each command).
 """
 
 from __future__ import annotations

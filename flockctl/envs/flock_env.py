@@ -114,9 +114,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
         }
         return s.obs[0].copy(), info
 
-    def step(
-        self, action: Float32Array
-    ) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Float32Array) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
         """Apply the (N, 5) gains for one step of ``env.dt`` seconds."""
         if self._needs_reset:
             raise RuntimeError("FlockEnv.step called before reset() or after the episode ended")

@@ -42,9 +42,7 @@ class LearnerView(gym.Wrapper[Float32Array, Float32Array, Float32Array, Float32A
         obs, info = self.env.reset(seed=seed, options=options)
         return obs.reshape(-1), info
 
-    def step(
-        self, action: Float32Array
-    ) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Float32Array) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
         """Step with gains rescaled from ``action``; flatten the observation."""
         obs, reward, terminated, truncated, info = self.env.step(self.to_gains(action))
         return obs.reshape(-1), float(reward), terminated, truncated, info

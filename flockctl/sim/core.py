@@ -111,13 +111,11 @@ class FlockSim:
         Raises ``SimulationDiverged`` naming the step, flock and drone if an action is not
         finite or the state becomes non-finite or explodes.
         """
-        gains = np.asarray(gains)
+        gains = np.asarray(gains, dtype=np.float64)
         if gains.shape != (self.batch, self.n, N_GAINS):
             raise ValueError(
                 f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"
             )
-        if gains.dtype != np.float64:
-            gains = gains.astype(np.float64)
         K.step_batch(
             self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
             self.destinations, self.landed, self.t, self._order, self.guidance, self.flockmates,

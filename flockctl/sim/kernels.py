@@ -39,14 +39,14 @@ N_TERMS = 4
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def exp32(x: float) -> float:
+def exp32(x: np.float32) -> np.float32:
     """exp(x) for x <= 0 in float32 without a libm call, so the pair loop vectorises.
 
     exp(x) = exp(x/64)^64: a degree-7 Taylor polynomial at x/64 and six squarings. Relative
     error < 1e-6 for x >= -20 (the range where terms are not negligible), absolute error below
     1e-9 everywhere; x is clamped at -87, where float32 underflows.
     """
-    y = max(x, _EXP_CLAMP) * _INV64
+    y = (x if x > _EXP_CLAMP else _EXP_CLAMP) * _INV64
     p = _ONE32 + y * (_ONE32 + y * (_C2 + y * (_C3 + y * (_C4 + y * (_C5 + y * (_C6 + y * _C7))))))
     p = p * p
     p = p * p
@@ -111,7 +111,8 @@ def guidance(
     Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
     place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than
     O(N²). With ``by_mates``, ``out_rfm[i]`` receives ``Σ_{j∈F_i} exp(−k_f d_ij)`` for the
-    ``flockmates`` reward normaliser. Coincident drones are flockmates but add no separation (no NaN).
+    ``flockmates`` reward normaliser. Coincident drones are flockmates but add no separation
+    (no NaN).
     """
     n = pos.shape[0]
     sort_by_x(pos, order)
@@ -159,7 +160,8 @@ def guidance(
     for i in range(n):
         c = out_cnt[i]
         if c > 0.0:
-            # V_Al = mean of mates' velocities − own (eq. 8); V_C = mean over F_i ∪ {i} − own (eq. 9)
+            # V_Al = mean of mates' velocities − own (eq. 8);
+            # V_C = mean position over F_i ∪ {i} − own (eq. 9).
             out_v[i, 2, 0] = out_v[i, 2, 0] / c - vel[i, 0]
             out_v[i, 2, 1] = out_v[i, 2, 1] / c - vel[i, 1]
             out_v[i, 3, 0] = (out_v[i, 3, 0] + pos[i, 0]) / (c + 1.0) - pos[i, 0]
@@ -285,7 +287,7 @@ def rewards(
     done: bool,
     out_terms: np.ndarray,
 ) -> tuple[float, float]:
-    """Per-drone reward terms of preset ``paper`` or ``delivery`` (SPEC §3); returns (penalty, team).
+    """Per-drone reward terms of preset ``paper`` or ``delivery`` (SPEC §3): (penalty, team).
 
     ``out_terms[i]`` = (r_f, r_e, arrival, total). ``flock_all`` is Σ over all others,
     ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is post-step and
@@ -462,9 +464,10 @@ def step_batch(
 
     ``v``/``cnt`` hold the guidance of the current state (it drives this step's control);
     the guidance of the new state goes to ``v_new``/``cnt_new`` (the caller swaps the two
-    buffers, so nothing is copied). The pairwise pass over the new state serves the reward of this step and the
-    control of the next, so it runs once per step. ``status[b] = (code, drone)`` flags a
-    non-finite action or a diverged state; the caller raises.
+    buffers, so nothing is copied). The pairwise pass over the new state serves the reward
+    of this step and the control of the next, so it runs once per step.
+    ``status[b] = (code, drone)`` flags a non-finite action or a diverged state; the caller
+    raises.
     """
     n_max = prm[P.T_MAX]
     for b in range(pos.shape[0]):

@@ -15,6 +15,7 @@ import numpy as np
 
 from flockctl.config import Config, EnvConfig, RewardConfig
 from flockctl.config.derived import reward_constants
+from flockctl.config.schema import GAIN_NAMES
 from flockctl.types import FloatArray
 
 # Slots of the packed parameter vector (see ``SimParams.pack``).
@@ -46,8 +47,7 @@ PRESETS = ("paper", "delivery")
 FLOCK_NORMS = ("others", "flockmates")
 FRAMES = ("paper", "relative")
 
-N_GAINS = 5
-GAIN_NAMES = ("K_a", "K_s", "K_al", "K_c", "K_d")
+N_GAINS = len(GAIN_NAMES)
 GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
 
 
