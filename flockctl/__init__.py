@@ -15,6 +15,6 @@ ENV_ID = "flockctl/Flock-v0"
 if ENV_ID not in gym.registry:
     # No TimeLimit wrapper: the env truncates itself at env.t_max, which is also the penalty's
     # horizon, so the limit lives in one place.
-    gym.register(id=ENV_ID, entry_point="flockctl.envs.flock_env:FlockEnv", disable_env_checker=False)
+    gym.register(id=ENV_ID, entry_point="flockctl.envs.flock_env:FlockEnv")
 
 __all__ = ["ENV_ID", "__version__"]

@@ -17,17 +17,19 @@ from flockctl.types import Float32Array
 
 
 def observation_bounds(params: SimParams) -> tuple[Float32Array, Float32Array]:
-    """(D,) per-component bounds of one drone's observation (±inf where unbounded).
+    """(D,) per-component bounds of one drone's observation.
 
     Bounded: V_E (unit vector), V_C (inside r_p), v and V_Al (|v| ≤ v_max when set) and the
-    flockmate count; V_S grows as 1/d and positions may leave the map.
+    flockmate count. V_S grows as 1/d and positions may leave the map: those get the largest
+    float32 (an infinite bound makes gymnasium's checker warn).
     """
     e = params.env
     norm = e.obs.normalize
-    inf = np.inf
+    inf = float(np.finfo(np.float32).max)
     v_lim = (1.0 if norm else e.v_max) if e.v_max is not None else inf
     c_lim = 1.0 if norm and e.perception_radius > 0 else e.perception_radius
-    per_axis = [1.0, inf, 2 * v_lim, c_lim, v_lim] + [inf] * (2 if e.obs.frame == "paper" else 1)
+    places = [inf] * (2 if e.obs.frame == "paper" else 1)  # p, g or g − p
+    per_axis = [1.0, inf, min(2 * v_lim, inf), c_lim, v_lim, *places]
     n_hi = 1.0 if norm else float(params.n_drones - 1)
     hi = np.array(per_axis * 2 + [n_hi], dtype=np.float32)
     lo = -hi

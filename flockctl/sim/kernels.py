@@ -30,6 +30,9 @@ _C5, _C6, _C7 = F32(1.0 / 120.0), F32(1.0 / 720.0), F32(1.0 / 5040.0)
 _ONE32 = F32(1.0)
 _ZERO32 = F32(0.0)
 
+# Pairs closer than 1 µm count as coincident and add no separation: 1/d² would overflow to
+# inf below ~1e-154 m and turn u into NaN through the saturation.
+COINCIDENT2 = 1e-12  # [m²]
 EXPLODE = 1e9  # |p| [m] or |v| [m/s] beyond which a state counts as diverged
 STATUS_OK, STATUS_BAD_ACTION, STATUS_DIVERGED = 0, 1, 2
 
@@ -42,9 +45,10 @@ N_TERMS = 4
 def exp32(x: np.float32) -> np.float32:
     """exp(x) for x <= 0 in float32 without a libm call, so the pair loop vectorises.
 
-    exp(x) = exp(x/64)^64: a degree-7 Taylor polynomial at x/64 and six squarings. Relative
-    error < 1e-6 for x >= -20 (the range where terms are not negligible), absolute error below
-    1e-9 everywhere; x is clamped at -87, where float32 underflows.
+    exp(x) = exp(x/64)^64: a degree-7 Taylor polynomial at x/64 and six squarings. Each
+    squaring doubles the float32 rounding error, so the relative error is < 6e-6 on
+    [−20, 0] (measured; the range where terms are not negligible) and the absolute error
+    < 4e-6 everywhere; x is clamped at −87, where float32 underflows.
     """
     y = (x if x > _EXP_CLAMP else _EXP_CLAMP) * _INV64
     p = _ONE32 + y * (_ONE32 + y * (_C2 + y * (_C3 + y * (_C4 + y * (_C5 + y * (_C6 + y * _C7))))))
@@ -111,8 +115,8 @@ def guidance(
     Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
     place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than
     O(N²). With ``by_mates``, ``out_rfm[i]`` receives ``Σ_{j∈F_i} exp(−k_f d_ij)`` for the
-    ``flockmates`` reward normaliser. Coincident drones are flockmates but add no separation
-    (no NaN).
+    ``flockmates`` reward normaliser. Coincident drones (closer than 1 µm) are flockmates
+    but add no separation (no NaN).
     """
     n = pos.shape[0]
     sort_by_x(pos, order)
@@ -137,7 +141,7 @@ def guidance(
             d2 = dx * dx + dy * dy
             if d2 > rp2:
                 continue
-            inv = 1.0 / d2 if d2 > 0.0 else 0.0
+            inv = 1.0 / d2 if d2 > COINCIDENT2 else 0.0
             e = math.exp(-k_f * math.sqrt(d2)) if by_mates else 0.0
             if not landed[j]:  # j is a flockmate of i
                 out_cnt[i] += 1.0
@@ -490,7 +494,7 @@ def step_batch(
             flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
         )  # fmt: skip
         terminated[b] = landed[b].all()
-        truncated[b] = (not terminated[b]) and t[b] >= n_max
+        truncated[b] = t[b] >= n_max  # SPEC §2.7; may coincide with terminated
         penalty[b], team[b] = rewards(
             prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt_new[b],
             t[b], terminated[b] or truncated[b], terms[b],

@@ -12,6 +12,7 @@ from flockctl.config import EnvConfig, ScenarioConfig
 from flockctl.types import BoolArray, FloatArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
+SCENE_ATTEMPTS = 5  # fresh starts tried when no destinations fit the drawn ones
 
 
 class SceneError(ValueError):
@@ -130,13 +131,20 @@ def make_scene(
             f"unknown reset option(s) {sorted(unknown)}; allowed: {', '.join(POSE_KEYS)}"
         )
     n = env.n_drones
-    pos, vel, dest = (_posed(options, k, n) for k in POSE_KEYS)
-    if pos is None or dest is None:
-        start_box, dest_box = regions(env, scenario)
+    posed_pos, vel, posed_dest = (_posed(options, k, n) for k in POSE_KEYS)
+    start_box, dest_box = regions(env, scenario)
+    # A sampled start may leave no room for a long enough trip: then draw the starts again.
+    for attempt in range(1 if posed_pos is not None else SCENE_ATTEMPTS):
+        pos = posed_pos
         if pos is None:
             pos = _place(rng, start_box, env.min_separation, "starts")
-        if dest is None:
-            dest = _place(
-                rng, dest_box, env.min_separation, "destinations", pos, env.min_trip * h
-            )  # fmt: skip
-    return pos, np.zeros((n, 2)) if vel is None else vel, dest
+        if posed_dest is not None:
+            return pos, np.zeros((n, 2)) if vel is None else vel, posed_dest
+        try:
+            dest = _place(rng, dest_box, env.min_separation, "destinations", pos, env.min_trip * h)
+        except SceneError:
+            if attempt == SCENE_ATTEMPTS - 1 or posed_pos is not None:
+                raise
+            continue
+        return pos, np.zeros((n, 2)) if vel is None else vel, dest
+    raise AssertionError("unreachable")
