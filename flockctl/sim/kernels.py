@@ -30,6 +30,8 @@ _C5, _C6, _C7 = F32(1.0 / 120.0), F32(1.0 / 720.0), F32(1.0 / 5040.0)
 _ONE32 = F32(1.0)
 _ZERO32 = F32(0.0)
 
+PAD = 1e18  # coordinate of the padding points of the float32 pair pass [m]
+PAD_TO = 32  # rows of the pair pass are padded to a multiple of this many floats
 # Pairs closer than 1 µm count as coincident and add no separation: 1/d² would overflow to
 # inf below ~1e-154 m and turn u into NaN through the saturation.
 COINCIDENT2 = 1e-12  # [m²]
@@ -65,15 +67,20 @@ def flock_sums_all(x32: np.ndarray, y32: np.ndarray, k_f: float, out: np.ndarray
     """(N,) ``out[i] = Σ_{j≠i} exp(−k_f·||p_i − p_j||)`` over every other drone (eq. 22).
 
     All N² pairs in float32: a branch-free loop that LLVM vectorises (sqrt and exp32 both
-    vectorise). Landed drones count too, as SPEC §3.1 says.
+    vectorise). Landed drones count too, as SPEC §3.1 says. ``x32``/``y32`` are longer than
+    ``out``, padded with far-away points (``PAD``) to a multiple of ``PAD_TO``: LLVM's vector
+    body takes 32 floats at a time and a shorter row would run entirely in the scalar
+    remainder, three times slower at N = 9. A pad adds exp32(−87) < 2e-38, which vanishes
+    against the self term 1 that every row sum holds.
     """
-    n = x32.shape[0]
+    n = out.shape[0]
+    m = x32.shape[0]
     kf = F32(k_f)
     for i in range(n):
         xi = x32[i]
         yi = y32[i]
         s = _ZERO32
-        for j in range(n):
+        for j in range(m):
             dx = xi - x32[j]
             dy = yi - y32[j]
             s += exp32(-kf * math.sqrt(dx * dx + dy * dy))
@@ -82,7 +89,7 @@ def flock_sums_all(x32: np.ndarray, y32: np.ndarray, k_f: float, out: np.ndarray
         out[i] = s - _ONE32
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def sort_by_x(pos: np.ndarray, order: np.ndarray) -> None:
     """Insertion-sort ``order`` (N,) by x; O(N) per step because drones move little."""
     n = pos.shape[0]
@@ -96,7 +103,7 @@ def sort_by_x(pos: np.ndarray, order: np.ndarray) -> None:
         order[c + 1] = k
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def guidance(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -180,7 +187,19 @@ def guidance(
         out_v[i, 4, 1] = vel[i, 1]
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def saturate(x: float, y: float, limit: float) -> tuple[float, float]:
+    """The 2-vector (x, y) scaled down to norm ``limit`` if longer, direction kept.
+
+    Branch-free (a select, not a jump): with random gains about half the drones saturate,
+    and a mispredicted branch here cost a fifth of a 9-drone step. ``limit`` may be inf.
+    """
+    norm = math.sqrt(x * x + y * y)
+    scale = min(1.0, limit / max(norm, 1e-300))
+    return x * scale, y * scale
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def control(
     gains: np.ndarray,
     v: np.ndarray,
@@ -217,16 +236,13 @@ def control(
             sign = -1.0 if m == 4 else 1.0
             ux += sign * g * v[i, m, 0]
             uy += sign * g * v[i, m, 1]
-        un = math.sqrt(ux * ux + uy * uy)
-        if un > a_max:
-            ux *= a_max / un
-            uy *= a_max / un
+        ux, uy = saturate(ux, uy, a_max)
         out_u[i, 0] = ux
         out_u[i, 1] = uy
     return bad
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def integrate(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -253,10 +269,7 @@ def integrate(
             continue
         vx = vel[i, 0] + u[i, 0] * dt
         vy = vel[i, 1] + u[i, 1] * dt
-        vn = math.sqrt(vx * vx + vy * vy)
-        if vn > v_max:
-            vx *= v_max / vn
-            vy *= v_max / vn
+        vx, vy = saturate(vx, vy, v_max)
         px = pos[i, 0] + vx * dt
         py = pos[i, 1] + vy * dt
         if not (
@@ -277,7 +290,7 @@ def integrate(
     return bad
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def rewards(
     prm: np.ndarray,
     pos: np.ndarray,
@@ -334,7 +347,7 @@ def rewards(
     return penalty, team / n
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def observe(
     prm: np.ndarray,
     pos: np.ndarray,
@@ -347,42 +360,46 @@ def observe(
     """(N, 15) or (N, 13) float32 observation in the paper's layout (SPEC §4.1).
 
     Paper frame: ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, (same for y), |F_i|]``; relative frame
-    replaces ``p, g`` by ``g − p``. Normalised scales: V_E and V_S as they are (unit vector,
-    1/m), V_Al and v by ``v_max`` (10 m/s when off), V_C by ``r_p``, p and g by the map width
-    (x) and height (y), g − p by the diagonal h, |F_i| by N − 1.
+    replaces ``p, g`` by ``g − p``. The scales come from ``SimParams.pack`` (all 1 when not
+    normalised): V_E and V_S as they are (unit vector, 1/m), V_Al and v by ``v_max`` (10 m/s
+    when off), V_C by ``r_p``, p and g by the map width (x) and height (y), g − p by the
+    diagonal h, |F_i| by N − 1. Written out element by element through row views: the
+    indexed loop over components was four times slower.
     """
-    n = pos.shape[0]
-    norm = prm[P.NORMALIZE] == 1.0
-    s_v = 1.0 / prm[P.V_REF] if norm else 1.0
-    s_c = 1.0 / prm[P.R_P] if norm and prm[P.R_P] > 0.0 else 1.0
-    s_n = (1.0 / (n - 1) if n > 1 else 0.0) if norm else 1.0
+    s_v, s_c, s_n = prm[P.OBS_V], prm[P.OBS_C], prm[P.OBS_N]
+    s_x, s_y, s_h = prm[P.OBS_X], prm[P.OBS_Y], prm[P.OBS_H]
     relative = prm[P.FRAME] == 1.0
-    half = 6 if relative else 7
-    for i in range(n):
-        for ax in range(2):
-            o = ax * half
-            out[i, o + 0] = v[i, 0, ax]
-            out[i, o + 1] = v[i, 1, ax]
-            out[i, o + 2] = v[i, 2, ax] * s_v
-            out[i, o + 3] = v[i, 3, ax] * s_c
-            out[i, o + 4] = vel[i, ax] * s_v
-        out[i, 2 * half] = cnt[i] * s_n
-    if relative:
-        s_h = 1.0 / prm[P.H] if norm else 1.0
-        for i in range(n):
-            out[i, 5] = (dest[i, 0] - pos[i, 0]) * s_h
-            out[i, 11] = (dest[i, 1] - pos[i, 1]) * s_h
-    else:
-        s_x = 1.0 / prm[P.WIDTH] if norm else 1.0
-        s_y = 1.0 / prm[P.HEIGHT] if norm else 1.0
-        for i in range(n):
-            out[i, 5] = pos[i, 0] * s_x
-            out[i, 6] = dest[i, 0] * s_x
-            out[i, 12] = pos[i, 1] * s_y
-            out[i, 13] = dest[i, 1] * s_y
+    for i in range(pos.shape[0]):
+        o = out[i]
+        vi = v[i]
+        o[0] = vi[0, 0]
+        o[1] = vi[1, 0]
+        o[2] = vi[2, 0] * s_v
+        o[3] = vi[3, 0] * s_c
+        o[4] = vel[i, 0] * s_v
+        if relative:
+            o[5] = (dest[i, 0] - pos[i, 0]) * s_h
+            o[6] = vi[0, 1]
+            o[7] = vi[1, 1]
+            o[8] = vi[2, 1] * s_v
+            o[9] = vi[3, 1] * s_c
+            o[10] = vel[i, 1] * s_v
+            o[11] = (dest[i, 1] - pos[i, 1]) * s_h
+            o[12] = cnt[i] * s_n
+        else:
+            o[5] = pos[i, 0] * s_x
+            o[6] = dest[i, 0] * s_x
+            o[7] = vi[0, 1]
+            o[8] = vi[1, 1]
+            o[9] = vi[2, 1] * s_v
+            o[10] = vi[3, 1] * s_c
+            o[11] = vel[i, 1] * s_v
+            o[12] = pos[i, 1] * s_y
+            o[13] = dest[i, 1] * s_y
+            o[14] = cnt[i] * s_n
 
 
-@nb.njit(fastmath=FAST, cache=True)
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def _refresh_one(
     prm: np.ndarray,
     pos: np.ndarray,

@@ -40,8 +40,13 @@ FRAME = 17  # 0 = paper (absolute p, g), 1 = relative (g - p)
 WIDTH = 18  # map width [m]
 HEIGHT = 19  # map height [m]
 H = 20  # map diagonal h [m]
-V_REF = 21  # velocity scale of the observation [m/s]
-N_SLOTS = 22
+OBS_V = 21  # observation scale of velocities [s/m]
+OBS_C = 22  # of the cohesion vector [1/m]
+OBS_X = 23  # of x positions [1/m]
+OBS_Y = 24  # of y positions [1/m]
+OBS_H = 25  # of g − p in the relative frame [1/m]
+OBS_N = 26  # of the flockmate count [-]
+N_SLOTS = 27
 
 PRESETS = ("paper", "delivery")
 FLOCK_NORMS = ("others", "flockmates")
@@ -121,6 +126,18 @@ class SimParams:
         p[WIDTH] = e.width
         p[HEIGHT] = e.height
         p[H] = self.h
-        # Velocities are scaled by v_max; with the limit off, by 10 m/s (the default limit).
-        p[V_REF] = 10.0 if e.v_max is None else e.v_max
+        p[OBS_V : OBS_N + 1] = self.obs_scales() if e.obs.normalize else 1.0
         return p
+
+    def obs_scales(self) -> tuple[float, float, float, float, float, float]:
+        """Normalising factors (velocity, cohesion, x, y, g − p, count) of SPEC §4.1.
+
+        Velocities by v_max (10 m/s, the default limit, when it is off), the cohesion vector
+        by r_p, positions by the map width and height, g − p by the diagonal h, the flockmate
+        count by N − 1.
+        """
+        e = self.env
+        v_ref = 10.0 if e.v_max is None else e.v_max
+        r_p = e.perception_radius if e.perception_radius > 0 else 1.0
+        per_mate = 1.0 / (self.n_drones - 1) if self.n_drones > 1 else 0.0
+        return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
