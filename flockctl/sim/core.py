@@ -67,9 +67,7 @@ class FlockSim:
         self.terminated: BoolArray = np.zeros(b, dtype=np.bool_)
         self.truncated: BoolArray = np.zeros(b, dtype=np.bool_)
         self._status: IntArray = np.zeros((b, 2), dtype=np.int64)
-        # float32 positions for the all-pairs reward pass, padded far away (see kernels.PAD)
-        n_pad = -(-n // K.PAD_TO) * K.PAD_TO
-        self._scratch: Float32Array = np.full((2, n_pad), K.PAD, dtype=np.float32)
+        self._scratch: Float32Array = np.zeros((2, n), dtype=np.float32)  # float32 positions
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
 
     def reset(

@@ -30,8 +30,6 @@ _C5, _C6, _C7 = F32(1.0 / 120.0), F32(1.0 / 720.0), F32(1.0 / 5040.0)
 _ONE32 = F32(1.0)
 _ZERO32 = F32(0.0)
 
-PAD = 1e18  # coordinate of the padding points of the float32 pair pass [m]
-PAD_TO = 32  # rows of the pair pass are padded to a multiple of this many floats
 # Pairs closer than 1 µm count as coincident and add no separation: 1/d² would overflow to
 # inf below ~1e-154 m and turn u into NaN through the saturation.
 COINCIDENT2 = 1e-12  # [m²]
@@ -67,20 +65,15 @@ def flock_sums_all(x32: np.ndarray, y32: np.ndarray, k_f: float, out: np.ndarray
     """(N,) ``out[i] = Σ_{j≠i} exp(−k_f·||p_i − p_j||)`` over every other drone (eq. 22).
 
     All N² pairs in float32: a branch-free loop that LLVM vectorises (sqrt and exp32 both
-    vectorise). Landed drones count too, as SPEC §3.1 says. ``x32``/``y32`` are longer than
-    ``out``, padded with far-away points (``PAD``) to a multiple of ``PAD_TO``: LLVM's vector
-    body takes 32 floats at a time and a shorter row would run entirely in the scalar
-    remainder, three times slower at N = 9. A pad adds exp32(−87) < 2e-38, which vanishes
-    against the self term 1 that every row sum holds.
+    vectorise). Landed drones count too, as SPEC §3.1 says.
     """
     n = out.shape[0]
-    m = x32.shape[0]
     kf = F32(k_f)
     for i in range(n):
         xi = x32[i]
         yi = y32[i]
         s = _ZERO32
-        for j in range(m):
+        for j in range(n):
             dx = xi - x32[j]
             dy = yi - y32[j]
             s += exp32(-kf * math.sqrt(dx * dx + dy * dy))
