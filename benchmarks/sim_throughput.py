@@ -15,6 +15,7 @@ Run it on an idle machine; it uses one core. Figures are medians of ``--repeats`
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -56,11 +57,15 @@ def time_case(n: int, batch: int, repeats: int, seconds: float) -> float:
     per_step = max(time.perf_counter() - t0, 1e-7)
     steps = max(10, int(seconds / per_step))
     rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for k in range(steps):
-            sim.step(pool[k & 15])
-        rates.append(steps * batch / (time.perf_counter() - t0))
+    gc.disable()  # as timeit does: a collection mid-run measures the interpreter, not the step
+    try:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for k in range(steps):
+                sim.step(pool[k & 15])
+            rates.append(steps * batch / (time.perf_counter() - t0))
+    finally:
+        gc.enable()
     return statistics.median(rates)
 
 
