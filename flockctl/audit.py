@@ -20,21 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.rollout import Controller, Episode, rollout, seeds_from
+from flockctl.evaluation import Controller, constant, evaluate, seeds_from
 from flockctl.sim import FlockSim
 from flockctl.types import FloatArray
 
 STRATEGIES = ("straight", "loiter", "never")
-
-
-def constant(gains: FloatArray) -> Controller:
-    """Controller that applies one gain vector (5,) to every drone at every step."""
-    g = np.asarray(gains, dtype=np.float64)
-
-    def act(sim: FlockSim) -> FloatArray:
-        return np.broadcast_to(g, (sim.batch, sim.n, 5))
-
-    return act
 
 
 def _brake(sim: FlockSim) -> FloatArray:
@@ -84,19 +74,25 @@ class AuditRow:
     steps: float  # mean episode length
 
     @classmethod
-    def of(cls, strategy: str, episodes: list[Episode]) -> AuditRow:
-        """Aggregate a strategy's episodes."""
-        r = np.array([e.ret for e in episodes])
+    def of(cls, strategy: str, agg: dict[str, dict[str, float | int | None]]) -> AuditRow:
+        """A strategy's row from the aggregates of its evaluation."""
+
+        def mean(key: str) -> float:
+            return float(agg[key]["mean"] or 0.0)
+
         return cls(
             strategy=strategy,
-            mean_return=float(r.mean()),
-            std_return=float(r.std(ddof=1)) if len(r) > 1 else 0.0,
-            arrival=float(np.mean([e.arrived for e in episodes])),
-            steps=float(np.mean([e.steps for e in episodes])),
+            mean_return=mean("return"),
+            std_return=float(agg["return"]["std"] or 0.0),
+            arrival=mean("arrival_fraction"),
+            steps=mean("steps"),
         )
 
 
 def audit(cfg: Config) -> list[AuditRow]:
     """Score every strategy on seeds ``audit.seed_offset + k``, k < ``audit.episodes``."""
     seeds = seeds_from(cfg.audit.seed_offset, cfg.audit.episodes)
-    return [AuditRow.of(name, rollout(cfg, c, seeds)) for name, c in controllers(cfg).items()]
+    return [
+        AuditRow.of(name, evaluate(cfg, c, seeds).aggregates)
+        for name, c in controllers(cfg).items()
+    ]

@@ -13,7 +13,7 @@ import sys
 
 import typer
 
-from flockctl.cli import config_cmd, reward_cmd
+from flockctl.cli import baseline_cmd, config_cmd, reward_cmd
 from flockctl.cli._common import EXIT_CONFIG
 from flockctl.config import ConfigError
 
@@ -26,7 +26,7 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-_COMMANDS = (config_cmd, reward_cmd)
+_COMMANDS = (config_cmd, reward_cmd, baseline_cmd)
 """Command-group modules, each with a Typer `app`."""
 
 for _module in _COMMANDS:

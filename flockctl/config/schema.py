@@ -214,6 +214,16 @@ class BaselineConfig(Strict):
 
     gains: Gains = (5.0, 20.0, 1.0, 0.1, 0.25)
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
+    tune_budget: Int = Field(default=512, ge=1)
+    """Tuning: candidate gain vectors evaluated in all [-]."""
+    tune_population: Int = Field(default=32, ge=2)
+    """Tuning: candidates per round of the cross-entropy search, batched together [-]."""
+    tune_elite_frac: float = Field(default=0.25, gt=0, lt=1)
+    """Tuning: share of a round's best candidates that shapes the next round [-]."""
+    tune_seeds: Int = Field(default=4, ge=1)
+    """Tuning: episodes per candidate (seeds tune_seed_offset + k) [-]."""
+    tune_seed_offset: Int = Field(default=30_000, ge=0)
+    """Tuning: first seed of the tuning episodes, apart from the evaluation seeds [-]."""
 
 
 class AuditConfig(Strict):

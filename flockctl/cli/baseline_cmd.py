@@ -1,0 +1,109 @@
+"""`flockctl baseline ...`: constant gains, and the search for the best constant gains."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from flockctl.baseline import tune as run_tune
+from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
+from flockctl.cli._report import console, metrics_table, progress_bar
+from flockctl.config import Config
+from flockctl.evaluation import EvalResult, constant, eval_seeds, evaluate
+from flockctl.runs import create_run, mcap_metadata, running, save_metrics, write_json
+
+app = typer.Typer(
+    name="baseline",
+    no_args_is_help=True,
+    help="Static-gain baselines (the paper's 'no agent' run, and tuned constant gains).\n\n"
+    "Example: flockctl baseline constant-gains --episodes 10",
+)
+
+EpisodesOpt = Annotated[
+    int | None, typer.Option("--episodes", help="Evaluation episodes (sets eval.episodes).")
+]
+
+
+def _eval_gains(cfg: Config, run: Path, gains: tuple[float, ...], what: str) -> EvalResult:
+    """Evaluate constant ``gains`` on the evaluation seeds, recording into the run folder."""
+    record = run / "episodes" if cfg.eval.record_mcap else None
+    with progress_bar(what, cfg.eval.episodes) as advance:
+        return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
+                        metadata=mcap_metadata(run, cfg), on_episode_end=advance)  # fmt: skip
+
+
+@app.command("constant-gains")
+def constant_gains(
+    conf: ConfArg = None,
+    overrides: OverridesArg = None,
+    episodes: EpisodesOpt = None,
+    gains: Annotated[
+        str | None,
+        typer.Option("--gains", help="K_a,K_s,K_al,K_c,K_d (sets baseline.gains)."),
+    ] = None,
+) -> None:
+    """Fly one gain vector for every drone and step (paper §5.1) and measure it.
+
+    Writes a run folder (config, run.json, metrics.json, episodes/*.mcap) and prints the
+    metrics with 95 % confidence intervals over the evaluation seeds.
+
+    Example: flockctl baseline constant-gains reward=paper --episodes 10 --gains 5,20,1,0.1,0.25
+    """
+    extra = [f"eval.episodes={episodes}"] if episodes is not None else []
+    extra += [f"baseline.gains=[{gains}]"] if gains is not None else []
+    cfg, source = load_or_exit(conf, [*(overrides or []), *extra])
+    run = create_run("constant-gains", cfg, source)
+    with running(run):
+        result = _eval_gains(cfg, run, cfg.baseline.gains, "episodes")
+        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
+                     gains=list(cfg.baseline.gains))  # fmt: skip
+    console.print(
+        metrics_table(f"constant gains {list(cfg.baseline.gains)}", [("", result.aggregates)])
+    )
+    typer.echo(f"run folder: {run}")
+
+
+@app.command("tune")
+def tune(
+    conf: ConfArg = None,
+    overrides: OverridesArg = None,
+    budget: Annotated[
+        int | None, typer.Option("--budget", help="Candidates to evaluate (baseline.tune_budget).")
+    ] = None,
+    episodes: EpisodesOpt = None,
+) -> None:
+    """Search the gain box for the best constant gains, then evaluate the winner.
+
+    Cross-entropy search on the tuning seeds (every round's candidates batched together),
+    then the winner and baseline.gains on the evaluation seeds. Saves best_gains.json,
+    leaderboard.csv and metrics.json in a run folder.
+
+    Example: flockctl baseline tune --budget 512
+    """
+    extra = [f"baseline.tune_budget={budget}"] if budget is not None else []
+    extra += [f"eval.episodes={episodes}"] if episodes is not None else []
+    cfg, source = load_or_exit(conf, [*(overrides or []), *extra])
+    run = create_run("tune", cfg, source)
+    with running(run):
+        rounds = -(-cfg.baseline.tune_budget // cfg.baseline.tune_population)
+        with progress_bar("search rounds", rounds) as advance:
+            result = run_tune(cfg, lambda k, _n, _best: advance(k))
+        best = result.best
+        rows = [c.as_row() for c in result.leaderboard]
+        header = list(rows[0])
+        lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
+        (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
+        write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
+        won = _eval_gains(cfg, run, best.gains, "winner episodes")
+        ref = evaluate(cfg, constant(cfg.baseline.gains), eval_seeds(cfg))
+        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains),
+                     reference={"gains": list(cfg.baseline.gains),
+                                "aggregates": ref.aggregates})  # fmt: skip
+    console.print(metrics_table(
+        "tuned vs baseline.gains on the evaluation seeds",
+        [(f"tuned {[round(g, 3) for g in best.gains]}", won.aggregates),
+         (f"baseline.gains {list(cfg.baseline.gains)}", ref.aggregates)],
+    ))  # fmt: skip
+    typer.echo(f"run folder: {run}")

@@ -1,0 +1,129 @@
+"""The one evaluation path: a controller on seeded episodes, batched, measured, recorded.
+
+Baselines, the reward audit, tuning and trained agents all go through ``evaluate``: one flock
+per seed in a single ``FlockSim``, stepped together until every episode has ended (a flock
+that has ended is stepped with the others but no longer counted), SPEC §7 metrics per
+episode, and on request one MCAP file per episode.
+
+Seeds are documented lists: evaluation uses ``eval.seed_offset + k`` for
+``k < eval.episodes`` (default 10000–10009), the audit ``audit.seed_offset + k``, tuning
+``baseline.tune_seed_offset + k``; they never overlap with the defaults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flockctl.config import Config
+from flockctl.metrics import EpisodeMetrics, aggregate
+from flockctl.sim import FlockSim, SimParams
+from flockctl.trace import StepFrame
+from flockctl.types import FloatArray
+
+Controller = Callable[[FlockSim], FloatArray]
+"""State of B flocks → gains ``(B, N, 5)`` in gain units."""
+
+
+def seeds_from(offset: int, count: int) -> list[int]:
+    """The documented seed list ``offset, offset + 1, …, offset + count − 1``."""
+    return list(range(offset, offset + count))
+
+
+def eval_seeds(cfg: Config) -> list[int]:
+    """Evaluation seeds of ``cfg``: ``eval.seed_offset + k`` for ``k < eval.episodes``."""
+    return seeds_from(cfg.eval.seed_offset, cfg.eval.episodes)
+
+
+def constant(gains: Sequence[float] | FloatArray) -> Controller:
+    """Controller that applies one gain vector (5,) to every drone of every flock, every step."""
+    g = np.asarray(gains, dtype=np.float64)
+
+    def act(sim: FlockSim) -> FloatArray:
+        return np.broadcast_to(g, (sim.batch, sim.n, 5))
+
+    return act
+
+
+def per_flock(gains: FloatArray) -> Controller:
+    """Controller that applies gain vector ``gains[b]`` (B, 5) to every drone of flock b."""
+    g = np.asarray(gains, dtype=np.float64)
+
+    def act(sim: FlockSim) -> FloatArray:
+        return np.broadcast_to(g[:, None, :], (sim.batch, sim.n, 5))
+
+    return act
+
+
+@dataclass
+class EvalResult:
+    """Per-episode metric rows, their aggregates, and the MCAP files written."""
+
+    rows: list[dict[str, Any]]
+    aggregates: dict[str, dict[str, float | int | None]]
+    files: list[Path] = field(default_factory=list)
+
+
+def episode_path(folder: Path, seed: int) -> Path:
+    """Where the episode of ``seed`` is recorded inside a run's ``episodes/`` folder."""
+    return folder / f"seed_{seed:06d}.mcap"
+
+
+def evaluate(
+    cfg: Config,
+    controller: Controller,
+    seeds: Sequence[int],
+    *,
+    record_dir: Path | None = None,
+    metadata: Mapping[str, str] | None = None,
+    on_episode_end: Callable[[int], None] | None = None,
+) -> EvalResult:
+    """Run one episode per seed, all batched, and measure them (SPEC §7).
+
+    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (SPEC §8)
+    with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
+    ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
+    """
+    sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds), scenario=cfg.scenario)
+    sim.reset([np.random.default_rng(s) for s in seeds])
+    acc = EpisodeMetrics(sim, cfg)
+    acc.start()
+    files = [episode_path(record_dir, s) for s in seeds] if record_dir is not None else []
+    with ExitStack() as stack:
+        writers = []
+        if files:
+            from flockctl.io import EpisodeWriter  # mcap is only needed when recording
+
+            for path, seed in zip(files, seeds, strict=True):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                meta = {**(metadata or {}), "seed": str(seed)}
+                writers.append(stack.enter_context(EpisodeWriter(path, meta)))
+        for b, w in enumerate(writers):
+            w.write(StepFrame.from_sim(sim, b, _step_metrics(acc, b)))
+        live = np.ones(len(seeds), dtype=np.bool_)
+        done = 0
+        while live.any():
+            sim.step(controller(sim))
+            acc.update(live)
+            for k in np.flatnonzero(live) if writers else ():
+                writers[k].write(StepFrame.from_sim(sim, int(k), _step_metrics(acc, int(k))))
+            ended = live & (sim.terminated | sim.truncated)
+            for k in np.flatnonzero(ended):
+                if writers:
+                    writers[k].close()
+                done += 1
+                if on_episode_end is not None:
+                    on_episode_end(done)
+            live &= ~ended
+    rows = acc.rows(seeds)
+    return EvalResult(rows=rows, aggregates=aggregate(rows), files=files)
+
+
+def _step_metrics(acc: EpisodeMetrics, b: int) -> dict[str, float]:
+    """Flock b's latest step metrics as plain floats (for its MCAP frame)."""
+    return {k: float(v[b]) for k, v in acc.last_step.items()}

@@ -1,0 +1,227 @@
+"""Flocking metrics (SPEC §7): per step, per episode, and aggregated over episodes.
+
+Every metric is defined once here. Step metrics take batched state ``(B, N, …)`` and return
+``(B,)``; ``EpisodeMetrics`` accumulates them over an episode batch; ``aggregate`` turns
+per-episode rows into mean, IQM and a Student-t 95 % confidence interval.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numba as nb
+import numpy as np
+from scipy import stats
+
+from flockctl.config import Config
+from flockctl.sim import GAIN_NAMES, FlockSim
+from flockctl.sim import kernels as K
+from flockctl.types import BoolArray, FloatArray
+
+CI_METHOD = "student-t 95%"
+STEP_METRICS = ("polarisation", "mean_flockmates", "cohesion_radius", "min_distance", "collisions")
+
+
+def polarisation(vel: FloatArray, airborne: BoolArray) -> FloatArray:
+    """(B,) φ = ||Σ_i v_i|| / Σ_i ||v_i|| over airborne drones; 1 aligned, 0 opposed.
+
+    0 when no airborne drone moves (the heading is undefined).
+    """
+    v = vel * airborne[..., None]
+    speed = np.linalg.norm(v, axis=-1).sum(axis=-1)
+    net = np.linalg.norm(v.sum(axis=-2), axis=-1)
+    return np.divide(net, speed, out=np.zeros_like(net), where=speed > 0)
+
+
+def mean_flockmates(counts: FloatArray, airborne: BoolArray) -> FloatArray:
+    """(B,) mean |F_i| over airborne drones (0 when none is airborne)."""
+    n_air = airborne.sum(axis=-1)
+    total = (counts * airborne).sum(axis=-1)
+    return np.divide(total, n_air, out=np.zeros(total.shape), where=n_air > 0)
+
+
+def cohesion_radius(pos: FloatArray, airborne: BoolArray) -> FloatArray:
+    """(B,) max_i ||p_i − p_c|| over airborne drones, p_c their centroid (0 when none)."""
+    n_air = airborne.sum(axis=-1)
+    centroid = (pos * airborne[..., None]).sum(axis=-2) / np.maximum(n_air, 1)[:, None]
+    dist = np.linalg.norm(pos - centroid[:, None, :], axis=-1)
+    return np.where(airborne, dist, 0.0).max(axis=-1)
+
+
+@nb.njit(cache=True)
+def pair_stats(
+    pos: np.ndarray, airborne: np.ndarray, radius: float, close: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) minimum pairwise distance among airborne drones (inf with fewer than two) and
+    (B,) new collisions: airborne pairs closer than ``radius`` now and not at the last call.
+
+    ``close`` (B, N, N) remembers which pairs were close, so a pair that stays close counts
+    once; it is updated in place (pairs with a landed drone are cleared).
+    """
+    b_n, n = pos.shape[0], pos.shape[1]
+    d_min = np.full(b_n, np.inf)
+    events = np.zeros(b_n, dtype=np.int64)
+    r2 = radius * radius
+    for b in range(b_n):
+        best = np.inf
+        for i in range(n):
+            for j in range(i + 1, n):
+                if not (airborne[b, i] and airborne[b, j]):
+                    close[b, i, j] = False
+                    continue
+                dx = pos[b, i, 0] - pos[b, j, 0]
+                dy = pos[b, i, 1] - pos[b, j, 1]
+                d2 = dx * dx + dy * dy
+                best = min(best, d2)
+                now = d2 < r2
+                if now and not close[b, i, j]:
+                    events[b] += 1
+                close[b, i, j] = now
+        d_min[b] = math.sqrt(best)
+    return d_min, events
+
+
+class EpisodeMetrics:
+    """Accumulates SPEC §7 metrics for a batch of episodes, one per flock of a ``FlockSim``.
+
+    Call ``start`` after the reset, ``update`` after every step with the mask of flocks still
+    running, and ``rows`` at the end. ``last_step`` holds the step metrics of the latest update.
+    """
+
+    def __init__(self, sim: FlockSim, cfg: Config) -> None:
+        b, n = sim.batch, sim.n
+        self.sim = sim
+        self.cfg = cfg
+        self._close = np.zeros((b, n, n), dtype=np.bool_)
+        self.ret = np.zeros(b)
+        self.terms = {k: np.zeros(b) for k in ("flock", "endpoint", "penalty", "arrival")}
+        self.steps = np.zeros(b, dtype=np.int64)
+        self.land_step = np.full((b, n), -1, dtype=np.int64)
+        self.path = np.zeros((b, n))
+        self.effort = np.zeros(b)
+        self.min_distance = np.full(b, np.inf)
+        self.collisions = np.zeros(b, dtype=np.int64)
+        self.sums = {k: np.zeros(b) for k in ("polarisation", "mean_flockmates", "cohesion_radius")}
+        self.n_air_steps = np.zeros(b)
+        self.gain_sum = np.zeros((b, 5))
+        self.gain_sq = np.zeros((b, 5))
+        self.gain_limit = np.zeros((b, 5))
+        self.gain_count = np.zeros(b)
+        self.start_pos = np.zeros((b, n, 2))
+        self.last_step: dict[str, FloatArray] = {}
+
+    def start(self) -> None:
+        """Record the reset state (start positions, step-0 metrics)."""
+        self.start_pos = self.sim.positions.copy()
+        self._prev_pos = self.sim.positions.copy()
+        self._step_metrics(np.ones(self.sim.batch, dtype=np.bool_), self.sim.flockmates)
+
+    def _step_metrics(self, live: BoolArray, counts: FloatArray) -> dict[str, FloatArray]:
+        s = self.sim
+        air = ~s.landed
+        d_min, events = pair_stats(s.positions, air, self.cfg.env.collision_radius, self._close)
+        self.last_step = {
+            "polarisation": polarisation(s.velocities, air),
+            "mean_flockmates": mean_flockmates(counts, air),
+            "cohesion_radius": cohesion_radius(s.positions, air),
+            "min_distance": d_min,
+            "collisions": events.astype(np.float64),
+        }
+        self.min_distance[live] = np.minimum(self.min_distance[live], d_min[live])
+        self.collisions[live] += events[live]
+        return self.last_step
+
+    def update(self, live: BoolArray) -> None:
+        """Add the step just taken for the flocks in ``live`` (B,)."""
+        s = self.sim
+        dt = self.cfg.env.dt
+        was_air = ~s.landed | s.new_landed  # airborne during the step
+        step = self._step_metrics(live, s.flockmates)
+        self.ret[live] += s.reward[live]
+        t = s.terms
+        self.terms["flock"][live] += t[live, :, K.TERM_FLOCK].mean(axis=-1)
+        self.terms["endpoint"][live] += t[live, :, K.TERM_ENDPOINT].mean(axis=-1)
+        self.terms["arrival"][live] += t[live, :, K.TERM_ARRIVAL].mean(axis=-1)
+        self.terms["penalty"][live] += s.penalty[live]
+        self.steps[live] = s.t[live]
+        newly = s.new_landed & live[:, None]
+        self.land_step[newly] = np.broadcast_to(s.t[:, None], newly.shape)[newly]
+        moved = np.linalg.norm(s.positions - self._prev_pos, axis=-1)
+        self.path[live] += moved[live]
+        self._prev_pos = s.positions.copy()
+        self.effort[live] += (s.u[live] ** 2).sum(axis=(-1, -2)) * dt / s.n
+        for k in self.sums:
+            self.sums[k][live] += step[k][live]
+        self.n_air_steps[live] += 1
+        w = (was_air & live[:, None])[..., None]
+        g = s.gains
+        lo, hi = s.params.gain_low, s.params.gain_high
+        self.gain_sum += (g * w).sum(axis=1)
+        self.gain_sq += (g**2 * w).sum(axis=1)
+        at_limit = (np.isclose(g, lo) | np.isclose(g, hi)) & w
+        self.gain_limit += at_limit.sum(axis=1)
+        self.gain_count += w[..., 0].sum(axis=1)
+
+    def rows(self, seeds: Sequence[int]) -> list[dict[str, Any]]:
+        """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""
+        s = self.sim
+        dt = self.cfg.env.dt
+        trip = np.linalg.norm(s.destinations - self.start_pos, axis=-1)
+        out = []
+        for b, seed in enumerate(seeds):
+            landed = self.land_step[b] >= 0
+            tta = [float(k * dt) if k >= 0 else None for k in self.land_step[b]]
+            ratio = self.path[b] / np.maximum(trip[b], 1e-12)
+            k = max(self.n_air_steps[b], 1)
+            cnt = max(self.gain_count[b], 1)
+            mean_g = self.gain_sum[b] / cnt
+            std_g = np.sqrt(np.maximum(self.gain_sq[b] / cnt - mean_g**2, 0.0))
+            row: dict[str, Any] = {
+                "seed": int(seed),
+                "return": float(self.ret[b]),
+                **{f"return_{name}": float(v[b]) for name, v in self.terms.items()},
+                "arrival_fraction": float(landed.mean()),
+                "steps": int(self.steps[b]),
+                "stragglers": int((~landed).sum()),
+                "time_to_arrival_mean": float(np.mean([x for x in tta if x is not None]))
+                if landed.any()
+                else None,
+                "min_distance": float(self.min_distance[b])
+                if np.isfinite(self.min_distance[b])
+                else None,
+                "collisions": int(self.collisions[b]),
+                "polarisation": float(self.sums["polarisation"][b] / k),
+                "mean_flockmates": float(self.sums["mean_flockmates"][b] / k),
+                "cohesion_radius": float(self.sums["cohesion_radius"][b] / k),
+                "path_length_ratio": float(ratio.mean()),
+                "control_effort": float(self.effort[b]),
+                "time_to_arrival": tta,
+            }
+            for i, name in enumerate(GAIN_NAMES):
+                row[f"gain_mean_{name}"] = float(mean_g[i])
+                row[f"gain_std_{name}"] = float(std_g[i])
+                row[f"gain_at_limit_{name}"] = float(self.gain_limit[b, i] / cnt)
+            out.append(row)
+        return out
+
+
+def summary(values: Sequence[float | None]) -> dict[str, float | int | None]:
+    """Mean, IQM (mean of the middle 50 %), std and a Student-t 95 % CI of ``values``."""
+    x = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    n = int(x.size)
+    if n == 0:  # e.g. time to arrival when no drone arrived: JSON null, not NaN
+        return {"mean": None, "iqm": None, "std": None, "ci_low": None, "ci_high": None, "n": 0}
+    mean = float(x.mean())
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else 0.0
+    iqm = float(stats.trim_mean(x, 0.25)) if n > 3 else mean
+    return {"mean": mean, "iqm": iqm, "std": std, "ci_low": mean - half,
+            "ci_high": mean + half, "n": n}  # fmt: skip
+
+
+def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | int | None]]:
+    """``summary`` of every scalar metric over the episode rows (seed excluded)."""
+    keys = [k for k, v in rows[0].items() if k != "seed" and not isinstance(v, list)]
+    return {k: summary([r[k] for r in rows]) for k in keys}
