@@ -175,6 +175,12 @@ class AgentConfig(Strict):
     """Torch intra-op threads [-]."""
     params: dict[str, AgentParam] = Field(default_factory=dict)
     """Extra keyword arguments of the SB3 algorithm constructor (e.g. n_steps)."""
+    init_gains: Literal["baseline", "center"] = "baseline"
+    """Initial mean action: baseline.gains (a schedule that starts at the classical law) or
+    the centre of the gain box."""
+    log_std_init: float | None = Field(default=-1.0, ge=-10, le=2)
+    """Initial log standard deviation of the Gaussian policy (PPO, A2C, SAC) [-]; null keeps
+    the algorithm's default."""
 
 
 class TrainConfig(Strict):

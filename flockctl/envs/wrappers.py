@@ -7,15 +7,33 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
-from flockctl.types import Float32Array
+from flockctl.types import Float32Array, FloatArray
+
+
+class GainScale:
+    """Learner actions in ``[-1, 1]`` to gains: ``K = lo + (a + 1)/2 · (hi − lo)``, a clipped.
+
+    The one rescaling of the project: the gymnasium wrapper, both VecEnvs and the controllers
+    built from trained policies all use it.
+    """
+
+    def __init__(self, low: ArrayLike, high: ArrayLike) -> None:
+        self.low = np.asarray(low, dtype=np.float64)
+        self.span = np.asarray(high, dtype=np.float64) - self.low
+
+    def __call__(self, action: np.ndarray) -> FloatArray:
+        """Gains (float64) for actions shaped (..., 5) or broadcastable to the limits."""
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        return self.low + (a + 1.0) * 0.5 * self.span
 
 
 class LearnerView(gym.Wrapper[Float32Array, Float32Array, Float32Array, Float32Array]):
     """Rescale ``[-1, 1]`` actions to the gain limits and flatten the observation to 1-D.
 
-    The one place where learner actions become gains: ``K = lo + (a + 1)/2 · (hi − lo)``,
-    clipped to ``[-1, 1]`` first. SB3 expects 1-D observations for its MLP policies.
+    Actions become gains through ``GainScale``. SB3 expects 1-D observations for its MLP
+    policies.
     """
 
     def __init__(self, env: gym.Env[Float32Array, Float32Array]) -> None:
@@ -23,8 +41,7 @@ class LearnerView(gym.Wrapper[Float32Array, Float32Array, Float32Array, Float32A
         act = env.action_space
         obs = env.observation_space
         assert isinstance(act, spaces.Box) and isinstance(obs, spaces.Box)
-        self._lo = act.low.astype(np.float64)
-        self._span = (act.high - act.low).astype(np.float64)
+        self._scale = GainScale(act.low, act.high)
         self.action_space = spaces.Box(-1.0, 1.0, shape=act.shape, dtype=np.float32)
         self.observation_space = spaces.Box(
             low=obs.low.reshape(-1), high=obs.high.reshape(-1), dtype=np.float32
@@ -32,8 +49,7 @@ class LearnerView(gym.Wrapper[Float32Array, Float32Array, Float32Array, Float32A
 
     def to_gains(self, action: Float32Array) -> Float32Array:
         """Gains in gain units for a learner action in ``[-1, 1]``."""
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        return (self._lo + (a + 1.0) * 0.5 * self._span).astype(np.float32)
+        return self._scale(action).astype(np.float32)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

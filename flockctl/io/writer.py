@@ -1,0 +1,173 @@
+"""Write an episode to MCAP (SPEC §8): one message per channel per step, simulation time.
+
+Layout of a file: header, the ``flockctl`` metadata record (config, seed, versions — written
+at open, before the first chunk, so a file cut short still has it), then zstd chunks of
+``chunk_size`` bytes (uncompressed) holding the schemas, channels and messages, then the
+summary. Every finished chunk is pushed to the OS at once, so a writer killed mid-episode
+loses only the chunk it was filling; ``flush()`` ends that chunk early.
+
+Log and publish time are simulation time in ns and the sequence number is the step, and
+nothing reads the wall clock, so two runs with the same seed write byte-identical files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import BinaryIO
+
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from flockctl import __version__
+from flockctl.io.codec import dumps, frame_payloads
+from flockctl.io.scene import SceneBuilder, SceneStyle
+from flockctl.io.schemas import (
+    CHANNELS,
+    MESSAGE_ENCODING,
+    METADATA_NAME,
+    PROFILE,
+    SCENE_TOPIC,
+    SCHEMA_ENCODING,
+)
+from flockctl.trace import StepFrame
+
+LIBRARY = f"flockctl {__version__}; {LIBRARY_IDENTIFIER}"
+
+
+def _check_metadata(metadata: Mapping[str, str]) -> dict[str, str]:
+    bad = [repr(k) for k, v in metadata.items() if not (isinstance(k, str) and isinstance(v, str))]
+    if bad:
+        raise TypeError(f"MCAP metadata must map str to str; not so for key(s) {', '.join(bad)}")
+    return dict(metadata)
+
+
+class EpisodeWriter:
+    """Records one flock's episode, frame by frame, to an MCAP file.
+
+    Use it as a context manager so the file is finished (summary and footer written) even
+    when the episode raises::
+
+        with EpisodeWriter(run / "episode.mcap", {"config": yaml_text, "seed": "3"}) as w:
+            for frame in frames:
+                w.write(frame)
+
+    ``metadata`` becomes the MCAP metadata record ``flockctl``. ``scene`` styles the
+    ``/scene`` channel (trail length, labels, sizes).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: Mapping[str, str],
+        *,
+        chunk_size: int = 32 * 1024,
+        scene: SceneStyle | None = None,
+    ) -> None:
+        if chunk_size <= 0:
+            raise ValueError(f"chunk_size must be > 0 bytes, got {chunk_size}")
+        meta = _check_metadata(metadata)
+        self.path = Path(path)
+        self._scene = SceneBuilder(scene)
+        self._last_step = -1
+        self._n: int | None = None
+        self._closed = False
+        self._file: BinaryIO = self.path.open("wb")
+        try:
+            self._writer = Writer(
+                self._file,
+                chunk_size=chunk_size,
+                compression=CompressionType.ZSTD,
+                enable_data_crcs=True,  # the reader checks the whole data section
+            )
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            # Metadata goes straight to the file (schemas and channels go into the first
+            # chunk), so it precedes every chunk and survives a crash.
+            self._writer.add_metadata(METADATA_NAME, meta)
+            self._channels: dict[str, int] = {}
+            for spec in CHANNELS:
+                schema_id = self._writer.register_schema(
+                    spec.schema_name, SCHEMA_ENCODING, dumps(spec.schema)
+                )
+                self._channels[spec.topic] = self._writer.register_channel(
+                    spec.topic, MESSAGE_ENCODING, schema_id
+                )
+            self._file.flush()
+        except BaseException:
+            self._closed = True
+            self._file.close()
+            raise
+
+    def write(self, frame: StepFrame) -> None:
+        """Append one step: a message on every channel, stamped with the simulation time."""
+        if self._closed:
+            raise ValueError(f"{self.path}: write to a closed EpisodeWriter")
+        if frame.step <= self._last_step:
+            raise ValueError(
+                f"{self.path}: steps must increase, got step {frame.step} after {self._last_step}"
+            )
+        n = int(frame.positions.shape[0])
+        if self._n is not None and n != self._n:
+            raise ValueError(f"{self.path}: step {frame.step} has {n} drones, earlier {self._n}")
+        ns = round(frame.time * 1e9)
+        if ns < 0:
+            raise ValueError(f"{self.path}: step {frame.step} has negative time {frame.time}")
+        # Encode everything before adding anything, so a bad frame leaves no partial step.
+        data = {topic: dumps(p) for topic, p in frame_payloads(frame).items()}
+        data[SCENE_TOPIC] = self._scene.encode(frame, ns)
+        for topic, payload in data.items():
+            self._writer.add_message(
+                self._channels[topic],
+                log_time=ns,
+                data=payload,
+                publish_time=ns,
+                sequence=int(frame.step),
+            )
+        self._n, self._last_step = n, int(frame.step)
+        # A chunk the mcap writer just finished sits in Python's buffer: hand it to the OS.
+        self._file.flush()
+
+    def flush(self) -> None:
+        """End the chunk being filled and push it to the OS (costs compression if frequent)."""
+        if self._closed:
+            return
+        self._writer.flush()
+        self._file.flush()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def record_episode(
+    path: str | Path,
+    frames: Iterable[StepFrame],
+    metadata: Mapping[str, str],
+    *,
+    chunk_size: int = 32 * 1024,
+    scene: SceneStyle | None = None,
+) -> int:
+    """Write ``frames`` (one episode, in order) to ``path``; returns the number written."""
+    count = 0
+    with EpisodeWriter(path, metadata, chunk_size=chunk_size, scene=scene) as writer:
+        for frame in frames:
+            writer.write(frame)
+            count += 1
+    return count

@@ -1,0 +1,417 @@
+"""Episode files (SPEC §8): round trip, determinism, Foxglove layout, crash recovery, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import select
+import signal
+import struct
+import subprocess
+import sys
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from flockctl.config import Config
+from flockctl.io import (
+    CorruptEpisodeError,
+    EpisodeFileError,
+    EpisodeWriter,
+    NotMcapError,
+    SceneStyle,
+    iter_messages,
+    read_episode,
+    record_episode,
+)
+from flockctl.io.codec import dumps
+from flockctl.io.scene import LANDED, SceneBuilder
+from flockctl.io.schemas import CHANNELS, DATA_CHANNELS, DATA_TOPICS, PRIMITIVE_FIELDS
+from flockctl.sim import FlockSim, SimParams
+from flockctl.trace import ARRAY_FIELDS, EpisodeTrace, StepFrame
+
+GAINS = [5.0, 20.0, 1.0, 0.1, 0.25]
+META = {"config": "env:\n  n_drones: 3\n  t_max: 40\n", "seed": "1", "versions": "test"}
+SCHEMA_NAMES = {
+    "/scene": "foxglove.SceneUpdate",
+    "/flock/state": "flockctl.FlockState",
+    "/flock/control": "flockctl.FlockControl",
+    "/flock/reward": "flockctl.RewardTerms",
+    "/flock/metrics": "flockctl.StepMetrics",
+}
+ENTITY_KEYS = {"timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata"}
+ENTITY_KEYS |= {"arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"}
+ENTITY_KEYS |= {"models"}
+CHILD = Path(__file__).with_name("mcap_writer_child.py")
+
+
+def make_frames(seed: int) -> list[StepFrame]:
+    """A real 3-drone episode of 40 steps under constant gains (41 frames with step 0)."""
+    cfg = Config.model_validate({"env": {"n_drones": 3, "t_max": 40}})
+    sim = FlockSim(SimParams.from_config(cfg))
+    sim.reset([np.random.default_rng(seed)])
+    frames = [StepFrame.from_sim(sim, 0, {"polarisation": 1.0})]
+    gains = np.tile(np.array(GAINS), (1, 3, 1))
+    while not (sim.terminated[0] or sim.truncated[0]):
+        sim.step(gains)
+        frames.append(StepFrame.from_sim(sim, 0, {"polarisation": 1.0}))
+    return frames
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[StepFrame]:
+    return make_frames(1)
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory: pytest.TempPathFactory, frames: list[StepFrame]) -> Path:
+    path = tmp_path_factory.mktemp("io") / "episode.mcap"
+    record_episode(path, frames, META)
+    return path
+
+
+def read_quietly(path: Path) -> EpisodeTrace:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return read_episode(path)
+
+
+def assert_prefix(trace: EpisodeTrace, frames: list[StepFrame]) -> None:
+    """``trace`` holds exactly the first ``trace.n_steps`` of ``frames``."""
+    head = frames[: trace.n_steps]
+    np.testing.assert_array_equal(trace.step, [f.step for f in head])
+    np.testing.assert_array_equal(trace.time, [f.time for f in head])
+    np.testing.assert_array_equal(trace.penalty, [f.penalty for f in head])
+    np.testing.assert_array_equal(trace.reward, [f.reward for f in head])
+    for name in ARRAY_FIELDS:
+        want = np.array([getattr(f, name) for f in head]).reshape(trace.arrays[name].shape)
+        np.testing.assert_array_equal(trace.arrays[name], want, err_msg=name)
+    if head:
+        np.testing.assert_array_equal(trace.metrics["polarisation"], [1.0] * len(head))
+
+
+def chunks(path: Path) -> list[tuple[int, int, list[Message]]]:
+    """(start offset, end offset, messages) of every chunk, read independently of flockctl."""
+    with path.open("rb") as f:
+        index = make_reader(f).get_summary()
+    assert index is not None
+    with path.open("rb") as f:
+        found = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    out = []
+    for ci, chunk in zip(index.chunk_indexes, found, strict=True):
+        msgs = [r for r in breakup_chunk(chunk) if isinstance(r, Message)]
+        out.append((ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length, msgs))
+    return out
+
+
+JSON_TYPES: dict[str, Callable[[Any], bool]] = {
+    "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    "boolean": lambda v: isinstance(v, bool),
+    "null": lambda v: v is None,
+    "string": lambda v: isinstance(v, str),
+    "array": lambda v: isinstance(v, list),
+    "object": lambda v: isinstance(v, dict),
+}
+
+
+def validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:
+    """A small JSON Schema check (type, const/oneOf, properties, required, items, sizes)."""
+    if "oneOf" in schema:
+        assert any(value == s["const"] for s in schema["oneOf"]), where
+    types = schema.get("type")
+    if types is not None:
+        names = [types] if isinstance(types, str) else types
+        assert any(JSON_TYPES[t](value) for t in names), f"{where}: {value!r} is not {types}"
+    if isinstance(value, dict):
+        props = schema.get("properties", {})
+        assert set(schema.get("required", [])) <= set(value), f"{where}: missing keys"
+        for key, item in value.items():
+            sub = props.get(key, schema.get("additionalProperties", True))
+            assert sub is not False, f"{where}: unexpected key {key!r}"
+            if isinstance(sub, dict):
+                validate(item, sub, f"{where}.{key}")
+    if isinstance(value, list):
+        assert schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", math.inf), where
+        for i, item in enumerate(value):
+            validate(item, schema.get("items", {}), f"{where}[{i}]")
+
+
+# --------------------------------------------------------------------------------------------
+# round trip and determinism
+
+
+def test_channels_cover_every_frame_field() -> None:
+    fields = {f for spec in DATA_CHANNELS for f in spec.fields}
+    frame_fields = {f.name for f in dataclasses.fields(StepFrame)}
+    assert fields == frame_fields
+    assert {c.topic: c.schema_name for c in CHANNELS} == SCHEMA_NAMES
+
+
+def test_round_trip(episode: Path, frames: list[StepFrame]) -> None:
+    trace = read_quietly(episode)
+    assert trace.complete
+    assert trace.n_steps == len(frames) == 41
+    assert trace.messages == 5 * len(frames)
+    assert trace.metadata == META
+    assert trace.landed.dtype == np.bool_ and trace.flockmates.dtype == np.int64
+    assert trace.guidance.shape == (41, 3, 5, 2)
+    assert_prefix(trace, frames)
+
+
+def test_non_finite_metric_reads_back_as_nan(tmp_path: Path, frames: list[StepFrame]) -> None:
+    odd = [dataclasses.replace(f, metrics={"spread": math.nan}) for f in frames[:3]]
+    record_episode(tmp_path / "nan.mcap", odd, {})
+    trace = read_quietly(tmp_path / "nan.mcap")
+    assert np.isnan(trace.metrics["spread"]).all()
+
+
+def test_same_seed_writes_identical_files(tmp_path: Path) -> None:
+    paths = [tmp_path / f"{name}.mcap" for name in ("a", "b", "c")]
+    for path, seed in zip(paths, (3, 3, 4), strict=True):
+        record_episode(path, make_frames(seed), {"seed": str(seed)})
+    a, b, c = (p.read_bytes() for p in paths)
+    assert a == b
+    assert a != c
+    seqs = [[(m.log_time, m.topic, m.data) for m in iter_messages(p)] for p in paths]
+    assert seqs[0] == seqs[1]
+    assert seqs[0] != seqs[2]
+
+
+def test_log_time_is_simulation_time(episode: Path, frames: list[StepFrame]) -> None:
+    stamps = {f.step: round(f.time * 1e9) for f in frames}
+    for msg in iter_messages(episode):
+        assert msg.log_time == msg.publish_time == stamps[msg.sequence]
+
+
+# --------------------------------------------------------------------------------------------
+# what other MCAP tools see
+
+
+def test_plain_mcap_reader_sees_json_channels(episode: Path) -> None:
+    with episode.open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == ""
+        [meta] = [m for m in reader.iter_metadata() if m.name == "flockctl"]
+        assert meta.metadata == META
+        seen: dict[str, int] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None
+            assert schema.name == SCHEMA_NAMES[channel.topic]
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            body = json.loads(schema.data)
+            assert body["title"] == schema.name
+            payload = json.loads(message.data)
+            validate(payload, body)
+            if channel.topic in DATA_TOPICS:
+                assert payload["step"] == message.sequence
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert seen == dict.fromkeys(SCHEMA_NAMES, 41)
+
+
+def test_metadata_precedes_the_first_chunk(episode: Path) -> None:
+    with episode.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    [meta] = summary.metadata_indexes
+    assert meta.offset < summary.chunk_indexes[0].chunk_start_offset
+
+
+def test_scene_replaces_the_same_entities(episode: Path, frames: list[StepFrame]) -> None:
+    raw = [m.data for m in iter_messages(episode) if m.topic == "/scene"]
+    scenes = [json.loads(data) for data in raw]
+    # the trails are spliced in as text: the result must still be canonical compact JSON
+    assert all(dumps(scene) == data for scene, data in zip(scenes, raw, strict=True))
+    ids = [[e["id"] for e in s["entities"]] for s in scenes]
+    assert all(i == ["drones", "velocities", "destinations", "trails"] for i in ids)
+    last, frame = scenes[-1]["entities"], frames[-1]
+    assert all(set(e) == ENTITY_KEYS and e["frame_id"] == "world" for e in last)
+    drones, arrows = last[0]["spheres"], last[1]["arrows"]
+    dests, trails = last[2]["cubes"], last[3]["lines"]
+    assert len(drones) == len(dests) == len(trails) == 3
+    for i, line in enumerate(trails):
+        assert line["type"] == 0 and len(line["points"]) == len(frames)
+        assert line["points"][-1]["x"] == pytest.approx(frame.positions[i, 0], abs=1e-4)
+    assert last[0]["timestamp"] == {"sec": 4, "nsec": 0}
+    for arrow, v in zip(arrows, frame.velocities, strict=True):
+        q = arrow["pose"]["orientation"]
+        yaw = 2 * math.atan2(q["z"], q["w"])
+        assert [math.cos(yaw), math.sin(yaw)] == pytest.approx(v / np.hypot(*v), abs=1e-5)
+        assert arrow["shaft_length"] == pytest.approx(np.hypot(*v), abs=1e-4)
+
+
+def test_scene_landed_drones_are_grey_and_flat(frames: list[StepFrame]) -> None:
+    frame = dataclasses.replace(frames[5], landed=np.array([True, False, False]))
+    scene = SceneBuilder(SceneStyle(labels=True, trail_length=3))
+    for f in (*frames[:4], frame):
+        update = json.loads(scene.encode(f, 0))
+    entities = {e["id"]: e for e in update["entities"]}
+    spheres = entities["drones"]["spheres"]
+    assert spheres[0]["color"] == LANDED and spheres[0]["size"]["z"] < spheres[0]["size"]["x"]
+    assert spheres[1]["color"] != LANDED and spheres[1]["size"]["z"] == spheres[1]["size"]["x"]
+    assert len(entities["velocities"]["arrows"]) == 2  # landed drones get none
+    assert [len(line["points"]) for line in entities["trails"]["lines"]] == [3, 3, 3]
+    assert [t["text"] for t in entities["labels"]["texts"]] == ["0", "1", "2"]
+    assert set(PRIMITIVE_FIELDS) <= set(entities["labels"])
+
+
+# --------------------------------------------------------------------------------------------
+# crashes, truncation, corruption
+
+
+def test_killed_writer_leaves_a_readable_file(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, str(CHILD), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    try:
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+        line = proc.stdout.readline() if ready else b""
+        if line.strip() != b"ready":
+            proc.kill()
+            pytest.fail(f"writer child did not start: {proc.communicate()[1].decode()[-2000:]}")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    with pytest.warns(UserWarning, match=r"killed\.mcap: file ends mid-chunk"):
+        trace = read_episode(path)
+    assert not trace.complete
+    assert trace.n_steps >= 16  # three flushes, every 5 steps, reached the disk
+    np.testing.assert_array_equal(trace.step, np.arange(trace.n_steps))
+    assert trace.metadata == {"seed": "7"}
+
+
+def cut_points(path: Path) -> list[tuple[int, int]]:
+    """(offset, messages in the chunks before it) for cuts inside and between chunks."""
+    table = chunks(path)
+    assert len(table) >= 4
+    before = np.cumsum([0] + [len(m) for _, _, m in table])
+    picks = [0, 1, len(table) // 2, len(table) - 1]
+    inside = [((table[i][0] + table[i][1]) // 2, int(before[i])) for i in picks]
+    after = [(table[i][1] + 3, int(before[i + 1])) for i in (1, len(table) - 1)]
+    return [*inside, (table[2][0] + 5, int(before[2])), *after]
+
+
+def test_truncated_file_loads_its_complete_chunks(
+    tmp_path: Path, episode: Path, frames: list[StepFrame]
+) -> None:
+    data = episode.read_bytes()
+    for offset, n_messages in cut_points(episode):
+        path = tmp_path / f"cut{offset}.mcap"
+        path.write_bytes(data[:offset])
+        with pytest.warns(UserWarning, match=rf"cut{offset}\.mcap: file ends mid-chunk") as rec:
+            trace = read_episode(path)
+        assert len(rec) == 1 and "\n" not in str(rec[0].message)
+        assert f"recovered {n_messages} messages ({trace.n_steps} steps)" in str(rec[0].message)
+        assert not trace.complete and trace.messages == n_messages
+        assert trace.metadata == META
+        # every step whose four data messages were in complete chunks, and no more
+        whole, rest = divmod(n_messages, 5)  # a step's 4 data messages precede its scene
+        assert trace.n_steps == whole + (rest >= 4)
+        assert_prefix(trace, frames)
+
+
+def test_file_cut_in_its_summary_has_all_steps(tmp_path: Path, episode: Path) -> None:
+    data = episode.read_bytes()
+    footer = len(data) - 8 - 29  # footer record: opcode, length, summary_start, ...
+    (summary_start,) = struct.unpack_from("<Q", data, footer + 9)
+    path = tmp_path / "summary.mcap"
+    path.write_bytes(data[: summary_start + 10])
+    with pytest.warns(UserWarning, match="ends in its summary"):
+        trace = read_episode(path)
+    assert trace.complete and trace.n_steps == 41
+
+
+def flipped(src: Path, dst: Path, offset: int) -> Path:
+    data = bytearray(src.read_bytes())
+    data[offset] ^= 0x5A
+    dst.write_bytes(bytes(data))
+    return dst
+
+
+@pytest.mark.parametrize("which", [0, 2, -1])
+def test_flipped_byte_in_a_chunk_is_corruption(tmp_path: Path, episode: Path, which: int) -> None:
+    start, end, _ = chunks(episode)[which]
+    path = flipped(episode, tmp_path / "flip.mcap", (start + end) // 2)
+    with pytest.raises(CorruptEpisodeError, match=r"flip\.mcap: "):
+        read_episode(path)
+
+
+def test_flipped_byte_in_a_truncated_file_is_corruption(tmp_path: Path, episode: Path) -> None:
+    table = chunks(episode)
+    start, end, _ = table[1]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(episode.read_bytes()[: table[3][0] + 7])
+    with pytest.raises(CorruptEpisodeError):
+        read_episode(flipped(cut, tmp_path / "both.mcap", (start + end) // 2))
+
+
+def test_flipped_byte_outside_chunks_fails_the_data_crc(tmp_path: Path, episode: Path) -> None:
+    with episode.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    meta = summary.metadata_indexes[0]
+    path = flipped(episode, tmp_path / "meta.mcap", meta.offset + meta.length - 3)
+    with pytest.raises(CorruptEpisodeError, match=r"DataEnd|unreadable"):
+        read_episode(path)
+
+
+# --------------------------------------------------------------------------------------------
+# bad files and misuse
+
+
+@pytest.mark.parametrize("content", [b"", b"hello, this is plain text\n", b"\x89MCA"])
+def test_not_mcap(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "notes.mcap"
+    path.write_bytes(content)
+    with pytest.raises(NotMcapError, match=r"notes\.mcap: ") as info:
+        read_episode(path)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "nowhere.mcap"
+    with pytest.raises(EpisodeFileError, match=r"nowhere\.mcap: no such episode file"):
+        read_episode(path)
+    with pytest.raises(FileNotFoundError):
+        read_episode(path)
+
+
+def test_writer_finishes_the_file_when_the_episode_raises(
+    tmp_path: Path, frames: list[StepFrame]
+) -> None:
+    path = tmp_path / "raised.mcap"
+    with pytest.raises(RuntimeError), EpisodeWriter(path, META) as writer:
+        for frame in frames[:10]:
+            writer.write(frame)
+        raise RuntimeError("episode failed")
+    trace = read_quietly(path)
+    assert trace.complete and trace.n_steps == 10
+    writer.close()  # idempotent
+
+
+def test_writer_rejects_misuse(tmp_path: Path, frames: list[StepFrame]) -> None:
+    with pytest.raises(TypeError, match="seed"):
+        EpisodeWriter(tmp_path / "bad.mcap", {"seed": 3})  # type: ignore[dict-item]
+    with EpisodeWriter(tmp_path / "w.mcap", {}) as writer:
+        writer.write(frames[0])
+        with pytest.raises(ValueError, match="steps must increase"):
+            writer.write(frames[0])
+        with pytest.raises(ValueError, match="'step'"):
+            writer.write(dataclasses.replace(frames[1], metrics={"step": 1.0}))
+    with pytest.raises(ValueError, match="closed"):
+        writer.write(frames[2])
+    assert read_quietly(tmp_path / "w.mcap").n_steps == 1
