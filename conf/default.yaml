@@ -1,15 +1,9 @@
-# Default experiment: delivery reward, centralised PPO on the default world (SPEC §9).
-# Every key not set here takes its schema default (flockctl/config/schema.py);
-# `flockctl config show` prints the resolved config.
+# Default experiment: the recommended setting — one PPO policy shared by every drone, under the
+# delivery reward (arriving earlier is never worse), on the default world of 9 drones.
+# It is conf/shared.yaml under the name `default`; every key not set there takes its schema
+# default (flockctl/config/schema.py). `flockctl config show` prints the resolved config.
 defaults:
-  - env: default
-  - scenario: uniform
-  - reward: delivery
-  - agent: ppo
-  - train: default
-  - eval: default
-  - baseline: default
-  - audit: default
+  - shared
   - _self_
 
 experiment: default

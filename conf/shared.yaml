@@ -4,7 +4,7 @@ defaults:
   - scenario: uniform
   - reward: delivery
   - agent: ppo
-  - train: default
+  - train: shared
   - eval: default
   - baseline: default
   - audit: default

@@ -225,3 +225,17 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | int
     """``summary`` of every scalar metric over the episode rows (seed excluded)."""
     keys = [k for k, v in rows[0].items() if k != "seed" and not isinstance(v, list)]
     return {k: summary([r[k] for r in rows]) for k in keys}
+
+
+def paired_difference(
+    a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]], key: str = "return"
+) -> dict[str, float | int | None]:
+    """``summary`` of the per-seed differences a − b of ``key``: the paired comparison.
+
+    Both evaluations must have run on the same seeds, in the same order; pairing removes the
+    scene-to-scene spread that dominates the unpaired intervals.
+    """
+    seeds_a, seeds_b = [r["seed"] for r in a], [r["seed"] for r in b]
+    if seeds_a != seeds_b:
+        raise ValueError("paired comparison needs the same seeds in the same order")
+    return summary([ra[key] - rb[key] for ra, rb in zip(a, b, strict=True)])

@@ -184,16 +184,21 @@ def running(run: Path) -> Iterator[Path]:
     set_status(run, "done")
 
 
-def save_metrics(run: Path, label: str, result: EvalResult, **extra: Any) -> Path:
-    """Write ``metrics.json``: per-episode rows, aggregates (mean, IQM, 95 % CI), files."""
-    path = run / "metrics.json"
+def save_metrics(
+    run: Path, label: str, result: EvalResult, folder: Path | None = None, **extra: Any
+) -> Path:
+    """Write ``metrics.json`` (in ``folder``, default the run folder): per-episode rows,
+    aggregates (mean, IQM, 95 % CI), the episode files."""
+    folder = run if folder is None else folder
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "metrics.json"
     write_json(path, {
         "kind": run_info(run)["kind"],
         "label": label,
         "ci": CI_METHOD,
         "episodes": result.rows,
         "aggregates": result.aggregates,
-        "files": [str(f.relative_to(run)) for f in result.files],
+        "files": [str(f.relative_to(folder)) for f in result.files],
         **extra,
     })  # fmt: skip
     return path

@@ -141,10 +141,11 @@ def test_defaults_match_spec(cfg: Config) -> None:
         assert _get(cfg, key) == value, key
 
 
-def test_default_yaml_holds_presets_only() -> None:
-    """conf/default.yaml composes to the schema defaults, apart from the SB3 kwargs."""
-    composed = load_config().model_dump(exclude={"agent": {"params"}})
-    assert composed == Config().model_dump(exclude={"agent": {"params"}})
+def test_default_yaml_is_the_recommended_experiment() -> None:
+    """conf/default.yaml is conf/shared.yaml (shared PPO under delivery) named `default`."""
+    composed = load_config().model_dump(exclude={"experiment"})
+    assert composed == load_config(CONF / "shared.yaml").model_dump(exclude={"experiment"})
+    assert load_config().env.control == "shared" and load_config().reward.preset == "delivery"
 
 
 def test_every_field_is_documented() -> None:

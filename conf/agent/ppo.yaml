@@ -1,13 +1,16 @@
-# PPO with small networks; rollout of n_steps per flock, n_steps × train.n_envs per update.
+# PPO with small networks, tuned on the recommended experiment (8 flocks × 9 drones = 72
+# slots): 128-step rollouts (9,216 samples) in minibatches of 1,024 (a target: the rollout
+# is split evenly, see agents.even_minibatch), 5 epochs. The policy
+# starts at baseline.gains (agent.init_gains) with exploration noise exp(-1) ≈ 0.37.
 algo: ppo
 learning_rate: 3.0e-4
 gamma: 0.99
 net_arch: [64, 64]
 activation: tanh
 params:           # SB3 PPO constructor arguments
-  n_steps: 256
-  batch_size: 256
-  n_epochs: 10
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 5
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0

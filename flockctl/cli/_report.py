@@ -55,3 +55,12 @@ def progress_bar(what: str, total: int) -> Iterator[Any]:
             bar.update(task, completed=k)
 
         yield advance_to
+
+
+def paired_line(what: str, diff: dict[str, Any]) -> str:
+    """One line for a paired difference: mean and 95 % CI, and whether the CI excludes 0."""
+    if not diff.get("n"):
+        return f"{what}: no episodes"
+    lo, hi = diff["ci_low"], diff["ci_high"]
+    verdict = "better" if lo > 0 else "worse" if hi < 0 else "no significant difference"
+    return f"{what}: {diff['mean']:+.4g} [{lo:+.4g}, {hi:+.4g}] per seed ({verdict})"

@@ -9,9 +9,10 @@ import typer
 
 from flockctl.baseline import tune as run_tune
 from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
-from flockctl.cli._report import console, metrics_table, progress_bar
+from flockctl.cli._report import console, metrics_table, paired_line, progress_bar
 from flockctl.config import Config
 from flockctl.evaluation import EvalResult, constant, eval_seeds, evaluate
+from flockctl.metrics import paired_difference
 from flockctl.runs import create_run, mcap_metadata, running, save_metrics, write_json
 
 app = typer.Typer(
@@ -98,12 +99,14 @@ def tune(
         write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
         won = _eval_gains(cfg, run, best.gains, "winner episodes")
         ref = evaluate(cfg, constant(cfg.baseline.gains), eval_seeds(cfg))
+        diff = paired_difference(won.rows, ref.rows)
         save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains),
-                     reference={"gains": list(cfg.baseline.gains),
-                                "aggregates": ref.aggregates})  # fmt: skip
+                     reference={"gains": list(cfg.baseline.gains), "aggregates": ref.aggregates,
+                                "return_difference": diff})  # fmt: skip
     console.print(metrics_table(
         "tuned vs baseline.gains on the evaluation seeds",
         [(f"tuned {[round(g, 3) for g in best.gains]}", won.aggregates),
          (f"baseline.gains {list(cfg.baseline.gains)}", ref.aggregates)],
     ))  # fmt: skip
+    typer.echo(paired_line("tuned − baseline.gains, return", diff))
     typer.echo(f"run folder: {run}")

@@ -13,7 +13,15 @@ import sys
 
 import typer
 
-from flockctl.cli import baseline_cmd, config_cmd, reward_cmd
+from flockctl.cli import (
+    baseline_cmd,
+    config_cmd,
+    eval_cmd,
+    plot_cmd,
+    replay_cmd,
+    reward_cmd,
+    train_cmd,
+)
 from flockctl.cli._common import EXIT_CONFIG
 from flockctl.config import ConfigError
 
@@ -31,6 +39,12 @@ _COMMANDS = (config_cmd, reward_cmd, baseline_cmd)
 
 for _module in _COMMANDS:
     app.add_typer(_module.app)
+
+_VERBS = (train_cmd, eval_cmd, plot_cmd, replay_cmd)
+"""Single-command modules, each with a `NAME` and a `command` function."""
+
+for _verb in _VERBS:
+    app.command(_verb.NAME)(_verb.command)
 
 
 def main() -> None:

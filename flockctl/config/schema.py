@@ -194,6 +194,11 @@ class TrainConfig(Strict):
     """Evaluation period [timesteps]."""
     eval_episodes: Int = Field(default=5, ge=1)
     """Episodes per periodic evaluation [-]."""
+    eval_seed_offset: Int = Field(default=40_000, ge=0)
+    """First seed of the periodic evaluations, apart from the final evaluation's [-]."""
+    normalize_reward: bool = True
+    """Scale training rewards by a running estimate of the return's spread (SB3's VecNormalize,
+    rewards only); evaluation always reports the raw reward."""
     checkpoint_every: Int = Field(default=20_000, ge=1)
     """Checkpoint period [timesteps]."""
     progress: bool = True

@@ -1,0 +1,192 @@
+"""SB3 callbacks: the extensions of training (STYLE §5).
+
+- ``EpisodeLog``: one CSV row per finished training episode (one per flock, not per drone).
+- ``PeriodicEval``: deterministic evaluation on fixed seeds through the evaluation path,
+  logged to CSV; keeps ``best.zip`` by mean eval return (the guard against the collapse the
+  paper saw in §5.2) and the best evaluation's MCAP episodes.
+- ``Checkpoints``: atomic ``checkpoints/ckpt_<timesteps>.zip`` every ``checkpoint_every``.
+- ``StopOnSignal``: ends training cleanly after SIGINT or SIGTERM.
+- ``ProgressBar``: timesteps, speed, ETA and the latest eval return and arrival fraction.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import signal
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from stable_baselines3.common.callbacks import BaseCallback
+
+from flockctl.agents import controller, save_checkpoint
+from flockctl.config import Config
+from flockctl.evaluation import EvalResult, evaluate, seeds_from
+from flockctl.runs import read_json, write_json
+
+EVAL_FIELDS = ("timesteps", "return", "return_ci_low", "return_ci_high", "arrival_fraction",
+               "steps", "collisions", "polarisation")  # fmt: skip
+
+
+def _append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+class EpisodeLog(BaseCallback):
+    """Writes ``episodes.csv``: timesteps, team return, length, arrival fraction per episode."""
+
+    FIELDS = ("timesteps", "return", "length", "arrival_fraction")
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self.path = path
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", ()):
+            ep = info.get("episode")
+            if ep is not None:
+                row = {"timesteps": self.num_timesteps, "return": ep["r"], "length": ep["l"],
+                       "arrival_fraction": info.get("arrival_fraction", "")}  # fmt: skip
+                _append_csv(self.path, self.FIELDS, row)
+        return True
+
+
+class PeriodicEval(BaseCallback):
+    """Every ``train.eval_every`` timesteps: evaluate deterministically, keep the best model."""
+
+    def __init__(self, cfg: Config, run: Path, metadata: dict[str, str]) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.run = run
+        self.metadata = metadata
+        self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
+        self.best = -np.inf
+        self._next = cfg.train.eval_every
+        self.latest: dict[str, float] = {}
+        best_file = run / "best.json"
+        if best_file.exists():  # resumed: keep beating the best so far
+            self.best = float(read_json(best_file)["return"])
+
+    def _on_training_start(self) -> None:
+        every = self.cfg.train.eval_every
+        self._next = (self.num_timesteps // every + 1) * every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            while self._next <= self.num_timesteps:
+                self._next += self.cfg.train.eval_every
+            self.evaluate_now()
+        return True
+
+    def evaluate_now(self) -> EvalResult:
+        """Evaluate the current policy on the periodic seeds; log it; save it if best."""
+        res = evaluate(self.cfg, controller(self.model, self.cfg), self.seeds)
+        agg = res.aggregates
+        self.latest = {k: float(agg[k]["mean"] or 0.0) for k in ("return", "arrival_fraction")}
+        row = {"timesteps": self.num_timesteps, "return": agg["return"]["mean"],
+               "return_ci_low": agg["return"]["ci_low"], "return_ci_high": agg["return"]["ci_high"],
+               **{k: agg[k]["mean"] for k in EVAL_FIELDS[4:]}}  # fmt: skip
+        _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
+        if self.latest["return"] > self.best:
+            self.best = self.latest["return"]
+            save_checkpoint(self.model, self.run / "best.zip")
+            write_json(self.run / "best.json", {"timesteps": self.num_timesteps, **self.latest})
+            best_dir = self.run / "evals" / "best"
+            shutil.rmtree(best_dir, ignore_errors=True)
+            evaluate(self.cfg, controller(self.model, self.cfg), self.seeds,
+                     record_dir=best_dir, metadata=self.metadata)  # fmt: skip
+        return res
+
+
+class Checkpoints(BaseCallback):
+    """Atomic checkpoints every ``train.checkpoint_every`` timesteps (and on demand)."""
+
+    def __init__(self, cfg: Config, folder: Path) -> None:
+        super().__init__()
+        self.every = cfg.train.checkpoint_every
+        self.folder = folder
+        self._next = self.every
+
+    def _on_training_start(self) -> None:
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next += self.every
+            self.save()
+        return True
+
+    def save(self) -> Path:
+        """Write ``ckpt_<timesteps>.zip`` (and the replay buffer of off-policy agents)."""
+        from flockctl.training import save_state
+
+        return save_state(self.model, self.folder)
+
+
+class StopOnSignal(BaseCallback):
+    """Turns SIGINT and SIGTERM into a clean stop at the next step."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stopped: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _on_training_start(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.stopped = signum
+
+    def _on_step(self) -> bool:
+        return self.stopped is None
+
+    def _on_training_end(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class ProgressBar(BaseCallback):
+    """Rich progress bar: timesteps, speed, ETA, latest eval return and arrival fraction."""
+
+    def __init__(self, total: int, evaluator: PeriodicEval) -> None:
+        super().__init__()
+        self.total = total
+        self.evaluator = evaluator
+        self._bar: Progress | None = None
+        self._task: TaskID | None = None
+        self._t0 = 0.0
+        self._n0 = 0
+
+    def _on_training_start(self) -> None:
+        self._bar = Progress(TextColumn("train"), BarColumn(),
+                             TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+                             TextColumn("{task.fields[speed]}"), TimeRemainingColumn(),
+                             TextColumn("{task.fields[last]}"))  # fmt: skip
+        self._bar.start()
+        self._task = self._bar.add_task("train", total=self.total, completed=self.num_timesteps,
+                                        speed="", last="")  # fmt: skip
+        self._t0, self._n0 = time.perf_counter(), self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self._bar is not None and self._task is not None and self.n_calls % 16 == 0:
+            rate = (self.num_timesteps - self._n0) / max(time.perf_counter() - self._t0, 1e-9)
+            last = self.evaluator.latest
+            text = (f"eval return {last['return']:.1f}, arrival {last['arrival_fraction']:.2f}"
+                    if last else "")  # fmt: skip
+            self._bar.update(self._task, completed=self.num_timesteps,
+                             speed=f"{rate:,.0f} steps/s", last=text)  # fmt: skip
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()

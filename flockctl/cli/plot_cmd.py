@@ -1,0 +1,39 @@
+"""`flockctl plot`: every figure of one or more run folders, headless."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from flockctl.cli._common import fail
+from flockctl.runs import RunError, latest_run
+
+NAME = "plot"
+
+
+def command(
+    runs: Annotated[
+        list[Path] | None,
+        typer.Argument(help="Run folders; default the newest run.", show_default=False),
+    ] = None,
+) -> None:
+    """Write PNGs into each run's plots/ and print their paths.
+
+    Trajectories (paper figs. 18/20), reward field (fig. 16), penalty (fig. 17), gains and
+    step metrics of the first episode; training curves (fig. 19) for training runs; with
+    several runs a comparison of their metrics with 95 % CIs (and an evaluation band for
+    several training runs) in the first run's plots/.
+
+    Example: flockctl plot runs/20261212-0800_default_train_s0 runs/20261212-0810_default_tune_s0
+    """
+    from flockctl.plots import plot_runs  # matplotlib loads only for this command
+
+    try:
+        folders = list(runs) if runs else [latest_run()]
+        written = plot_runs(folders, warn=lambda msg: typer.echo(f"warning: {msg}", err=True))
+    except RunError as exc:
+        raise fail(str(exc)) from None
+    for path in written:
+        typer.echo(str(path))

@@ -1,0 +1,37 @@
+"""`flockctl replay`: an MCAP episode as an animation (GIF or MP4), headless."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from flockctl.cli._common import fail
+from flockctl.cli._report import progress_bar
+
+NAME = "replay"
+
+
+def command(
+    episode: Annotated[Path, typer.Argument(help="An episode file (.mcap).", show_default=False)],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output .gif or .mp4; default beside the file.")
+    ] = None,
+    fps: Annotated[int, typer.Option("--fps", min=1, max=120, help="Frames per second.")] = 20,
+) -> None:
+    """Render a recorded episode as an animation: drones, velocities, destinations, trails.
+
+    Example: flockctl replay runs/20261212-0800_default_train_s0/episodes/seed_010000.mcap
+    """
+    from flockctl.io import EpisodeFileError, read_episode
+    from flockctl.plots import AnimationError, frame_steps, render_animation
+
+    target = episode.with_suffix(".gif") if out is None else out
+    try:
+        trace = read_episode(episode)
+        with progress_bar("frames", len(frame_steps(trace.n_steps))) as advance:
+            render_animation(trace, target, fps=fps, progress=lambda done, _total: advance(done))
+    except (EpisodeFileError, AnimationError) as exc:
+        raise fail(str(exc)) from None
+    typer.echo(str(target))

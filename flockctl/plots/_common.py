@@ -1,0 +1,125 @@
+"""Shared figure plumbing: headless figures, saving, drone colours, the map rectangle.
+
+Figures are bare ``matplotlib.figure.Figure`` objects, never pyplot figures: no global state,
+no GUI backend, safe in tests, CI and worker processes. ``savefig`` renders them with Agg
+(PNG, GIF frames) or the vector backends (.pdf, .svg) by file type.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib as mpl
+import numpy as np
+import yaml
+from matplotlib.axes import Axes
+from matplotlib.colors import to_rgba_array
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from pydantic import ValidationError
+
+from flockctl.config import Config, EnvConfig
+from flockctl.trace import EpisodeTrace
+from flockctl.types import FloatArray
+
+LANDED_GREY = (0.55, 0.55, 0.55, 1.0)
+"""Colour of landed drones in the animation."""
+
+
+def new_figure(width: float, height: float, square: bool = False) -> Figure:
+    """A figure of ``width`` × ``height`` inches, laid out automatically.
+
+    ``square`` is for equal-aspect map axes: the "compressed" layout accounts for the box
+    that the aspect shrinks, where "constrained" would cut the labels and outer legend.
+    """
+    return Figure(figsize=(width, height), layout="compressed" if square else "constrained")
+
+
+def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
+    """Write ``fig`` to ``path`` (format from the suffix), creating the folder; returns it."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    return out
+
+
+def drone_colors(n: int) -> FloatArray:
+    """(n, 4) RGBA, one distinct colour per drone, never grey (grey means landed).
+
+    tab10 up to 9 drones, tab20 up to 18 (their greys left out), a hue ramp beyond.
+    """
+    for name, greys in (("tab10", (7,)), ("tab20", (14, 15))):
+        cmap = mpl.colormaps[name]
+        pick = [i for i in range(cmap.N) if i not in greys]
+        if n <= len(pick):
+            return to_rgba_array(cmap(pick[:n]))
+    return to_rgba_array(mpl.colormaps["turbo"](np.linspace(0.05, 0.95, n)))
+
+
+def rgba(colors: FloatArray, alpha: float | None = None) -> list[tuple[float, float, float, float]]:
+    """(n, 4) RGBA rows as the colour tuples matplotlib's typed API takes; ``alpha`` replaces
+    the opacity."""
+    return [(r, g, b, a if alpha is None else alpha) for r, g, b, a in colors.tolist()]
+
+
+def draw_map(ax: Axes, env: EnvConfig) -> None:
+    """The map rectangle (sampling area and reward scale, not a wall: SPEC §2)."""
+    ax.add_patch(
+        Rectangle(
+            (0.0, 0.0),
+            env.width,
+            env.height,
+            fill=False,
+            edgecolor="0.3",
+            linewidth=1.0,
+            linestyle="--",
+            label="map",
+            zorder=0.5,
+        )
+    )
+
+
+def fit_view(ax: Axes, env: EnvConfig, positions: FloatArray, pad: float = 0.04) -> None:
+    """Equal-aspect limits covering the map and every position (drones may leave the map)."""
+    pts = positions.reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    lo = np.minimum([0.0, 0.0], pts.min(axis=0)) if pts.size else np.zeros(2)
+    hi = np.maximum([env.width, env.height], pts.max(axis=0)) if pts.size else np.ones(2)
+    margin = pad * float(np.max(hi - lo))
+    ax.set_xlim(lo[0] - margin, hi[0] + margin)
+    ax.set_ylim(lo[1] - margin, hi[1] + margin)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def landing_steps(trace: EpisodeTrace) -> np.ndarray:
+    """(N,) index of the first recorded step at which each drone is landed, −1 if never."""
+    landed = np.asarray(trace.landed, dtype=bool)
+    return np.where(landed.any(axis=0), landed.argmax(axis=0), -1)
+
+
+def outcome(trace: EpisodeTrace) -> str:
+    """``"9/9 landed (100 %), 241 steps"`` for titles."""
+    landed = np.asarray(trace.landed[-1], dtype=bool)
+    n = landed.size
+    frac = 100.0 * landed.sum() / max(n, 1)
+    steps = int(trace.step[-1])
+    cut = "" if trace.complete else ", file cut short"
+    return f"{int(landed.sum())}/{n} landed ({frac:.0f} %), {steps} steps{cut}"
+
+
+def time_axis(trace: EpisodeTrace) -> FloatArray:
+    """(T,) simulation time [s] of each recorded step."""
+    return np.asarray(trace.time, dtype=np.float64)
+
+
+def trace_config(trace: EpisodeTrace) -> Config | None:
+    """The config recorded in the trace's metadata (YAML under ``config``), if it parses."""
+    text = trace.metadata.get("config")
+    if not isinstance(text, str):
+        return None
+    try:
+        return Config.model_validate(yaml.safe_load(text))
+    except (yaml.YAMLError, ValidationError):
+        return None

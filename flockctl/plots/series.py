@@ -1,0 +1,152 @@
+"""Time series of one episode: the gains each drone applied and the step metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from flockctl.config import GAIN_NAMES, Config
+from flockctl.plots._common import drone_colors, new_figure, outcome, rgba, time_axis
+from flockctl.trace import EpisodeTrace
+from flockctl.types import FloatArray
+
+GAIN_LABELS = {
+    "K_a": "$K_a$ attraction",
+    "K_s": "$K_s$ separation",
+    "K_al": "$K_{al}$ alignment",
+    "K_c": "$K_c$ cohesion",
+    "K_d": "$K_d$ damping",
+}
+
+METRIC_LABELS: dict[str, str] = {
+    "polarisation": "polarisation φ [-]",
+    "mean_flockmates": "mean flockmates |F_i| [-]",
+    "cohesion_radius": "cohesion radius [m]",
+    "min_distance": "min. pair distance [m]",
+    "collisions": "collisions so far [-]",
+}
+"""Step metrics (flockctl.metrics.STEP_METRICS) with axis labels, in panel order."""
+
+
+def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
+    """One panel per gain (K_a … K_d), one line per drone over time [s].
+
+    Step 0 (the reset, no control) is left out, and a drone's line ends where it landed: its
+    gains are ignored from then on (SPEC §2.5). With ``cfg`` the limits
+    ``env.action.low/high`` are dashed and the region outside them shaded (see ``_limits``
+    for the view). Each panel's title gives the mean and range over drones and steps.
+    """
+    gains = np.asarray(trace.gains, dtype=np.float64)[1:].copy()  # (T−1, N, 5)
+    landed_before = np.asarray(trace.landed, dtype=bool)[:-1]  # pre-step state of steps 1..
+    gains[landed_before] = np.nan
+    t = time_axis(trace)[1:]
+    n = gains.shape[1]
+    colors = drone_colors(n)
+    fig = new_figure(8.0, 9.0)
+    axes = fig.subplots(len(GAIN_NAMES), 1, sharex=True)
+    alpha = 1.0 if n <= 20 else 0.4
+    for k, (ax, name) in enumerate(zip(axes, GAIN_NAMES, strict=True)):
+        ax.set_prop_cycle(color=colors)
+        ax.plot(t, gains[:, :, k], lw=1.2, alpha=alpha)
+        if cfg is not None:
+            _limits(ax, cfg.env.action.low[k], cfg.env.action.high[k], gains[:, :, k])
+        ax.set_ylabel(GAIN_LABELS[name], fontsize=9)
+        _range_note(ax, gains[:, :, k])
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    if n <= 12:
+        handles = [Line2D([], [], color=c, label=f"drone {i}") for i, c in enumerate(rgba(colors))]
+        fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
+    fig.suptitle(f"Applied gains per drone: {outcome(trace)}", fontsize=11)
+    return fig
+
+
+def _range_note(ax: Axes, values: FloatArray) -> None:
+    """Mean and range over drones and airborne steps, readable where lines overlap."""
+    if np.isfinite(values).any():
+        lo, hi, mean = np.nanmin(values), np.nanmax(values), np.nanmean(values)
+        text = f"mean {mean:.3g}, range [{lo:.3g}, {hi:.3g}]"
+        ax.set_title(text, loc="right", fontsize=8, pad=2)  # above the panel: hides no data
+
+
+def _limits(ax: Axes, lo: float, hi: float, values: FloatArray) -> None:
+    """Dashed gain limits, shaded outside; the view fits the data and takes in a limit the
+    data comes near (within 15 % of the range), so small gains (K_c ≈ 0.1 of 20) stay legible."""
+    span = max(hi - lo, 1e-9)
+    for v in (lo, hi):
+        ax.axhline(v, color="0.35", ls="--", lw=0.9)
+    ax.axhspan(lo - span, lo, color="0.5", alpha=0.15, lw=0)
+    ax.axhspan(hi, hi + span, color="0.5", alpha=0.15, lw=0)
+    finite = values[np.isfinite(values)]
+    d_lo, d_hi = (float(finite.min()), float(finite.max())) if finite.size else (lo, hi)
+    v_lo = min(lo, d_lo) if d_lo - lo < 0.15 * span else d_lo
+    v_hi = max(hi, d_hi) if hi - d_hi < 0.15 * span else d_hi
+    least = 0.05 * span  # a near-constant gain gets a band, not a blown-up line
+    if v_hi - v_lo < least:
+        if v_lo <= lo:
+            v_hi = v_lo + least
+        elif v_hi >= hi:
+            v_lo = v_hi - least
+        else:
+            mid = 0.5 * (v_lo + v_hi)
+            v_lo, v_hi = mid - 0.5 * least, mid + 0.5 * least
+    pad = 0.06 * (v_hi - v_lo)
+    ax.set_ylim(v_lo - pad, v_hi + pad)
+
+
+def metric_series(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
+    """Small multiples over time [s]: the recorded step metrics, team reward, cumulative return.
+
+    Panels follow ``METRIC_LABELS`` for the metrics the trace holds, then any other recorded
+    metric, then the team reward per step and the cumulative return (both from step 1). With
+    ``cfg``, the collision radius is marked on the minimum-distance panel.
+    """
+    t = time_axis(trace)
+    names = [m for m in METRIC_LABELS if m in trace.metrics]
+    names += sorted(set(trace.metrics) - set(METRIC_LABELS))
+    reward = np.asarray(trace.reward, dtype=np.float64)
+    panels: list[tuple[str, FloatArray, FloatArray]] = [
+        (METRIC_LABELS.get(m, m), t, _finite(trace.metrics[m])) for m in names
+    ]
+    if "collisions" in names:  # recorded per step as new events; the running count reads better
+        i = names.index("collisions")
+        panels[i] = (panels[i][0], t, np.cumsum(np.nan_to_num(panels[i][2])))
+    panels += [
+        ("team reward per step [-]", t[1:], reward[1:]),
+        ("cumulative return [-]", t[1:], np.cumsum(reward[1:])),
+    ]
+    fig, axes = _grid(len(panels))
+    for ax, (label, x, y) in zip(axes, panels, strict=False):
+        ax.plot(x, y, color="C0", lw=1.3)
+        ax.set_title(label, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("time [s]", fontsize=8)
+    if cfg is not None and "min_distance" in names:
+        ax = axes[names.index("min_distance")]
+        ax.axhline(cfg.env.collision_radius, color="C3", ls="--", lw=1, label="collision radius")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Step metrics: {outcome(trace)}", fontsize=11)
+    return fig
+
+
+def _finite(values: Sequence[float] | FloatArray) -> FloatArray:
+    """Values as floats with ±inf (e.g. no pair airborne) shown as gaps."""
+    y = np.asarray(values, dtype=np.float64).copy()
+    y[~np.isfinite(y)] = np.nan
+    return y
+
+
+def _grid(count: int, max_cols: int = 4) -> tuple[Figure, list[Axes]]:
+    """A figure with ``count`` panels in as few rows of at most ``max_cols`` as fit, the
+    columns then balanced (7 panels: 4 + 3); unused cells removed."""
+    nrows = max(1, -(-count // max_cols))
+    ncols = max(1, -(-count // nrows))
+    fig = new_figure(3.6 * ncols, 2.6 * nrows + 0.4)
+    grid = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    for ax in grid[count:]:
+        ax.remove()
+    return fig, list(grid[:count])
