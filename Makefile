@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup train audit test test-slow lint format type bench clean
+.PHONY: setup train audit test test-slow lint format type bench bench-train clean
 
 setup: $(STAMP)
 
@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# The main job on the default config. Until training lands it is the reward audit.
+# The main job: train the default experiment (shared PPO under the delivery reward).
 train: $(STAMP)
-	$(VENV)/bin/flockctl reward audit
+	$(VENV)/bin/flockctl train
 
 audit: $(STAMP)
 	$(VENV)/bin/flockctl reward audit
@@ -45,6 +45,9 @@ type: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/sim_throughput.py
+
+bench-train: $(STAMP)
+	$(PY) benchmarks/train_throughput.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
