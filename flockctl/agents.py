@@ -39,8 +39,10 @@ class CheckpointError(ValueError):
 def check_params(cfg: Config) -> None:
     """Reject ``agent.params`` keys the algorithm does not take, before any work."""
     cls = ALGOS[cfg.agent.algo]
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env"}
-    reserved = {"learning_rate", "gamma", "seed", "device", "policy_kwargs", "verbose"}
+    params = inspect.signature(cls.__init__).parameters
+    accepted = {p for p in params if not p.startswith("_")} - {"self", "policy", "env"}
+    reserved = {"learning_rate", "gamma", "seed", "device", "policy_kwargs", "verbose",
+                "tensorboard_log"}  # fmt: skip
     for key in cfg.agent.params:
         if key in reserved:
             raise ConfigError(f"agent.params.{key}: set it through agent.* or the run, not params")

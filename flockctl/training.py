@@ -4,11 +4,14 @@
 ``logs/progress.csv`` (SB3's training curves), ``episodes.csv``, ``evals.csv``, ``best.zip``,
 ``checkpoints/ckpt_<timesteps>.zip``, ``final.zip`` and, after a final evaluation on the
 evaluation seeds, ``metrics.json`` and ``episodes/*.mcap``. Timesteps count VecEnv slots:
-flock-steps under ``central``, drone-steps under ``shared``.
+flock-steps under ``central``, drone-steps under ``shared``. A resumed run restarts the
+running reward scale of ``train.normalize_reward`` (it only shapes training, never the
+reported returns).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import warnings
 from dataclasses import dataclass
@@ -21,9 +24,16 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from flockctl.agents import CheckpointError, build_model, controller, load_weights, save_checkpoint
+from flockctl.agents import (
+    CheckpointError,
+    build_model,
+    check_params,
+    controller,
+    load_weights,
+    save_checkpoint,
+)
 from flockctl.callbacks import Checkpoints, EpisodeLog, PeriodicEval, ProgressBar, StopOnSignal
-from flockctl.config import Config
+from flockctl.config import Config, ConfigError
 from flockctl.envs.vec import make_vec_env
 from flockctl.evaluation import EvalResult, eval_seeds, evaluate
 from flockctl.runs import mcap_metadata, save_metrics
@@ -84,6 +94,15 @@ def restore(model: BaseAlgorithm, folder: Path) -> int:
                 buf.pos, buf.full = int(data["pos"]), bool(data["full"])
         return steps
     raise CheckpointError(f"no checkpoint under {folder} loads")
+
+
+def preflight(cfg: Config) -> None:
+    """Reject what would fail only once training starts, as a ``ConfigError``, before work."""
+    check_params(cfg)
+    if cfg.train.tensorboard and importlib.util.find_spec("tensorboard") is None:
+        raise ConfigError(
+            "train.tensorboard=true needs the tensorboard package (pip install tensorboard)"
+        )
 
 
 def train(cfg: Config, run: Path, resume: bool = False) -> TrainOutcome:

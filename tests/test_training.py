@@ -188,3 +188,10 @@ def test_sigint_stops_cleanly_with_exit_130(tmp_path: Path) -> None:
     info = json.loads((run / "run.json").read_text())
     assert info["status"] == "interrupted"
     assert "--resume" in out
+
+
+def test_bad_agent_params_fail_before_a_run_folder_exists(runs: Path) -> None:
+    res = runner.invoke(app, ["train", SMOKE, "agent.params.n_stepz=8"])
+    assert res.exit_code == 2
+    assert "agent.params.n_stepz: PPO takes no such argument" in res.output
+    assert not list(runs.iterdir())

@@ -9,7 +9,7 @@ import typer
 
 from flockctl.cli._common import ConfArg, OverridesArg, fail, load_or_exit
 from flockctl.cli._report import console, metrics_table
-from flockctl.config import to_yaml
+from flockctl.config import ConfigError, to_yaml
 from flockctl.runs import RunError, create_run, run_info, set_status
 
 NAME = "train"
@@ -33,19 +33,29 @@ def command(
 
     Example: flockctl train conf/shared.yaml train.total_timesteps=2000000
     """
-    from flockctl.training import train  # torch and SB3 load only for this command
+    from flockctl.training import preflight, train  # torch and SB3 load only for this command
 
     if resume is not None:
+        if conf is not None and "=" not in conf:
+            raise fail(f"--resume continues with the run's own config; drop CONF ({conf})")
         try:
             run_info(resume)
         except RunError as exc:
             raise fail(str(exc)) from None
-        cfg, _ = load_or_exit(resume / "config.yaml", overrides)
+        cfg, _ = load_or_exit(
+            resume / "config.yaml", [*([conf] if conf else []), *(overrides or [])]
+        )
+    else:
+        cfg, source = load_or_exit(conf, overrides)
+    try:
+        preflight(cfg)
+    except ConfigError as exc:
+        raise fail(str(exc)) from None
+    if resume is not None:
         run = resume
         (run / "config.yaml").write_text(to_yaml(cfg))
         set_status(run, "running", resumed_with=list(overrides or []))
     else:
-        cfg, source = load_or_exit(conf, overrides)
         run = create_run("train", cfg, source)
     typer.echo(f"run folder: {run}")
     try:
