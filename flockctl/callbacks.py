@@ -88,8 +88,14 @@ class PeriodicEval(BaseCallback):
         return True
 
     def evaluate_now(self) -> EvalResult:
-        """Evaluate the current policy on the periodic seeds; log it; save it if best."""
-        res = evaluate(self.cfg, controller(self.model, self.cfg), self.seeds)
+        """Evaluate the current policy on the periodic seeds; log it; keep it if best.
+
+        Episodes are recorded into ``evals/latest``; a new best moves them to ``evals/best``.
+        """
+        latest, best_dir = self.run / "evals" / "latest", self.run / "evals" / "best"
+        shutil.rmtree(latest, ignore_errors=True)
+        res = evaluate(self.cfg, controller(self.model, self.cfg), self.seeds,
+                       record_dir=latest, metadata=self.metadata)  # fmt: skip
         agg = res.aggregates
         self.latest = {k: float(agg[k]["mean"] or 0.0) for k in ("return", "arrival_fraction")}
         row = {"timesteps": self.num_timesteps, "return": agg["return"]["mean"],
@@ -100,10 +106,8 @@ class PeriodicEval(BaseCallback):
             self.best = self.latest["return"]
             save_checkpoint(self.model, self.run / "best.zip")
             write_json(self.run / "best.json", {"timesteps": self.num_timesteps, **self.latest})
-            best_dir = self.run / "evals" / "best"
             shutil.rmtree(best_dir, ignore_errors=True)
-            evaluate(self.cfg, controller(self.model, self.cfg), self.seeds,
-                     record_dir=best_dir, metadata=self.metadata)  # fmt: skip
+            latest.rename(best_dir)
         return res
 
 

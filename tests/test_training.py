@@ -195,3 +195,18 @@ def test_bad_agent_params_fail_before_a_run_folder_exists(runs: Path) -> None:
     assert res.exit_code == 2
     assert "agent.params.n_stepz: PPO takes no such argument" in res.output
     assert not list(runs.iterdir())
+
+
+def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
+    from flockctl.training import restore, save_state
+
+    cfg = load_config(SMOKE, ["agent=sac", "agent.params.buffer_size=2000",
+                              "agent.params.learning_starts=50"])  # fmt: skip
+    model = build_model(cfg, make_vec_env(cfg))
+    model.learn(200)
+    save_state(model, tmp_path)
+    fresh = build_model(cfg, make_vec_env(cfg))
+    assert restore(fresh, tmp_path) == model.num_timesteps
+    a, b = model.replay_buffer, fresh.replay_buffer
+    assert a is not None and b is not None and a.pos == b.pos and a.pos > 0
+    assert (a.observations == b.observations).all() and (a.rewards == b.rewards).all()
