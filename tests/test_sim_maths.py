@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flockctl.config import Config
-from flockctl.sim import FlockSim, SceneError, SimParams, SimulationDiverged
+from flockctl.sim import FlockSim, SceneError, SimParams, SimulationDiverged, pairs
 from flockctl.sim import kernels as K
 from flockctl.sim import params as P
 from flockctl.sim.scene import regions
@@ -76,7 +76,7 @@ def run_guidance(
     out_v = np.full((n, 5, 2), np.nan)
     cnt = np.full(n, np.nan)
     rfm = np.full(n, np.nan)
-    K.guidance(p, v, g, landed, r_p, 0.1, False, np.arange(n, dtype=np.int64), out_v, cnt, rfm)
+    pairs.guidance(p, v, g, landed, r_p, 0.1, False, np.arange(n, dtype=np.int64), out_v, cnt, rfm)
     return out_v, cnt
 
 
@@ -630,16 +630,16 @@ def test_flock_sums_all_matches_float64() -> None:
     for n in (2, 3, 17, 200):
         p = rng.uniform(0, 100, (n, 2))
         out = np.full(n, np.nan)
-        K.flock_sums_all(p[:, 0].astype(np.float32), p[:, 1].astype(np.float32), 0.1, out)
+        pairs.flock_sums_all(p[:, 0].astype(np.float32), p[:, 1].astype(np.float32), 0.1, out)
         d = np.linalg.norm(p[:, None] - p[None], axis=-1)
         ref = np.exp(-0.1 * d).sum(axis=1) - 1.0
         np.testing.assert_allclose(out, ref, rtol=RTOL_F32, atol=1e-6)
 
 
 def test_exp32_relative_error() -> None:
-    """Documented in ``kernels.exp32``: relative error < 6e-6 on [-20, 0], absolute < 4e-6."""
+    """Documented in ``pairs.exp32``: relative error < 6e-6 on [-20, 0], absolute < 4e-6."""
     xs = np.linspace(-20.0, 0.0, 20001).astype(np.float32)
-    got = np.array([K.exp32(x) for x in xs])
+    got = np.array([pairs.exp32(x) for x in xs])
     ref = np.array([math.exp(float(x)) for x in xs])
     rel = np.abs(got / ref - 1.0)
     assert rel.max() < 6e-6, f"max relative error {rel.max():.3g} at x = {xs[rel.argmax()]}"
@@ -648,12 +648,12 @@ def test_exp32_relative_error() -> None:
 
 def test_exp32_float64_argument_and_tail() -> None:
     xs = np.linspace(-20.0, 0.0, 2001)
-    got = np.array([K.exp32(float(x)) for x in xs])
+    got = np.array([pairs.exp32(float(x)) for x in xs])
     ref = np.array([math.exp(x) for x in xs])
     assert np.max(np.abs(got / ref - 1.0)) < 1e-6
-    assert K.exp32(np.float32(0.0)) == 1.0
+    assert pairs.exp32(np.float32(0.0)) == 1.0
     tail = np.linspace(-200.0, -20.0, 1001).astype(np.float32)
-    got = np.array([K.exp32(x) for x in tail])
+    got = np.array([pairs.exp32(x) for x in tail])
     ref = np.array([math.exp(float(x)) for x in tail])
     assert np.max(np.abs(got - ref)) < 1e-9
     assert (got >= 0).all()
