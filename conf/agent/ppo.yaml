@@ -1,5 +1,5 @@
 # PPO with small networks, tuned on the recommended experiment (8 flocks × 9 drones = 72
-# slots): 128-step rollouts (9,216 samples) in minibatches of 1,024 (a target: the rollout
+# slots): 128-step rollouts (9,216 samples) in 8 minibatches of 1,152 (a target: the rollout
 # is split evenly, see agents.even_minibatch), 5 epochs. The policy
 # starts at baseline.gains (agent.init_gains) with exploration noise exp(-1) ≈ 0.37.
 algo: ppo
@@ -9,7 +9,7 @@ net_arch: [64, 64]
 activation: tanh
 params:           # SB3 PPO constructor arguments
   n_steps: 128
-  batch_size: 1024
+  batch_size: 1152
   n_epochs: 5
   gae_lambda: 0.95
   clip_range: 0.2
