@@ -3,6 +3,24 @@
 Every metric is defined once here. Step metrics take batched state ``(B, N, …)`` and return
 ``(B,)``; ``EpisodeMetrics`` accumulates them over an episode batch; ``aggregate`` turns
 per-episode rows into mean, IQM and a Student-t 95 % confidence interval.
+
+Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
+
+- ``return`` = Σ_t team reward; ``return_flock`` = Σ_t mean_i r_f,i, ``return_endpoint`` =
+  Σ_t mean_i r_e,i, ``return_penalty`` = Σ_t r_p(t), ``return_arrival`` = Σ_t mean_i arrival_i
+  (under ``paper`` return = flock + endpoint − penalty + arrival; ``delivery`` weighs and
+  offsets them and pays nothing on the ground).
+- ``arrival_fraction`` = (1/N) Σ_i landed_i at the end; ``stragglers`` = N − Σ_i landed_i;
+  ``steps`` = T; ``time_to_arrival`` per drone = landing step · dt (null if it never landed),
+  ``time_to_arrival_mean`` over the landed ones.
+- ``min_distance`` = min_t min_{i<j ∈ A_t} ||p_i − p_j||; ``collisions`` = number of times an
+  airborne pair comes closer than ``env.collision_radius`` (a pair that stays close counts once).
+- ``polarisation``, ``mean_flockmates``, ``cohesion_radius``: the step metrics below, averaged
+  over steps.
+- ``path_length_ratio`` = mean_i (Σ_t ||p_i(t) − p_i(t−1)||) / ||g_i − p_i(0)||.
+- ``control_effort`` = (1/N) Σ_t Σ_i ||u_i||² dt, the mean per drone.
+- ``gain_mean_K``, ``gain_std_K``, ``gain_at_limit_K``: mean, std and share at a limit of the
+  applied gain K over airborne drone-steps.
 """
 
 from __future__ import annotations
