@@ -4,7 +4,7 @@ defaults:
   - scenario: uniform
   - reward: paper
   - agent: paper
-  - train: default
+  - train: paper
   - eval: default
   - baseline: default
   - audit: default
