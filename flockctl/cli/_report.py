@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -11,7 +12,10 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from flockctl.config import Config
+from flockctl.evaluation import Controller, EvalResult, eval_seeds, evaluate
 from flockctl.metrics import CI_METHOD
+from flockctl.runs import mcap_metadata
 
 console = Console()
 
@@ -64,3 +68,15 @@ def paired_line(what: str, diff: dict[str, Any]) -> str:
     lo, hi = diff["ci_low"], diff["ci_high"]
     verdict = "better" if lo > 0 else "worse" if hi < 0 else "no significant difference"
     return f"{what}: {diff['mean']:+.4g} [{lo:+.4g}, {hi:+.4g}] per seed ({verdict})"
+
+
+def evaluate_with_progress(
+    cfg: Config, controller: Controller, run: Path, record_dir: Path | None, what: str = "episodes"
+) -> EvalResult:
+    """``evaluate`` on the evaluation seeds with a progress bar, episodes recorded (when
+    ``eval.record_mcap``) into ``record_dir`` with the run's MCAP metadata."""
+    seeds = eval_seeds(cfg)
+    record = record_dir if cfg.eval.record_mcap else None
+    with progress_bar(what, len(seeds)) as advance:
+        return evaluate(cfg, controller, seeds, record_dir=record,
+                        metadata=mcap_metadata(run, cfg), on_episode_end=advance)  # fmt: skip

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from flockctl.baseline import tune as run_tune
 from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
-from flockctl.cli._report import console, metrics_table, paired_line, progress_bar
-from flockctl.config import Config
-from flockctl.evaluation import EvalResult, constant, eval_seeds, evaluate
+from flockctl.cli._report import (
+    console,
+    evaluate_with_progress,
+    metrics_table,
+    paired_line,
+    progress_bar,
+)
+from flockctl.evaluation import constant, eval_seeds, evaluate
 from flockctl.metrics import paired_difference
-from flockctl.runs import create_run, mcap_metadata, running, save_metrics, write_json
+from flockctl.runs import create_run, running, save_metrics, write_json
 
 app = typer.Typer(
     name="baseline",
@@ -25,14 +29,6 @@ app = typer.Typer(
 EpisodesOpt = Annotated[
     int | None, typer.Option("--episodes", help="Evaluation episodes (sets eval.episodes).")
 ]
-
-
-def _eval_gains(cfg: Config, run: Path, gains: tuple[float, ...], what: str) -> EvalResult:
-    """Evaluate constant ``gains`` on the evaluation seeds, recording into the run folder."""
-    record = run / "episodes" if cfg.eval.record_mcap else None
-    with progress_bar(what, cfg.eval.episodes) as advance:
-        return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
-                        metadata=mcap_metadata(run, cfg), on_episode_end=advance)  # fmt: skip
 
 
 @app.command("constant-gains")
@@ -57,7 +53,7 @@ def constant_gains(
     cfg, source = load_or_exit(conf, [*(overrides or []), *extra])
     run = create_run("constant-gains", cfg, source)
     with running(run):
-        result = _eval_gains(cfg, run, cfg.baseline.gains, "episodes")
+        result = evaluate_with_progress(cfg, constant(cfg.baseline.gains), run, run / "episodes")
         save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
                      gains=list(cfg.baseline.gains))  # fmt: skip
     console.print(
@@ -97,7 +93,7 @@ def tune(
         lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
         (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
         write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
-        won = _eval_gains(cfg, run, best.gains, "winner episodes")
+        won = evaluate_with_progress(cfg, constant(best.gains), run, run / "episodes", "winner")
         ref = evaluate(cfg, constant(cfg.baseline.gains), eval_seeds(cfg))
         diff = paired_difference(won.rows, ref.rows)
         save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains),

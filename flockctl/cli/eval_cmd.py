@@ -9,9 +9,9 @@ from typing import Annotated
 import typer
 
 from flockctl.cli._common import OverridesArg, fail, load_or_exit
-from flockctl.cli._report import console, metrics_table, paired_line, progress_bar
+from flockctl.cli._report import console, evaluate_with_progress, metrics_table, paired_line
 from flockctl.metrics import paired_difference
-from flockctl.runs import RunError, latest_run, mcap_metadata, run_info, save_metrics
+from flockctl.runs import RunError, latest_run, run_info, save_metrics
 
 NAME = "eval"
 
@@ -60,10 +60,9 @@ def command(
         raise fail(str(exc)) from None
     out = run / "evals" / datetime.now().strftime("%Y%m%d-%H%M%S")
     seeds = eval_seeds(cfg)
-    with progress_bar("episodes", len(seeds)) as advance:
-        agent = evaluate(cfg, controller(model, cfg, deterministic), seeds,
-                         record_dir=out / "episodes" if cfg.eval.record_mcap else None,
-                         metadata=mcap_metadata(run, cfg), on_episode_end=advance)  # fmt: skip
+    agent = evaluate_with_progress(
+        cfg, controller(model, cfg, deterministic), run, out / "episodes"
+    )
     base = evaluate(cfg, constant(cfg.baseline.gains), seeds)
     diff = paired_difference(agent.rows, base.rows)
     save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", agent, folder=out,
