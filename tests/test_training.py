@@ -210,3 +210,12 @@ def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
     a, b = model.replay_buffer, fresh.replay_buffer
     assert a is not None and b is not None and a.pos == b.pos and a.pos > 0
     assert (a.observations == b.observations).all() and (a.rewards == b.rewards).all()
+
+
+def test_even_minibatch_splits_the_rollout() -> None:
+    from flockctl.agents import even_minibatch
+
+    assert even_minibatch(9216, 1152) == 1152  # 8 flocks × 9 drones × 128 steps
+    assert even_minibatch(1024, 1152) == 1024  # central: one minibatch
+    assert even_minibatch(2304, 1024) == 1152
+    assert all(r % even_minibatch(r, t) == 0 for r in (640, 1000, 4608) for t in (64, 300))
