@@ -21,7 +21,7 @@ from flockctl.cli.main import app
 from flockctl.config import load_config
 from flockctl.envs.vec import make_vec_env
 from flockctl.runs import create_run
-from flockctl.training import train
+from flockctl.training import CKPT, train
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = str(REPO / "conf" / "smoke.yaml")
@@ -165,7 +165,10 @@ def test_sigkill_then_resume(tmp_path: Path) -> None:
     proc.kill()
     proc.wait()
     (run / "checkpoints" / "ckpt_999999999999.zip").write_bytes(b"PK\x03\x04 half written")
-    steps = sorted(int(p.stem.split("_")[1]) for p in (run / "checkpoints").glob("ckpt_0*.zip"))
+    (run / "checkpoints" / "ckpt_999999999998.tmp.zip").write_bytes(b"PK")  # an unfinished save
+    # the kill may land mid-save and leave a ckpt_….tmp.zip: the library never reads those
+    names = [CKPT.search(p.name) for p in (run / "checkpoints").glob("ckpt_*.zip")]
+    steps = sorted(int(m.group(1)) for m in names if m and m.group(1) != "999999999999")
     env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
     resumed = subprocess.run(
         [sys.executable, "-m", "flockctl", "train", "--resume", str(run),
