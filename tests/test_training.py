@@ -146,7 +146,7 @@ def _spawn(args: list[str], env_runs: Path) -> subprocess.Popen[str]:
 def _wait_for_checkpoint(root: Path, proc: subprocess.Popen[str], timeout: float = 120) -> Path:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        found = list(root.glob("*/checkpoints/ckpt_*.zip"))
+        found = [p for p in root.glob("*/checkpoints/ckpt_*.zip") if CKPT.search(p.name)]
         if found:
             return found[0].parents[1]
         assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
