@@ -1,4 +1,4 @@
-"""SB3 agents from config, their checkpoints, and controllers built from them (SPEC §5).
+"""SB3 agents from config, their checkpoints (save, load, resume), and controllers (SPEC §5).
 
 A checkpoint is SB3's own zip (``model.save``), but it is loaded without ever touching its
 ``data`` member, which holds cloudpickled objects: the model is built from the run's config
@@ -10,6 +10,8 @@ from __future__ import annotations
 import inspect
 import io
 import os
+import re
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -18,6 +20,7 @@ import numpy as np
 import torch
 from stable_baselines3 import A2C, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -171,3 +174,51 @@ def controller(model: BaseAlgorithm, cfg: Config, deterministic: bool = True) ->
         return scale(np.asarray(action).reshape(sim.batch, sim.n, 5))
 
     return act
+
+
+CKPT = re.compile(r"ckpt_(\d+)\.zip$")
+BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def save_state(model: BaseAlgorithm, folder: Path) -> Path:
+    """Checkpoint ``model`` as ``folder/ckpt_<timesteps>.zip``, atomically.
+
+    Off-policy agents also get their replay buffer as plain arrays (``.npz``, no pickle).
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"ckpt_{model.num_timesteps:012d}.zip"
+    if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
+        buf = model.replay_buffer
+        tmp = path.with_suffix(".buffer.tmp.npz")
+        arrays = {k: getattr(buf, k) for k in BUFFER_FIELDS if getattr(buf, k, None) is not None}
+        np.savez(tmp, pos=buf.pos, full=buf.full, **arrays)
+        tmp.replace(path.with_suffix(".buffer.npz"))
+    save_checkpoint(model, path)  # last: a zip whose buffer is missing is never newest
+    return path
+
+
+def restore(model: BaseAlgorithm, folder: Path) -> int:
+    """Load the newest checkpoint that loads; set the timestep counter; returns it.
+
+    A checkpoint that fails to load (half written, corrupt) is skipped with a warning.
+    """
+    found = sorted((int(m.group(1)), p) for p in folder.glob("ckpt_*.zip")
+                   if (m := CKPT.search(p.name)))  # fmt: skip
+    for steps, path in reversed(found):
+        try:
+            load_weights(model, path)
+        except CheckpointError as exc:
+            warnings.warn(f"skipping {path.name}: {exc}", stacklevel=2)
+            continue
+        model.num_timesteps = steps
+        buffer_file = path.with_suffix(".buffer.npz")
+        if isinstance(model, OffPolicyAlgorithm) and buffer_file.exists():
+            with np.load(buffer_file) as data:
+                buf = model.replay_buffer
+                assert buf is not None
+                for k in BUFFER_FIELDS:
+                    if k in data:
+                        setattr(buf, k, data[k])
+                buf.pos, buf.full = int(data["pos"]), bool(data["full"])
+        return steps
+    raise CheckpointError(f"no checkpoint under {folder} loads")

@@ -23,7 +23,7 @@ import numpy as np
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from stable_baselines3.common.callbacks import BaseCallback
 
-from flockctl.agents import controller, save_checkpoint
+from flockctl.agents import controller, save_checkpoint, save_state
 from flockctl.config import Config
 from flockctl.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
@@ -131,8 +131,6 @@ class Checkpoints(BaseCallback):
 
     def save(self) -> Path:
         """Write ``ckpt_<timesteps>.zip`` (and the replay buffer of off-policy agents)."""
-        from flockctl.training import save_state
-
         return save_state(self.model, self.folder)
 
 

@@ -12,34 +12,19 @@ reported returns).
 from __future__ import annotations
 
 import importlib.util
-import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from flockctl.agents import (
-    CheckpointError,
-    build_model,
-    check_params,
-    controller,
-    load_weights,
-    save_checkpoint,
-)
+from flockctl.agents import build_model, check_params, controller, restore, save_checkpoint
 from flockctl.callbacks import Checkpoints, EpisodeLog, PeriodicEval, ProgressBar, StopOnSignal
 from flockctl.config import Config, ConfigError
 from flockctl.envs.vec import make_vec_env
 from flockctl.evaluation import EvalResult, eval_seeds, evaluate
 from flockctl.runs import mcap_metadata, save_metrics
-
-CKPT = re.compile(r"ckpt_(\d+)\.zip$")
-BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 @dataclass(frozen=True)
@@ -50,50 +35,6 @@ class TrainOutcome:
     interrupted: bool
     resumed_from: int | None
     final: EvalResult | None
-
-
-def save_state(model: BaseAlgorithm, folder: Path) -> Path:
-    """Checkpoint ``model`` as ``folder/ckpt_<timesteps>.zip``, atomically.
-
-    Off-policy agents also get their replay buffer as plain arrays (``.npz``, no pickle).
-    """
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"ckpt_{model.num_timesteps:012d}.zip"
-    if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
-        buf = model.replay_buffer
-        tmp = path.with_suffix(".buffer.tmp.npz")
-        arrays = {k: getattr(buf, k) for k in BUFFER_FIELDS if getattr(buf, k, None) is not None}
-        np.savez(tmp, pos=buf.pos, full=buf.full, **arrays)
-        tmp.replace(path.with_suffix(".buffer.npz"))
-    save_checkpoint(model, path)  # last: a zip whose buffer is missing is never newest
-    return path
-
-
-def restore(model: BaseAlgorithm, folder: Path) -> int:
-    """Load the newest checkpoint that loads; set the timestep counter; returns it.
-
-    A checkpoint that fails to load (half written, corrupt) is skipped with a warning.
-    """
-    found = sorted((int(m.group(1)), p) for p in folder.glob("ckpt_*.zip")
-                   if (m := CKPT.search(p.name)))  # fmt: skip
-    for steps, path in reversed(found):
-        try:
-            load_weights(model, path)
-        except CheckpointError as exc:
-            warnings.warn(f"skipping {path.name}: {exc}", stacklevel=2)
-            continue
-        model.num_timesteps = steps
-        buffer_file = path.with_suffix(".buffer.npz")
-        if isinstance(model, OffPolicyAlgorithm) and buffer_file.exists():
-            with np.load(buffer_file) as data:
-                buf = model.replay_buffer
-                assert buf is not None
-                for k in BUFFER_FIELDS:
-                    if k in data:
-                        setattr(buf, k, data[k])
-                buf.pos, buf.full = int(data["pos"]), bool(data["full"])
-        return steps
-    raise CheckpointError(f"no checkpoint under {folder} loads")
 
 
 def preflight(cfg: Config) -> None:

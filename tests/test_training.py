@@ -16,12 +16,12 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from flockctl.agents import CheckpointError, build_model, load_weights
+from flockctl.agents import CKPT, CheckpointError, build_model, load_weights, restore, save_state
 from flockctl.cli.main import app
 from flockctl.config import load_config
 from flockctl.envs.vec import make_vec_env
 from flockctl.runs import create_run
-from flockctl.training import CKPT, train
+from flockctl.training import train
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = str(REPO / "conf" / "smoke.yaml")
@@ -201,8 +201,6 @@ def test_bad_agent_params_fail_before_a_run_folder_exists(runs: Path) -> None:
 
 
 def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
-    from flockctl.training import restore, save_state
-
     cfg = load_config(SMOKE, ["agent=sac", "agent.params.buffer_size=2000",
                               "agent.params.learning_starts=50"])  # fmt: skip
     model = build_model(cfg, make_vec_env(cfg))
