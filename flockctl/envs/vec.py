@@ -14,7 +14,7 @@ flocks, not drones. Each flock draws its scenes from its own generator, seeded b
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -135,13 +135,6 @@ class _FlockVecEnv(VecEnv):
     ) -> list[bool]:
         """No slot is a wrapped gymnasium env."""
         return [False for _ in self._get_indices(indices)]
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        if isinstance(indices, int):
-            return [indices]
-        return indices
 
 
 class CentralVecEnv(_FlockVecEnv):
