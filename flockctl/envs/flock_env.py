@@ -12,7 +12,7 @@ from gymnasium import spaces
 
 from flockctl.config import Config, load_config
 from flockctl.sim import FlockSim, SimParams
-from flockctl.sim import kernels as K
+from flockctl.trace import StepFrame
 from flockctl.types import Float32Array
 
 
@@ -106,15 +106,10 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
         super().reset(seed=seed)
         self.sim.reset([self.np_random], options=options)
         self._needs_reset = False
-        s = self.sim
-        info = {
-            "positions": s.positions[0].copy(),
-            "velocities": s.velocities[0].copy(),
-            "destinations": s.destinations[0].copy(),
-            "landed": s.landed[0].copy(),
-            "flockmates": s.flockmates[0].astype(np.int64),
-        }
-        return s.obs[0].copy(), info
+        f = StepFrame.from_sim(self.sim, 0, {})
+        keys = ("positions", "velocities", "destinations", "landed", "flockmates")
+        info = {k: getattr(f, k) for k in keys}
+        return self.sim.obs[0].copy(), info
 
     def step(self, action: Float32Array) -> tuple[Float32Array, float, bool, bool, dict[str, Any]]:
         """Apply the (N, 5) gains for one step of ``env.dt`` seconds."""
@@ -124,22 +119,22 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
         s.step(np.asarray(action, dtype=np.float64)[None])
         terminated, truncated = bool(s.terminated[0]), bool(s.truncated[0])
         self._needs_reset = terminated or truncated
-        terms = s.terms[0]
+        f = StepFrame.from_sim(s, 0, {})  # the same copies an MCAP frame takes
         info = {
-            "positions": s.positions[0].copy(),
-            "velocities": s.velocities[0].copy(),
-            "destinations": s.destinations[0].copy(),
-            "landed": s.landed[0].copy(),
-            "gains": s.gains[0].copy(),
-            "u": s.u[0].copy(),
-            "guidance": s.guidance_prev[0].copy(),
-            "flockmates": s.flockmates_prev[0].astype(np.int64),
+            "positions": f.positions,
+            "velocities": f.velocities,
+            "destinations": f.destinations,
+            "landed": f.landed,
+            "gains": f.gains,
+            "u": f.u,
+            "guidance": f.guidance,
+            "flockmates": f.flockmates,
             "reward_terms": {
-                "flock": terms[:, K.TERM_FLOCK].copy(),
-                "endpoint": terms[:, K.TERM_ENDPOINT].copy(),
-                "penalty": float(s.penalty[0]),
-                "arrival": terms[:, K.TERM_ARRIVAL].copy(),
-                "total": terms[:, K.TERM_TOTAL].copy(),
+                "flock": f.flock,
+                "endpoint": f.endpoint,
+                "penalty": f.penalty,
+                "arrival": f.arrival,
+                "total": f.total,
             },
         }
         return s.obs[0].copy(), float(s.reward[0]), terminated, truncated, info
