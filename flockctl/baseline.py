@@ -12,11 +12,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from flockctl.config import Config
 from flockctl.evaluation import evaluate, per_flock, seeds_from
+from flockctl.runs import write_json
 from flockctl.sim import GAIN_NAMES
 from flockctl.types import FloatArray
 
@@ -92,3 +94,13 @@ def tune(cfg: Config, on_round: Callable[[int, int, Candidate], None] | None = N
             on_round(k + 1, rounds, max(board, key=lambda c: c.mean_return))
     board.sort(key=lambda c: c.mean_return, reverse=True)
     return TuneResult(board)
+
+
+def save_tune(result: TuneResult, run: Path) -> None:
+    """``leaderboard.csv`` (every candidate, best first) and ``best_gains.json`` in ``run``."""
+    rows = [c.as_row() for c in result.leaderboard]
+    header = list(rows[0])
+    lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
+    (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
+    best = result.best
+    write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.metrics import EpisodeMetrics, aggregate
+from flockctl.metrics import EpisodeMetrics, aggregate, paired_difference
 from flockctl.sim import FlockSim, SimParams
 from flockctl.trace import StepFrame
 from flockctl.types import FloatArray
@@ -127,3 +127,11 @@ def evaluate(
 def _step_metrics(acc: EpisodeMetrics, b: int) -> dict[str, float]:
     """Flock b's latest step metrics as plain floats (for its MCAP frame)."""
     return {k: float(v[b]) for k, v in acc.last_step.items()}
+
+
+def reference(cfg: Config, result: EvalResult, gains: Sequence[float]) -> dict[str, Any]:
+    """Constant ``gains`` on the seeds of ``result``: their aggregates and the paired
+    difference of returns (``result`` − reference), as ``metrics.json`` records them."""
+    ref = evaluate(cfg, constant(gains), [r["seed"] for r in result.rows])
+    return {"gains": list(gains), "aggregates": ref.aggregates,
+            "return_difference": paired_difference(result.rows, ref.rows)}  # fmt: skip

@@ -6,6 +6,7 @@ from typing import Annotated
 
 import typer
 
+from flockctl.baseline import save_tune
 from flockctl.baseline import tune as run_tune
 from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
 from flockctl.cli._report import (
@@ -15,9 +16,8 @@ from flockctl.cli._report import (
     paired_line,
     progress_bar,
 )
-from flockctl.evaluation import constant, eval_seeds, evaluate
-from flockctl.metrics import paired_difference
-from flockctl.runs import create_run, running, save_metrics, write_json
+from flockctl.evaluation import constant, reference
+from flockctl.runs import create_run, running, save_metrics
 
 app = typer.Typer(
     name="baseline",
@@ -88,21 +88,14 @@ def tune(
         with progress_bar("search rounds", rounds) as advance:
             result = run_tune(cfg, lambda k, _n, _best: advance(k))
         best = result.best
-        rows = [c.as_row() for c in result.leaderboard]
-        header = list(rows[0])
-        lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
-        (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
-        write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
+        save_tune(result, run)
         won = evaluate_with_progress(cfg, constant(best.gains), run, run / "episodes", "winner")
-        ref = evaluate(cfg, constant(cfg.baseline.gains), eval_seeds(cfg))
-        diff = paired_difference(won.rows, ref.rows)
-        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains),
-                     reference={"gains": list(cfg.baseline.gains), "aggregates": ref.aggregates,
-                                "return_difference": diff})  # fmt: skip
+        ref = reference(cfg, won, cfg.baseline.gains)
+        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains), reference=ref)
     console.print(metrics_table(
         "tuned vs baseline.gains on the evaluation seeds",
         [(f"tuned {[round(g, 3) for g in best.gains]}", won.aggregates),
-         (f"baseline.gains {list(cfg.baseline.gains)}", ref.aggregates)],
+         (f"baseline.gains {list(cfg.baseline.gains)}", ref["aggregates"])],
     ))  # fmt: skip
-    typer.echo(paired_line("tuned − baseline.gains, return", diff))
+    typer.echo(paired_line("tuned − baseline.gains, return", ref["return_difference"]))
     typer.echo(f"run folder: {run}")

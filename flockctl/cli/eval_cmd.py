@@ -10,7 +10,6 @@ import typer
 
 from flockctl.cli._common import OverridesArg, fail, load_or_exit
 from flockctl.cli._report import console, evaluate_with_progress, metrics_table, paired_line
-from flockctl.metrics import paired_difference
 from flockctl.runs import RunError, latest_run, run_info, save_metrics
 
 NAME = "eval"
@@ -41,7 +40,7 @@ def command(
     """
     from flockctl.agents import CheckpointError, build_model, controller, load_weights
     from flockctl.envs.vec import make_vec_env
-    from flockctl.evaluation import constant, eval_seeds, evaluate
+    from flockctl.evaluation import eval_seeds, reference
 
     if run is not None and "=" in str(run):  # `flockctl eval env.n_drones=25`: an override
         overrides, run = [str(run), *(overrides or [])], None
@@ -63,16 +62,14 @@ def command(
     agent = evaluate_with_progress(
         cfg, controller(model, cfg, deterministic), run, out / "episodes"
     )
-    base = evaluate(cfg, constant(cfg.baseline.gains), seeds)
-    diff = paired_difference(agent.rows, base.rows)
+    ref = reference(cfg, agent, cfg.baseline.gains)
     save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", agent, folder=out,
                  checkpoint=str(path), deterministic=deterministic, overrides=overrides or [],
-                 reference={"gains": list(cfg.baseline.gains), "aggregates": base.aggregates,
-                            "return_difference": diff})  # fmt: skip
+                 reference=ref)  # fmt: skip
     console.print(metrics_table(
         f"{path.name} vs baseline.gains, seeds {seeds[0]}–{seeds[-1]}",
         [(f"agent ({'mean action' if deterministic else 'sampled'})", agent.aggregates),
-         (f"baseline.gains {list(cfg.baseline.gains)}", base.aggregates)],
+         (f"baseline.gains {list(cfg.baseline.gains)}", ref["aggregates"])],
     ))  # fmt: skip
-    typer.echo(paired_line("return − baseline.gains", diff))
+    typer.echo(paired_line("return − baseline.gains", ref["return_difference"]))
     typer.echo(f"metrics: {out / 'metrics.json'}")
