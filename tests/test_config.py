@@ -16,14 +16,16 @@ from pydantic import ValidationError
 from flockctl.config import (
     Config,
     ConfigError,
+    DeliveryReward,
     EnvConfig,
-    RewardConfig,
+    PaperReward,
     compose,
+    compose_saved,
     load_config,
     reward_constants,
     to_yaml,
 )
-from flockctl.config.errors import validation_message
+from flockctl.config.errors import sub_models, validation_message
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 EXPERIMENTS = sorted(p.stem for p in CONF.glob("*.yaml"))
@@ -125,7 +127,6 @@ SPEC_DEFAULTS = {
     "reward.k_f": None,
     "reward.k_e": None,
     "reward.a": 0.01,
-    "reward.w_arrival": 1.0,
     "reward.flock_norm": "others",
     "reward.flock_weight": 1,
     "reward.endpoint_weight": 1,
@@ -141,6 +142,13 @@ def test_defaults_match_spec(cfg: Config) -> None:
         assert _get(cfg, key) == value, key
 
 
+def test_paper_preset_defaults() -> None:
+    reward = load_config(None, ["reward=paper"]).reward
+    assert isinstance(reward, PaperReward)
+    assert (reward.w_arrival, reward.r_t, reward.a) == (1.0, 0.05, 0.01)
+    assert not hasattr(reward, "landing_bonus")
+
+
 def test_default_yaml_is_the_recommended_experiment() -> None:
     """conf/default.yaml is conf/shared.yaml (shared PPO under delivery) named `default`."""
     composed = load_config().model_dump(exclude={"experiment"})
@@ -150,10 +158,10 @@ def test_default_yaml_is_the_recommended_experiment() -> None:
 
 def test_every_field_is_documented() -> None:
     def models(model: type[Any]) -> list[type[Any]]:
-        subs = [f.annotation for f in model.model_fields.values()]
-        nested = [s for s in subs if isinstance(s, type) and hasattr(s, "model_fields")]
+        nested = [m for f in model.model_fields.values() for m in sub_models(f.annotation).values()]
         return [model, *(m for sub in nested for m in models(sub))]
 
+    assert PaperReward in models(Config) and DeliveryReward in models(Config)
     for model in models(Config):
         for name, field in model.model_fields.items():
             assert field.description, f"{model.__name__}.{name}"
@@ -180,7 +188,7 @@ def test_derived_constants_of_the_default_world() -> None:
 
 
 def test_explicit_decay_constants_win() -> None:
-    c = reward_constants(EnvConfig(), RewardConfig(k_f=0.3, k_e=0.02))
+    c = reward_constants(EnvConfig(), DeliveryReward(k_f=0.3, k_e=0.02))
     assert (c.k_f, c.k_e) == (0.3, 0.02)
 
 
@@ -194,7 +202,7 @@ def test_overrides() -> None:
             "reward=paper",
             "reward.k_f=0.3",  # named by no YAML file: the schema supplies the key
             "env.v_max=null",
-            "env.action.low=[0,0,0,0,1]",
+            "env.action.low=[0,0,0,0,0.2]",
             "reward.a=1e-2",
             "env.n_drones=3",
             "agent.params.n_steps=64",
@@ -204,7 +212,7 @@ def test_overrides() -> None:
     assert cfg.reward.preset == "paper"
     assert cfg.reward.k_f == 0.3
     assert cfg.env.v_max is None
-    assert cfg.env.action.low == (0, 0, 0, 0, 1)
+    assert cfg.env.action.low == (0, 0, 0, 0, 0.2)
     assert cfg.reward.a == 0.01
     assert isinstance(cfg.reward.a, float)
     assert cfg.env.n_drones == 3
@@ -259,6 +267,21 @@ ERRORS = [
     (["env.n_drones=[1,"], ["malformed override"]),
     (["=3"], ["malformed override '=3'"]),
     (["env.dt=1,2"], ["sweep"]),
+    (
+        ["reward=paper", "reward.landing_bonus=5"],
+        ["reward.landing_bonus: not a setting of reward preset 'paper' (it belongs to delivery)"],
+    ),
+    (["reward.w_arrival=2"], ["reward.w_arrival", "preset 'delivery'", "belongs to paper"]),
+    (["reward.preset=pap"], ["reward.preset: expected one of: paper, delivery; got 'pap'"]),
+    (["experiment=/../../escaped"], ["experiment: must be a name", "'/../../escaped'"]),
+    (["experiment=.hidden"], ["experiment: must be a name"]),
+    (["experiment=a/b"], ["experiment: must be a name"]),
+    (
+        ["baseline.gains=[5,20,1,0.1,99]"],
+        ["baseline.gains: K_d = 99 is outside env.action [0, 20]", "not clipped"],
+    ),
+    (["env.action.low=[0,0,0,0,1]"], ["baseline.gains: K_d = 0.25 is outside env.action [1, 20]"]),
+    (["train.keep_checkpoints=0"], ["train.keep_checkpoints", ">= 1"]),
 ]
 
 
@@ -307,6 +330,33 @@ def test_bad_value_in_file_names_the_file_but_not_when_overridden(conf_copy: Pat
     with pytest.raises(ConfigError) as info:
         load_config(conf_copy, ["train.n_envs=0"])
     assert "(in " not in str(info.value)
+
+
+@pytest.mark.parametrize("where", ["experiment", "group"])
+def test_a_yaml_list_is_named_not_a_mapping(conf_copy: Path, where: str) -> None:
+    target = conf_copy / ("smoke.yaml" if where == "experiment" else "scenario/uniform.yaml")
+    target.write_text("- a\n- b\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(conf_copy / "smoke.yaml")
+    assert str(info.value) == f"{target} holds a list, not a mapping of config keys"
+
+
+def test_saved_config_takes_group_swaps_as_a_fresh_one(tmp_path: Path) -> None:
+    """A run's resolved config.yaml composes again, and `group=option` swaps the group."""
+    saved = tmp_path / "config.yaml"
+    cfg = load_config(CONF / "smoke.yaml", ["reward.landing_bonus=3", "env.n_drones=4"])
+    saved.write_text(to_yaml(cfg))
+    assert compose_saved(saved)[0] == cfg
+    for swap in (["scenario=corridor"], ["reward=paper"], ["agent=sac"]):
+        # Swapping the reward group drops the delivery preset's landing_bonus with it.
+        kept = ["env.n_drones=4"] + (["reward.landing_bonus=3"] if swap != ["reward=paper"] else [])
+        assert compose_saved(saved, swap)[0] == load_config(CONF / "smoke.yaml", kept + swap), swap
+    swapped = compose_saved(saved, ["reward=paper", "reward.w_arrival=2"])[0]
+    assert isinstance(swapped.reward, PaperReward) and swapped.reward.w_arrival == 2
+    with pytest.raises(ConfigError, match="not a setting of reward preset 'paper'"):
+        compose_saved(saved, ["reward=paper", "reward.landing_bonus=1"])
+    with pytest.raises(ConfigError, match="unknown option 'nope' for group 'scenario'"):
+        compose_saved(saved, ["scenario=nope"])
 
 
 def test_invalid_yaml_is_one_line(conf_copy: Path) -> None:

@@ -75,7 +75,12 @@ def test_make_with_overrides() -> None:
 
 def test_action_space_follows_gain_limits() -> None:
     env = FlockEnv(
-        overrides=["env.n_drones=2", "env.action.low=[1,0,0.5,0,2]", "env.action.high=[9,8,7,6,5]"]
+        overrides=[
+            "env.n_drones=2",
+            "env.action.low=[1,0,0.5,0,2]",
+            "env.action.high=[9,8,7,6,5]",
+            "baseline.gains=[5,5,1,0.1,3]",  # inside the limits, or the config is refused
+        ]
     )
     assert isinstance(env.action_space, spaces.Box)
     np.testing.assert_array_equal(env.action_space.low, [[1, 0, 0.5, 0, 2]] * 2)
@@ -276,6 +281,7 @@ def test_learner_view_rescales_actions() -> None:
                 "env.n_drones=3",
                 f"env.action.low=[{','.join(map(str, low))}]",
                 f"env.action.high=[{','.join(map(str, high))}]",
+                "baseline.gains=[5,5,1,0.1,3]",
             ]
         )
     )

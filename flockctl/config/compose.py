@@ -1,10 +1,13 @@
 """Compose an experiment config with Hydra, validate it against the schema (SPEC §9).
 
 Hydra does the composition and the override grammar; the schema is the single source of
-defaults. Composition starts from a root node in Hydra's ConfigStore that holds the schema
-defaults, then merges the experiment file (with its own defaults list of group presets), then
-the command-line overrides. So struct mode accepts `reward.k_f=0.3` although no YAML names
-`k_f`. Every failure becomes a one-line `ConfigError` before any work starts.
+defaults. Composition starts from a root node in Hydra's ConfigStore that names every schema
+key with the value "unset" (OmegaConf's ``???``), then merges the experiment file (with its
+own defaults list of group presets), then the command-line overrides. So struct mode accepts
+`reward.k_f=0.3` although no YAML names `k_f`, and keys nobody set are left to the schema's
+defaults — which is what lets a group swap (`reward=paper`) drop the keys of the preset it
+replaces. A run's saved `config.yaml` composes the same way (`compose_saved`), group swaps
+included. Every failure becomes a one-line `ConfigError` before any work starts.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, get_origin
 
 import yaml
 from hydra import compose as hydra_compose
@@ -24,12 +27,13 @@ from hydra.core.override_parser.types import Override, OverrideType
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from flockctl.config.errors import (
     ConfigError,
     free_keys,
     is_known_key,
+    sub_models,
     unknown_key_message,
     validation_message,
 )
@@ -37,6 +41,10 @@ from flockctl.config.schema import Config
 
 _ROOT = "_flockctl_root_"
 """ConfigStore name of the composition root; unlikely to clash with a user's file."""
+_SAVED = "_flockctl_saved_"
+"""ConfigStore name of a run's saved config while it is recomposed."""
+UNSET = "???"
+"""OmegaConf's missing value: a key no file or override has set; the schema default applies."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,49 @@ def display_path(path: Path) -> str:
         return str(path)
 
 
+def skeleton(model: type[BaseModel]) -> dict[str, Any]:
+    """Every key of ``model`` as ``UNSET``, sub-models nested; a tagged union (the reward
+    presets) holds the keys of all its members; free dicts (``agent.params``) are empty."""
+    out: dict[str, Any] = {}
+    for name, field in model.model_fields.items():
+        subs = sub_models(field.annotation)
+        if subs:
+            node: dict[str, Any] = {}
+            for sub in subs.values():
+                node.update(skeleton(sub))
+            out[name] = node
+        elif get_origin(field.annotation) is dict:
+            out[name] = {}
+        else:
+            out[name] = UNSET
+    return out
+
+
+def _drop_unset(tree: Any) -> Any:
+    """``tree`` without the keys still ``UNSET``, so that pydantic fills in the defaults."""
+    if isinstance(tree, dict):
+        return {k: _drop_unset(v) for k, v in tree.items() if v != UNSET}
+    return tree
+
+
+def _load_mapping(path: Path) -> dict[str, Any]:
+    """A YAML file that must hold a mapping of keys (or be empty)."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.MarkedYAMLError as exc:
+        line = f", line {exc.problem_mark.line + 1}" if exc.problem_mark else ""
+        raise ConfigError(f"invalid YAML in {display_path(path)}{line}: {exc.problem}") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read {display_path(path)}: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{display_path(path)} holds a {type(data).__name__}, not a mapping of config keys"
+        )
+    return data
+
+
 def _locate(conf: str | Path | None) -> tuple[Path, str]:
     """(config dir, experiment name) of a YAML file, a folder (its default.yaml) or None."""
     path = Path(conf) if conf is not None else default_config_dir()
@@ -95,8 +146,22 @@ def _parse_reason(raw: str, exc: OverrideParseException) -> str:
     return "expected key=value"
 
 
-def _parse(raw: str, config_dir: Path) -> tuple[str, str | None]:
-    """Check one override before Hydra sees it: (string for Hydra, key it sets or None)."""
+@dataclass(frozen=True)
+class _Override:
+    """One checked command-line override."""
+
+    hydra: str
+    """The string handed to Hydra (``++key=value`` for free dicts)."""
+    key: str | None
+    """The dotted key it sets, or None for a group swap."""
+    group: str | None = None
+    """The group it swaps (``reward=paper``), else None."""
+    option: str | None = None
+    """The option it swaps in."""
+
+
+def _parse(raw: str, config_dir: Path) -> _Override:
+    """Check one override before Hydra sees it."""
     try:
         ov: Override = OverridesParser.create().parse_overrides([raw])[0]
     except OverrideParseException as exc:
@@ -114,21 +179,36 @@ def _parse(raw: str, config_dir: Path) -> tuple[str, str | None]:
                 f"unknown option '{ov.value()}' for group '{key}' "
                 f"(choose from: {', '.join(options)})"
             )
-        return raw, None
+        return _Override(raw, None, key, str(ov.value()))
     if not is_known_key(key):
         raise ConfigError(unknown_key_message(key))
     if ov.type is OverrideType.CHANGE and any(key.startswith(f"{k}.") for k in free_keys()):
-        return f"++{raw}", key  # free dict (agent.params): add the key or change it
-    return raw, key
+        return _Override(f"++{raw}", key)  # free dict (agent.params): add the key or change it
+    return _Override(raw, key)
 
 
 def _first_line(exc: BaseException) -> str:
     return next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
 
 
+def _not_a_mapping(config_dir: Path, exc: Exception) -> ConfigError | None:
+    """Hydra's error for a YAML file that is not a mapping, as one line naming the file."""
+    text = str(exc)
+    if not text.startswith("In '"):
+        return None
+    name = text[len("In '") :].split("'", 1)[0]
+    path = config_dir / f"{name}.yaml"
+    if path.is_file():
+        try:
+            _load_mapping(path)
+        except ConfigError as err:
+            return err
+    return None
+
+
 def _run_hydra(config_dir: Path, name: str, overrides: list[str]) -> tuple[Any, dict[str, str]]:
     """Compose with Hydra; returns the plain config and the group choices."""
-    root = {"defaults": ["_self_", name], **Config().model_dump(mode="json")}
+    root = {"defaults": ["_self_", name], **skeleton(Config)}
     ConfigStore.instance().store(name=_ROOT, node=root)
     GlobalHydra.instance().clear()
     try:
@@ -149,7 +229,7 @@ def _run_hydra(config_dir: Path, name: str, overrides: list[str]) -> tuple[Any, 
         )
         raise ConfigError(f"invalid YAML in {where}: {exc.problem}") from None
     except (HydraException, OmegaConfBaseException, yaml.YAMLError) as exc:
-        raise ConfigError(_first_line(exc)) from None
+        raise _not_a_mapping(config_dir, exc) or ConfigError(_first_line(exc)) from None
     except (ValueError, TypeError, KeyError) as exc:  # Hydra raises some of these on bad input
         raise ConfigError(f"cannot compose the config: {_first_line(exc)}") from exc
     finally:
@@ -162,9 +242,10 @@ def _run_hydra(config_dir: Path, name: str, overrides: list[str]) -> tuple[Any, 
     with open_dict(cfg):
         del cfg["hydra"]
     try:
-        return OmegaConf.to_container(cfg, resolve=True), choices
+        plain = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     except OmegaConfBaseException as exc:
         raise ConfigError(_first_line(exc)) from None
+    return _drop_unset(plain), choices
 
 
 def _setter(
@@ -195,11 +276,43 @@ def compose(
     config_dir, name = _locate(conf)
     source = ConfigSource(config_dir, name, tuple(overrides))
     parsed = [_parse(raw, config_dir) for raw in overrides]
-    raw_cfg, choices = _run_hydra(config_dir, name, [h for h, _ in parsed])
+    raw_cfg, choices = _run_hydra(config_dir, name, [p.hydra for p in parsed])
+    return _validate(raw_cfg, parsed, source, choices), source
+
+
+def compose_saved(
+    path: Path, overrides: Sequence[str] = (), groups_dir: Path | None = None
+) -> tuple[Config, ConfigSource]:
+    """A run's saved ``config.yaml`` with ``overrides``, composed as a fresh config would be.
+
+    ``key=value`` changes a key; ``group=option`` (``scenario=corridor``, ``reward=paper``)
+    replaces the whole group by that option of ``groups_dir`` (default the repository's
+    ``conf/``) and the schema defaults, exactly as the group swap does on a fresh config.
+    """
+    groups_dir = default_config_dir() if groups_dir is None else groups_dir
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    saved = _load_mapping(path)
+    source = ConfigSource(path.resolve().parent, path.stem, tuple(overrides))
+    parsed = [_parse(raw, groups_dir) for raw in overrides]
+    swaps = {p.group: p.option for p in parsed if p.group is not None}
+    node = {k: v for k, v in saved.items() if k not in swaps}
+    node["defaults"] = [{g: o} for g, o in swaps.items()] + ["_self_"]
+    ConfigStore.instance().store(name=_SAVED, node=node)
+    keys = [p.hydra for p in parsed if p.group is None]
+    raw_cfg, choices = _run_hydra(groups_dir, _SAVED, keys)
+    return _validate(raw_cfg, parsed, source, choices), source
+
+
+def _validate(
+    raw_cfg: Any, parsed: Sequence[_Override], source: ConfigSource, choices: dict[str, str]
+) -> Config:
+    """The schema's verdict on a composed config, as one ``ConfigError`` line."""
     try:
-        return Config.model_validate(raw_cfg), source
+        return Config.model_validate(raw_cfg)
     except ValidationError as exc:
-        set_keys = [k for _, k in parsed if k is not None]
+        set_keys = [p.key for p in parsed if p.key is not None]
         msg = validation_message(exc, lambda key: _setter(key, set_keys, source, choices))
         raise ConfigError(msg) from None
 

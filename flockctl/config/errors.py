@@ -9,24 +9,60 @@ from functools import cache
 from typing import Any, Literal, get_args, get_origin
 
 import annotated_types as at
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, Tag, ValidationError
 from pydantic.fields import FieldInfo
 from pydantic_core import ErrorDetails
 
-from flockctl.config.schema import Config
+from flockctl.config.schema import UNION_TAG, Config
+from flockctl.errors import UserError
 
 
-class ConfigError(Exception):
+class ConfigError(UserError):
     """A bad config: the message is one line naming the key; the CLI exits with code 2."""
 
 
+def sub_models(annotation: Any) -> dict[str | None, type[BaseModel]]:
+    """The models a field holds: ``{None: M}`` for a model field, ``{tag: M, …}`` for a
+    tagged union of models (e.g. the reward presets), ``{}`` for anything else."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return {None: annotation}
+    out: dict[str | None, type[BaseModel]] = {}
+    for arg in get_args(annotation):
+        inner, *meta = get_args(arg) or (arg,)
+        tag = next((m.tag for m in meta if isinstance(m, Tag)), None)
+        if tag is not None and isinstance(inner, type) and issubclass(inner, BaseModel):
+            out[tag] = inner
+    return out
+
+
 def _walk_schema(model: type[BaseModel], prefix: str) -> Iterator[tuple[str, FieldInfo]]:
+    seen: set[str] = set()
     for name, field in model.model_fields.items():
         key = f"{prefix}{name}"
         yield key, field
-        sub = field.annotation
-        if isinstance(sub, type) and issubclass(sub, BaseModel):
-            yield from _walk_schema(sub, f"{key}.")
+        for sub in sub_models(field.annotation).values():
+            for sub_key, sub_field in _walk_schema(sub, f"{key}."):
+                if sub_key not in seen:  # union members share their base's keys
+                    seen.add(sub_key)
+                    yield sub_key, sub_field
+
+
+def variants_of(key: str) -> tuple[str, ...]:
+    """The union tags (reward presets) whose model has ``key``; () if ``key`` is not in one."""
+    parent, _, leaf = key.rpartition(".")
+    model: type[BaseModel] | None = Config
+    fields = parent.split(".") if parent else []
+    for part in fields[:-1]:
+        if model is None or part not in model.model_fields:
+            return ()
+        subs = sub_models(model.model_fields[part].annotation)
+        model = subs.get(None)
+    if model is None or not fields or fields[-1] not in model.model_fields:
+        return ()
+    subs = sub_models(model.model_fields[fields[-1]].annotation)
+    if None in subs:
+        return ()
+    return tuple(str(tag) for tag, sub in subs.items() if leaf in sub.model_fields)
 
 
 @cache
@@ -112,14 +148,20 @@ def _resolve(loc: tuple[int | str, ...]) -> tuple[str, FieldInfo | None, bool]:
     parts: list[str] = []
     field: FieldInfo | None = None
     free_next = tagged = False
+    union: dict[str | None, type[BaseModel]] = {}
     for part in loc:
         if isinstance(part, int):
             continue  # tuple/list index: report the field itself
+        if part in union:  # the tag pydantic names inside a tagged union: not part of the key
+            model, union = union[part], {}
+            continue
         if model is not None and part in model.model_fields:
             field = model.model_fields[part]
             parts.append(part)
             ann = field.annotation
-            model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+            subs = sub_models(ann)
+            model = subs.get(None)
+            union = subs if model is None else {}
             free_next = get_origin(ann) is dict
         elif free_next or model is not None:
             parts.append(part)  # a free dict key, or an unknown key (extra_forbidden)
@@ -156,6 +198,11 @@ def _describe(err: ErrorDetails, field: FieldInfo | None, tagged: bool) -> str:
     if kind in ("missing", "too_short", "too_long") and isinstance(value, list | tuple):
         want = len(get_args(field.annotation)) if field else "?"
         return f"expected a list of {want} values, got {len(value)}: {show(list(value))}"
+    if kind == "string_pattern_mismatch":
+        return (
+            "must be a name of letters, digits, '.', '_' and '-' that does not start "
+            f"with '.' (it names a folder), got {show(value)}"
+        )
     if kind == "value_error":
         return err["msg"].removeprefix("Value error, ")
     word = _TYPE_WORDS.get(kind.split("_")[0])
@@ -168,8 +215,23 @@ def validation_message(exc: ValidationError, origin: Callable[[str], str | None]
     """One line for the first error of `exc`; `origin(key)` names the file that set the key."""
     err = exc.errors(include_url=False)[0]
     key, field, tagged = _resolve(err["loc"])
+    if err["type"] == "union_tag_invalid":
+        key = f"{key}.{UNION_TAG}"
     where = origin(key) if key else None
+    if err["type"] == "union_tag_invalid":
+        got, tags = err.get("ctx", {}).get("tag"), err.get("ctx", {}).get("expected_tags", "")
+        suffix = f" (in {where})" if where else ""
+        return f"{key}: expected one of: {tags.replace(chr(39), '')}; got {show(got)}{suffix}"
     if err["type"] == "extra_forbidden":
+        owners = variants_of(key)
+        if owners:
+            group, _, _ = key.rpartition(".")
+            tag = err["loc"][len(group.split("."))] if group else ""
+            suffix = f" (in {where})" if where else ""
+            return (
+                f"{key}: not a setting of {group} {UNION_TAG} '{tag}' "
+                f"(it belongs to {', '.join(owners)}){suffix}"
+            )
         return unknown_key_message(key, where)
     text = _describe(err, field, tagged)
     suffix = f" (in {where})" if where else ""

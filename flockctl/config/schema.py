@@ -8,7 +8,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 GAIN_NAMES: tuple[str, str, str, str, str] = ("K_a", "K_s", "K_al", "K_c", "K_d")
@@ -18,6 +26,9 @@ Gains = tuple[float, float, float, float, float]
 """Five gains in the order of `GAIN_NAMES`."""
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+
+NAME_PATTERN = r"^[A-Za-z0-9_-][A-Za-z0-9._-]*$"
+"""A name that becomes part of a folder name: no separator, no leading dot."""
 
 
 def _not_bool(value: Any) -> Any:
@@ -124,11 +135,10 @@ class ScenarioConfig(Strict):
     """Size of the start/destination regions of crossing and corridor [fraction of map side]."""
 
 
-class RewardConfig(Strict):
-    """Reward preset and constants (SPEC §3); k_f, k_e, k_p are derived in `derived.py`."""
+class _RewardBase(Strict):
+    """What both reward presets share (docs/model.md §3); k_f, k_e, k_p are derived in
+    `derived.py`."""
 
-    preset: Literal["paper", "delivery"] = "delivery"
-    """Reward preset: the paper's (§3.1) or delivery, where arriving earlier is never worse."""
     r_t: float = Field(default=0.05, gt=0, lt=1)
     """Threshold value of the exponential terms at the reference distance [-]."""
     flock_frac: float = Field(default=0.2, gt=0)
@@ -141,18 +151,57 @@ class RewardConfig(Strict):
     """Endpoint decay constant [1/m]; null derives it from r_t and endpoint_frac."""
     a: float = Field(default=0.01, gt=0, lt=2)
     """Penalty at t = 0; the penalty grows to 2 at t_max [-]."""
-    w_arrival: float = Field(default=1.0, ge=0)
-    """Weight of the paper's episodic arrival reward [-]."""
     flock_norm: Literal["others", "flockmates"] = "others"
     """Normaliser of the flocking term: N−1 others, or the drone's flockmates."""
-    flock_weight: float = Field(default=1.0, ge=0)
-    """Flocking weight w_f of the delivery preset [-]."""
-    endpoint_weight: float = Field(default=1.0, ge=0)
-    """Endpoint weight w_e of the delivery preset [-]."""
-    landing_bonus: float = Field(default=10.0, ge=0)
-    """Reward on a drone's landing step in the delivery preset [-]."""
     credit_lambda: float = Field(default=1.0, ge=0, le=1)
-    """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (SPEC §3.3)."""
+    """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (docs/model.md §3.3)."""
+
+
+class PaperReward(_RewardBase):
+    """The paper's reward with its constants corrected (docs/model.md §3.1); it pays for
+    loitering (§3.2)."""
+
+    preset: Literal["paper"] = "paper"
+    """Reward preset."""
+    w_arrival: float = Field(default=1.0, ge=0)
+    """Weight of the episodic arrival reward [-]."""
+
+
+class DeliveryReward(_RewardBase):
+    """Every airborne step costs, landing pays a bonus: arriving earlier is never worse
+    (docs/model.md §3.2)."""
+
+    preset: Literal["delivery"] = "delivery"
+    """Reward preset."""
+    flock_weight: float = Field(default=1.0, ge=0)
+    """Flocking weight w_f [-]."""
+    endpoint_weight: float = Field(default=1.0, ge=0)
+    """Endpoint weight w_e [-]."""
+    landing_bonus: float = Field(default=10.0, ge=0)
+    """Reward on a drone's landing step [-]."""
+
+
+REWARD_PRESETS: dict[str, type[_RewardBase]] = {"paper": PaperReward, "delivery": DeliveryReward}
+"""Reward presets by name: the options of `reward.preset`."""
+
+
+UNION_TAG = "preset"
+"""The field that picks the member of a tagged union of config models (the reward preset)."""
+
+
+def _reward_tag(value: Any) -> str:
+    # A reward without a preset is the default preset's: composition leaves unset keys out.
+    if isinstance(value, dict):
+        return str(value.get(UNION_TAG, "delivery"))
+    return str(getattr(value, UNION_TAG, "delivery"))
+
+
+RewardConfig = Annotated[
+    Annotated[PaperReward, Tag("paper")] | Annotated[DeliveryReward, Tag("delivery")],
+    Discriminator(_reward_tag),
+]
+"""The reward preset and its constants: `PaperReward` or `DeliveryReward`, chosen by
+`preset`; a key of the other preset is an error, not a silent no-op."""
 
 
 AgentParam = int | float | str | bool | None
@@ -201,6 +250,8 @@ class TrainConfig(Strict):
     rewards only); evaluation always reports the raw reward."""
     checkpoint_every: Int = Field(default=20_000, ge=1)
     """Checkpoint period [timesteps]."""
+    keep_checkpoints: Int = Field(default=3, ge=1)
+    """Periodic checkpoints kept, newest first; best.zip and final.zip are kept besides [-]."""
     progress: bool = True
     """Show a progress bar."""
     tensorboard: bool = False
@@ -260,15 +311,16 @@ class Config(Strict):
     # Lets `experiment=123` on the command line mean the name "123".
     model_config = ConfigDict(coerce_numbers_to_str=True)
 
-    experiment: str = "default"
-    """Experiment name, used to name runs."""
+    experiment: str = Field(default="default", pattern=NAME_PATTERN, max_length=80)
+    """Experiment name, used to name run folders: letters, digits, '.', '_' and '-', not
+    starting with '.' (so a name can never leave the runs root)."""
     seed: Int = Field(default=0, ge=0)
     """Base random seed [-]."""
     env: EnvConfig = Field(default_factory=EnvConfig)
     """The simulated world."""
     scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
     """Start and destination sampling."""
-    reward: RewardConfig = Field(default_factory=RewardConfig)
+    reward: RewardConfig = Field(default_factory=DeliveryReward)
     """Reward preset and constants."""
     agent: AgentConfig = Field(default_factory=AgentConfig)
     """Learning algorithm."""
@@ -280,3 +332,16 @@ class Config(Strict):
     """Constant-gain baseline."""
     audit: AuditConfig = Field(default_factory=AuditConfig)
     """Reward audit."""
+
+    @model_validator(mode="after")
+    def _gains_within_limits(self) -> Config:
+        # Refuse rather than clip: a baseline whose gains are silently clipped is not the
+        # baseline the user named, and the policy's initial action would differ too.
+        low, high = self.env.action.low, self.env.action.high
+        for name, g, lo, hi in zip(GAIN_NAMES, self.baseline.gains, low, high, strict=True):
+            if not lo <= g <= hi:
+                raise ValueError(
+                    f"baseline.gains: {name} = {g:g} is outside env.action [{lo:g}, {hi:g}] "
+                    "(gains are not clipped; change the gain or the limits)"
+                )
+        return self

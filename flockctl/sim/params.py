@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flockctl.config import Config, EnvConfig, RewardConfig
+from flockctl.config import Config, EnvConfig, PaperReward, RewardConfig
 from flockctl.config.derived import reward_constants
 from flockctl.config.schema import GAIN_NAMES
 from flockctl.types import FloatArray
@@ -115,10 +115,12 @@ class SimParams:
         p[K_E] = self.k_e
         p[PEN_A] = r.a
         p[K_P] = self.k_p
-        p[W_ARRIVAL] = r.w_arrival
-        p[W_F] = r.flock_weight
-        p[W_E] = r.endpoint_weight
-        p[BONUS] = r.landing_bonus
+        if isinstance(r, PaperReward):
+            p[W_ARRIVAL] = r.w_arrival
+        else:
+            p[W_F] = r.flock_weight
+            p[W_E] = r.endpoint_weight
+            p[BONUS] = r.landing_bonus
         p[PRESET] = PRESETS.index(r.preset)
         p[FLOCK_NORM] = FLOCK_NORMS.index(r.flock_norm)
         p[NORMALIZE] = float(e.obs.normalize)
