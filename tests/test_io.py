@@ -1,8 +1,9 @@
-"""Episode files (SPEC §8): round trip, determinism, Foxglove layout, crash recovery, errors."""
+"""Episode files (SPEC §8): round trip, determinism, Foxglove scene, crash recovery, errors."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import select
@@ -17,9 +18,11 @@ from typing import Any
 
 import numpy as np
 import pytest
+from foxglove.messages import CylinderPrimitive, SceneEntity, SceneUpdate
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
+from mcap.records import Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap_protobuf.decoder import DecoderFactory
 
 from flockctl.config import Config
 from flockctl.io import (
@@ -32,9 +35,9 @@ from flockctl.io import (
     read_episode,
     record_episode,
 )
-from flockctl.io.codec import dumps
-from flockctl.io.scene import LANDED, SceneBuilder
-from flockctl.io.schemas import CHANNELS, DATA_CHANNELS, DATA_TOPICS, PRIMITIVE_FIELDS
+from flockctl.io.scene import SceneBuilder, scene_schema
+from flockctl.io.schemas import DATA_CHANNELS
+from flockctl.palette import drone_colors
 from flockctl.sim import FlockSim, SimParams
 from flockctl.trace import ARRAY_FIELDS, EpisodeTrace, StepFrame
 
@@ -47,9 +50,7 @@ SCHEMA_NAMES = {
     "/flock/reward": "flockctl.RewardTerms",
     "/flock/metrics": "flockctl.StepMetrics",
 }
-ENTITY_KEYS = {"timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata"}
-ENTITY_KEYS |= {"arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"}
-ENTITY_KEYS |= {"models"}
+SCENE_IDS = ["drones", "velocities", "destinations", "labels", "trails"]
 CHILD = Path(__file__).with_name("mcap_writer_child.py")
 
 
@@ -145,6 +146,27 @@ def validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:
             validate(item, schema.get("items", {}), f"{where}[{i}]")
 
 
+@functools.cache
+def scene_decoder() -> Callable[[bytes], Any]:
+    """mcap-protobuf-support's decoder for the schema the writer stores for ``/scene``."""
+    fox = scene_schema()
+    schema = Schema(id=1, name=fox.name, encoding=fox.encoding, data=fox.data)
+    decoder = DecoderFactory().decoder_for("protobuf", schema)
+    assert decoder is not None
+    return decoder
+
+
+def decoded_scenes(path: Path) -> list[Any]:
+    """Every ``/scene`` update of ``path``, decoded by the plain mcap reader."""
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [m for _, _, _, m in reader.iter_decoded_messages(topics=["/scene"])]
+
+
+def rgb(color: Any) -> tuple[float, float, float]:
+    return (color.r, color.g, color.b)
+
+
 # --------------------------------------------------------------------------------------------
 # round trip and determinism
 
@@ -153,7 +175,8 @@ def test_channels_cover_every_frame_field() -> None:
     fields = {f for spec in DATA_CHANNELS for f in spec.fields}
     frame_fields = {f.name for f in dataclasses.fields(StepFrame)}
     assert fields == frame_fields
-    assert {c.topic: c.schema_name for c in CHANNELS} == SCHEMA_NAMES
+    names = {c.topic: c.schema_name for c in DATA_CHANNELS} | {"/scene": scene_schema().name}
+    assert names == SCHEMA_NAMES
 
 
 def test_round_trip(episode: Path, frames: list[StepFrame]) -> None:
@@ -196,7 +219,7 @@ def test_log_time_is_simulation_time(episode: Path, frames: list[StepFrame]) -> 
 # what other MCAP tools see
 
 
-def test_plain_mcap_reader_sees_json_channels(episode: Path) -> None:
+def test_plain_mcap_reader_sees_every_channel(episode: Path) -> None:
     with episode.open("rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == ""
@@ -206,15 +229,22 @@ def test_plain_mcap_reader_sees_json_channels(episode: Path) -> None:
         for schema, channel, message in reader.iter_messages():
             assert schema is not None
             assert schema.name == SCHEMA_NAMES[channel.topic]
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            if channel.topic == "/scene":
+                # foxglove-sdk's own descriptor, not a copy
+                assert schema.encoding == channel.message_encoding == "protobuf"
+                assert schema.data == SceneUpdate.get_schema().data
+                continue
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             body = json.loads(schema.data)
             assert body["title"] == schema.name
             payload = json.loads(message.data)
             validate(payload, body)
-            if channel.topic in DATA_TOPICS:
-                assert payload["step"] == message.sequence
-            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            assert payload["step"] == message.sequence
     assert seen == dict.fromkeys(SCHEMA_NAMES, 41)
+    scenes = decoded_scenes(episode)
+    assert len(scenes) == 41
+    assert all(s.DESCRIPTOR.full_name == "foxglove.SceneUpdate" for s in scenes)
 
 
 def test_metadata_precedes_the_first_chunk(episode: Path) -> None:
@@ -226,41 +256,100 @@ def test_metadata_precedes_the_first_chunk(episode: Path) -> None:
 
 
 def test_scene_replaces_the_same_entities(episode: Path, frames: list[StepFrame]) -> None:
-    raw = [m.data for m in iter_messages(episode) if m.topic == "/scene"]
-    scenes = [json.loads(data) for data in raw]
-    # the trails are spliced in as text: the result must still be canonical compact JSON
-    assert all(dumps(scene) == data for scene, data in zip(scenes, raw, strict=True))
-    ids = [[e["id"] for e in s["entities"]] for s in scenes]
-    assert all(i == ["drones", "velocities", "destinations", "trails"] for i in ids)
-    last, frame = scenes[-1]["entities"], frames[-1]
-    assert all(set(e) == ENTITY_KEYS and e["frame_id"] == "world" for e in last)
-    drones, arrows = last[0]["spheres"], last[1]["arrows"]
-    dests, trails = last[2]["cubes"], last[3]["lines"]
-    assert len(drones) == len(dests) == len(trails) == 3
+    scenes = decoded_scenes(episode)
+    assert all([e.id for e in s.entities] == SCENE_IDS for s in scenes)
+    assert all(not s.deletions for s in scenes)
+    assert not scenes[0].entities[-1].lines  # a trail needs two points
+    last, frame = {e.id: e for e in scenes[-1].entities}, frames[-1]
+    assert all(e.frame_id == "world" for e in last.values())
+    assert all(e.lifetime.seconds == e.lifetime.nanos == 0 for e in last.values())  # forever
+    assert all((e.timestamp.seconds, e.timestamp.nanos) == (4, 0) for e in last.values())
+    trails, arrows = last["trails"].lines, last["velocities"].arrows
+    assert len(trails) == 3
+    grid = SceneStyle().resolution
     for i, line in enumerate(trails):
-        assert line["type"] == 0 and len(line["points"]) == len(frames)
-        assert line["points"][-1]["x"] == pytest.approx(frame.positions[i, 0], abs=1e-4)
-    assert last[0]["timestamp"] == {"sec": 4, "nsec": 0}
+        assert line.type == 0 and len(line.points) == len(frames)  # LINE_STRIP
+        xs = [f.positions[i, 0] for f in frames]
+        assert [p.x for p in line.points] == pytest.approx(xs, abs=grid / 2)
+        assert line.points[-1].y == pytest.approx(frame.positions[i, 1], abs=grid / 2)
+        assert all((p.x / grid).is_integer() for p in line.points)  # snapped to the grid
     for arrow, v in zip(arrows, frame.velocities, strict=True):
-        q = arrow["pose"]["orientation"]
-        yaw = 2 * math.atan2(q["z"], q["w"])
-        assert [math.cos(yaw), math.sin(yaw)] == pytest.approx(v / np.hypot(*v), abs=1e-5)
-        assert arrow["shaft_length"] == pytest.approx(np.hypot(*v), abs=1e-4)
+        q = arrow.pose.orientation
+        yaw = 2 * math.atan2(q.z, q.w)
+        assert [math.cos(yaw), math.sin(yaw)] == pytest.approx(v / np.hypot(*v), abs=1e-9)
+        assert arrow.shaft_length == pytest.approx(np.hypot(*v), abs=1e-12)
 
 
-def test_scene_landed_drones_are_grey_and_flat(frames: list[StepFrame]) -> None:
-    frame = dataclasses.replace(frames[5], landed=np.array([True, False, False]))
-    scene = SceneBuilder(SceneStyle(labels=True, trail_length=3))
-    for f in (*frames[:4], frame):
-        update = json.loads(scene.encode(f, 0))
-    entities = {e["id"]: e for e in update["entities"]}
-    spheres = entities["drones"]["spheres"]
-    assert spheres[0]["color"] == LANDED and spheres[0]["size"]["z"] < spheres[0]["size"]["x"]
-    assert spheres[1]["color"] != LANDED and spheres[1]["size"]["z"] == spheres[1]["size"]["x"]
-    assert len(entities["velocities"]["arrows"]) == 2  # landed drones get none
-    assert [len(line["points"]) for line in entities["trails"]["lines"]] == [3, 3, 3]
-    assert [t["text"] for t in entities["labels"]["texts"]] == ["0", "1", "2"]
-    assert set(PRIMITIVE_FIELDS) <= set(entities["labels"])
+def test_scene_colours_match_drones_destinations_and_trails(
+    tmp_path: Path, frames: list[StepFrame]
+) -> None:
+    landed = dataclasses.replace(frames[6], landed=np.array([True, False, False]))
+    path = tmp_path / "colours.mcap"
+    record_episode(path, [*frames[:6], landed], META)
+    scenes = decoded_scenes(path)
+    assert len(scenes) == 7
+    assert all([e.id for e in s.entities] == SCENE_IDS for s in scenes)  # stable ids
+    last = {e.id: e for e in scenes[-1].entities}
+    spheres, labels = last["drones"].spheres, last["labels"].texts
+    cubes, goal_labels = last["destinations"].cubes, last["destinations"].texts
+    trails = last["trails"].lines
+    assert len(spheres) == len(labels) == len(cubes) == len(goal_labels) == len(trails) == 3
+    assert [t.text for t in labels] == [t.text for t in goal_labels] == ["0", "1", "2"]
+    palette = [tuple(c[:3]) for c in drone_colors(3).tolist()]  # the plots' colours
+    for i in range(3):
+        assert rgb(spheres[i].color) == rgb(cubes[i].color) == rgb(trails[i].color) == palette[i]
+        assert trails[i].color.a < cubes[i].color.a <= 1.0
+    assert len(set(palette)) == 3
+    # landed drone 0: its colour kept, flattened and dimmed; no velocity arrow
+    flat, full = spheres[0], spheres[1]
+    assert flat.size.z < flat.size.x == flat.size.y and full.size.z == full.size.x
+    assert flat.color.a < full.color.a == 1.0
+    assert spheres[2].size.z == spheres[2].size.x
+    assert len(last["velocities"].arrows) == 2
+    # labels sit by their drone and destination
+    for sphere, text in zip(spheres, labels, strict=True):
+        assert text.pose.position.x == sphere.pose.position.x
+    for cube, text in zip(cubes, goal_labels, strict=True):
+        assert text.pose.position.x == cube.pose.position.x
+
+
+def test_scene_builder_style_and_static_entities(frames: list[StepFrame]) -> None:
+    obstacle = SceneEntity(id="obstacles", frame_id="world", cylinders=[CylinderPrimitive()])
+    scene = SceneBuilder(SceneStyle(labels=False, trail_length=3), static=[obstacle])
+    for f in frames[:5]:
+        update = scene_decoder()(scene.encode(f, round(f.time * 1e9)))
+        ids = [e.id for e in update.entities]
+        assert ids == ["drones", "velocities", "destinations", "trails", "obstacles"]
+    entities = {e.id: e for e in update.entities}
+    assert [len(line.points) for line in entities["trails"].lines] == [3, 3, 3]
+    assert not entities["destinations"].texts  # labels off
+    assert len(entities["obstacles"].cylinders) == 1
+    with pytest.raises(ValueError, match="4 drones"):
+        big = dataclasses.replace(frames[5], positions=np.zeros((4, 2)))
+        scene.encode(big, 0)
+
+
+def test_palette_is_the_plots_and_needs_no_matplotlib() -> None:
+    import matplotlib as mpl
+    from matplotlib.colors import to_rgba_array
+
+    from flockctl.plots import _common
+
+    assert _common.drone_colors is drone_colors
+    # what the plots drew before the palette moved: matplotlib's tables less their greys
+    tab10 = [i for i in range(10) if i != 7]
+    tab20 = [i for i in range(20) if i not in (14, 15)]
+    for n in range(19):
+        name, pick = ("tab10", tab10) if n <= 9 else ("tab20", tab20)
+        want = to_rgba_array(mpl.colormaps[name](pick[:n]))
+        np.testing.assert_array_equal(drone_colors(n), want)
+    for n in (19, 100):
+        colors = drone_colors(n)
+        assert colors.shape == (n, 4) and (colors[:, 3] == 1.0).all()
+        assert len({tuple(c) for c in colors.tolist()}) == n
+        assert (np.ptp(colors[:, :3], axis=1) > 0.1).all()  # never grey
+    code = "import sys, flockctl.io; sys.exit(any(m.startswith('matplotlib') for m in sys.modules))"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 
 # --------------------------------------------------------------------------------------------

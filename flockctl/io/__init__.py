@@ -1,7 +1,9 @@
 """Episode files (SPEC §8): MCAP with JSON channels, a Foxglove scene, and a tolerant reader.
 
 ``EpisodeWriter`` / ``record_episode`` write ``flockctl.trace.StepFrame`` s; ``read_episode``
-loads a file back into an ``EpisodeTrace``, also one whose writer died mid-episode.
+loads a file back into an ``EpisodeTrace``, also one whose writer died mid-episode. The raw
+``/flock/*`` channels are JSON; ``/scene`` is protobuf ``foxglove.SceneUpdate`` (foxglove-sdk's
+messages and schema), each drone in its ``flockctl.palette`` colour.
 """
 
 from flockctl.io.reader import (
@@ -13,7 +15,7 @@ from flockctl.io.reader import (
     iter_messages,
     read_episode,
 )
-from flockctl.io.scene import SceneStyle
+from flockctl.io.scene import SceneBuilder, SceneStyle
 from flockctl.io.schemas import (
     CONTROL_SCHEMA,
     CONTROL_TOPIC,
@@ -23,6 +25,7 @@ from flockctl.io.schemas import (
     METRICS_TOPIC,
     REWARD_SCHEMA,
     REWARD_TOPIC,
+    SCENE_ENCODING,
     SCENE_SCHEMA,
     SCENE_TOPIC,
     STATE_SCHEMA,
@@ -39,6 +42,7 @@ __all__ = [
     "METRICS_TOPIC",
     "REWARD_SCHEMA",
     "REWARD_TOPIC",
+    "SCENE_ENCODING",
     "SCENE_SCHEMA",
     "SCENE_TOPIC",
     "STATE_SCHEMA",
@@ -49,6 +53,7 @@ __all__ = [
     "EpisodeWriter",
     "NotMcapError",
     "RawMessage",
+    "SceneBuilder",
     "SceneStyle",
     "iter_messages",
     "read_episode",

@@ -24,6 +24,7 @@ from mcap.exceptions import McapError, RecordLengthLimitExceeded
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
+from flockctl.errors import UserError
 from flockctl.io.codec import Payload, build_trace
 from flockctl.io.schemas import DATA_TOPICS, METADATA_NAME
 from flockctl.trace import EpisodeTrace
@@ -33,7 +34,7 @@ _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offse
 _PARSE_ERRORS = (McapError, ValueError, struct.error, UnicodeDecodeError, zstandard.ZstdError)
 
 
-class EpisodeFileError(Exception):
+class EpisodeFileError(UserError):
     """An episode file cannot be read; the message names the file."""
 
 

@@ -1,34 +1,71 @@
 """The ``/scene`` channel: one ``foxglove.SceneUpdate`` per step, drawing the flock in 2-D.
 
-Each update carries the same entity ids (``drones``, ``velocities``, ``destinations``,
-``trails``, ``labels``), so each replaces the previous step's in Foxglove's 3D panel and the
-flock moves. Drones are spheres (grey and flattened once landed), velocities arrows along the
-velocity (length ∝ speed), destinations small cubes, trails one line strip per drone. The
-builder keeps the trail history, so it must see an episode's frames in order.
+Drone i has one colour, ``flockctl.palette.drone_colors(N)[i]`` (the plots' colour for it),
+shared by its sphere, its destination cube and its trail (fainter), so a destination can be
+matched to its drone at a glance; a text label with the index sits by each drone and each
+destination. Landed drones keep their colour, flattened and dimmed. Velocities are neutral
+grey arrows along the velocity (length ∝ speed), trails a line strip per drone.
+
+Every update carries the same entity ids (``drones``, ``velocities``, ``destinations``,
+``labels``, ``trails``, then the static ones), so each replaces the previous step's in
+Foxglove's 3D panel and the flock moves. Static entities (obstacles, say) are given once to
+``SceneBuilder`` and repeated in every update: after a seek Foxglove rebuilds the scene from
+the latest update of the topic alone, so an entity sent only once would vanish.
+
+Messages are protobuf, built and encoded by foxglove-sdk's own ``foxglove.messages`` classes:
+the schema in the file is the sdk's ``SceneUpdate`` descriptor, Foxglove's definition rather
+than a hand-written copy. (The ``/flock/*`` channels stay JSON: their layouts are flockctl's.)
+The builder keeps the trail history, so it must see an episode's frames in order.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+from foxglove import Schema
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
 
-from flockctl.io.codec import Payload, dumps
-from flockctl.io.schemas import FRAME_ID, PRIMITIVE_FIELDS
+from flockctl.io.schemas import FRAME_ID, SCENE_ENCODING, SCENE_SCHEMA
+from flockctl.palette import drone_colors
 from flockctl.trace import StepFrame
 
-# RGBA colours in [0, 1].
-AIRBORNE = {"r": 0.12, "g": 0.47, "b": 0.71, "a": 1.0}
-LANDED = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0}
-ARROW = {"r": 0.17, "g": 0.63, "b": 0.17, "a": 1.0}
-DESTINATION = {"r": 1.0, "g": 0.5, "b": 0.05, "a": 0.9}
-TRAIL = {"r": 0.12, "g": 0.47, "b": 0.71, "a": 0.45}
-LABEL = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+ARROW = (0.55, 0.55, 0.55, 1.0)  # RGBA of every velocity arrow: grey, no drone's colour
+LABEL = (1.0, 1.0, 1.0, 1.0)  # RGBA of label text: the index, not its colour, pairs them
+DESTINATION_ALPHA = 0.9
 
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_LINE_STRIP = 0  # foxglove.LineType
+# An unset protobuf orientation decodes as the zero quaternion, not the identity: set it.
+_IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+_ORIGIN = Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY)
+
+
+def scene_schema() -> Schema:
+    """Schema record of ``/scene``: foxglove-sdk's own ``foxglove.SceneUpdate`` descriptor.
+
+    Its data is a serialized protobuf ``FileDescriptorSet``, as MCAP's ``protobuf`` schema
+    encoding wants; the sdk's keeps the file's schema in step with the messages it encodes.
+    """
+    schema = SceneUpdate.get_schema()
+    if (schema.name, schema.encoding) != (SCENE_SCHEMA, SCENE_ENCODING):
+        raise RuntimeError(f"foxglove-sdk's SceneUpdate schema is {schema.name}/{schema.encoding}")
+    return schema
 
 
 @dataclass(frozen=True)
@@ -37,154 +74,219 @@ class SceneStyle:
 
     drone_diameter: float = 1.0  # sphere diameter [m]
     landed_height: float = 0.2  # height of a landed drone's flattened sphere, × diameter
+    landed_alpha: float = 0.5  # opacity of a landed drone (its colour is kept)
     arrow_scale: float = 1.0  # arrow shaft length per unit speed [s] (m per m/s)
     destination_size: float = 0.6  # cube edge [m]
     trail_length: int = 100  # positions kept per drone trail (including the current one)
     trail_thickness: float = 0.15  # [m]
-    labels: bool = False  # a text label with each drone's index
-    decimals: int = 4  # scene coordinates rounded to 0.1 mm: the scene is for the eye
+    trail_alpha: float = 0.45  # opacity of a trail (in its drone's colour)
+    labels: bool = True  # a text label with the index by each drone and its destination
+    # Positions snapped to this grid [m]: the scene is for the eye, and on a power-of-two grid
+    # a double's low mantissa bytes are zero, which zstd halves the file with.
+    resolution: float = 2.0**-12
 
     def __post_init__(self) -> None:
         if self.trail_length < 1:
             raise ValueError(f"trail_length must be >= 1, got {self.trail_length}")
+        if not self.resolution > 0.0:
+            raise ValueError(f"resolution must be > 0 m, got {self.resolution}")
 
 
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+def _color(rgba: Sequence[float], alpha: float | None = None) -> Color:
+    r, g, b, a = (float(c) for c in rgba)
+    return Color(r=r, g=g, b=b, a=a if alpha is None else alpha)
 
 
-def _xyz(p: list[float], z: float = 0.0) -> dict[str, float]:
-    return {"x": p[0], "y": p[1], "z": z}
+def _at(x: float, y: float, orientation: Quaternion = _IDENTITY) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=0.0), orientation=orientation)
 
 
-def _pose(p: list[float], orientation: dict[str, float] = _IDENTITY) -> dict[str, Any]:
-    return {"position": _xyz(p), "orientation": orientation}
+class _Looks:
+    """Everything about n drones' primitives that stays the same from step to step."""
 
-
-def _entity(entity_id: str, ns: int, **primitives: list[Payload]) -> Payload:
-    """A ``foxglove.SceneEntity`` with every field present (empty lists where unused)."""
-    entity: Payload = {
-        "timestamp": _stamp(ns),
-        "frame_id": FRAME_ID,
-        "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0},  # until replaced
-        "frame_locked": False,
-        "metadata": [],
-    }
-    entity.update({name: primitives.get(name, []) for name in PRIMITIVE_FIELDS})
-    return entity
+    def __init__(self, n: int, style: SceneStyle) -> None:
+        self.n = n
+        palette = drone_colors(n)
+        self.airborne = [_color(c) for c in palette]
+        self.landed = [_color(c, style.landed_alpha) for c in palette]
+        self.destination = [_color(c, DESTINATION_ALPHA) for c in palette]
+        self.trail = [_color(c, style.trail_alpha) for c in palette]
+        d, c = style.drone_diameter, style.destination_size
+        self.full = Vector3(x=d, y=d, z=d)
+        self.flat = Vector3(x=d, y=d, z=d * style.landed_height)
+        self.cube = Vector3(x=c, y=c, z=c)
+        self.arrow = _color(ARROW)
+        self.label = _color(LABEL)
+        self.texts = [str(i) for i in range(n)]
 
 
 class SceneBuilder:
-    """Encodes one episode's frames, in order, as ``foxglove.SceneUpdate`` JSON messages."""
+    """Encodes one episode's frames, in order, as protobuf ``foxglove.SceneUpdate`` messages.
 
-    def __init__(self, style: SceneStyle | None = None) -> None:
+    ``static`` entities (drawn every step, unchanged: obstacles, say) follow the flock's in
+    every update; give them ids of their own and ``frame_id`` ``FRAME_ID``.
+    """
+
+    def __init__(self, style: SceneStyle | None = None, static: Sequence[SceneEntity] = ()) -> None:
         self.style = style or SceneStyle()
-        # Each step's positions as JSON points, one string per drone: a trail point is
-        # encoded once, not once per step it stays in the trail (the trails are most of
-        # the scene's bytes and of its encoding time).
-        self._trail: deque[list[str]] = deque(maxlen=self.style.trail_length)
-        line = {
-            "type": _LINE_STRIP,
-            "pose": _pose([0.0, 0.0]),
-            "thickness": self.style.trail_thickness,
-            "scale_invariant": False,
-            "points": [],
-            "color": TRAIL,
-            "colors": [],
-            "indices": [],
-        }
-        self._line = dumps(line).decode().split('"points":[]')
+        # Encoded once: protobuf appends the entities of concatenated SceneUpdate encodings.
+        self._static = SceneUpdate(entities=list(static)).encode() if static else b""
+        self._looks: _Looks | None = None
+        # Each drone's last positions; a Point3 is made once and reused by every later step's
+        # line strip while it stays in the trail.
+        self._trails: list[deque[Point3]] = []
+        self._goals: tuple[bytes, list[CubePrimitive], list[TextPrimitive]] | None = None
 
     def encode(self, frame: StepFrame, ns: int) -> bytes:
-        """The scene of ``frame`` stamped ``ns`` [ns] as JSON; extends the trails by a step.
+        """The scene of ``frame`` stamped ``ns`` [ns] as protobuf; extends the trails by a step.
 
         Entities in order: ``drones``, ``velocities``, ``destinations``, [``labels``],
-        ``trails``.
+        ``trails``, then the static ones.
         """
-        s = self.style
-        rounded = np.round(frame.positions, s.decimals)
-        if not np.isfinite(rounded).all():
+        pos = self._snap(frame.positions)
+        if not np.isfinite(pos).all():
             raise ValueError(f"step {frame.step}: positions are not finite")
-        pos = rounded.tolist()
-        self._trail.append([f'{{"x":{x!r},"y":{y!r},"z":0.0}}' for x, y in pos])
+        looks = self._looks_for(pos.shape[0])
+        xs, ys = pos[:, 0].tolist(), pos[:, 1].tolist()
         landed = np.asarray(frame.landed, dtype=bool).tolist()
+        for trail, x, y in zip(self._trails, xs, ys, strict=True):
+            trail.append(Point3(x=x, y=y, z=0.0))
+        stamp = Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+        cubes, goal_texts = self._destinations(frame, looks)
         entities = [
-            _entity("drones", ns, spheres=self._drones(pos, landed)),
-            _entity("velocities", ns, arrows=self._arrows(frame, landed)),
-            _entity("destinations", ns, cubes=self._destinations(frame)),
+            self._entity("drones", stamp, spheres=self._drones(xs, ys, landed, looks)),
+            self._entity("velocities", stamp, arrows=self._arrows(frame, xs, ys, landed, looks)),
+            self._entity("destinations", stamp, cubes=cubes, texts=goal_texts),
         ]
-        if s.labels:
-            entities.append(_entity("labels", ns, texts=self._labels(pos)))
-        head = dumps({"deletions": [], "entities": entities})
-        assert head.endswith(b"]}")
-        return head[:-2] + b"," + self._trails(ns) + b"]}"
+        if self.style.labels:
+            entities.append(self._entity("labels", stamp, texts=self._labels(xs, ys, looks)))
+        entities.append(self._entity("trails", stamp, lines=self._lines(looks)))
+        return SceneUpdate(entities=entities).encode() + self._static
 
-    def _trails(self, ns: int) -> bytes:
-        """The ``trails`` entity: a line strip per drone through its last positions."""
-        before, after = dumps(_entity("trails", ns)).split(b'"lines":[]')
-        if len(self._trail) < 2:  # a strip needs two points
-            return before + b'"lines":[]' + after
-        left, right = self._line
-        lines = ",".join(
-            left + '"points":[' + ",".join(step[i] for step in self._trail) + "]" + right
-            for i in range(len(self._trail[-1]))
+    @staticmethod
+    def _entity(
+        entity_id: str,
+        stamp: Timestamp,
+        *,
+        spheres: list[SpherePrimitive] | None = None,
+        arrows: list[ArrowPrimitive] | None = None,
+        cubes: list[CubePrimitive] | None = None,
+        texts: list[TextPrimitive] | None = None,
+        lines: list[LinePrimitive] | None = None,
+    ) -> SceneEntity:
+        """An entity in ``FRAME_ID`` that lasts until the next update replaces it."""
+        return SceneEntity(
+            timestamp=stamp,
+            frame_id=FRAME_ID,
+            id=entity_id,
+            spheres=spheres,
+            arrows=arrows,
+            cubes=cubes,
+            texts=texts,
+            lines=lines,
         )
-        return before + b'"lines":[' + lines.encode() + b"]" + after
 
-    def _drones(self, pos: list[list[float]], landed: list[bool]) -> list[Payload]:
-        d = self.style.drone_diameter
-        flat = {"x": d, "y": d, "z": d * self.style.landed_height}
-        full = {"x": d, "y": d, "z": d}
+    def _snap(self, xy: np.ndarray) -> np.ndarray:
+        """``xy`` [m] on the style's grid, as float64."""
+        r = self.style.resolution
+        return np.round(np.asarray(xy, dtype=np.float64) / r) * r
+
+    def _looks_for(self, n: int) -> _Looks:
+        """The per-drone constants, made at the first frame; a flock keeps its size."""
+        if self._looks is None:
+            self._looks = _Looks(n, self.style)
+            self._trails = [deque(maxlen=self.style.trail_length) for _ in range(n)]
+        elif n != self._looks.n:
+            raise ValueError(f"a frame has {n} drones, earlier frames {self._looks.n}")
+        return self._looks
+
+    def _drones(
+        self, xs: list[float], ys: list[float], landed: list[bool], looks: _Looks
+    ) -> list[SpherePrimitive]:
+        """A sphere per drone in its colour; a landed one flattened and dimmed."""
         return [
-            {
-                "pose": _pose(p),
-                "size": flat if down else full,
-                "color": LANDED if down else AIRBORNE,
-            }
-            for p, down in zip(pos, landed, strict=True)
+            SpherePrimitive(
+                pose=_at(xs[i], ys[i]),
+                size=looks.flat if landed[i] else looks.full,
+                color=looks.landed[i] if landed[i] else looks.airborne[i],
+            )
+            for i in range(looks.n)
         ]
 
-    def _arrows(self, frame: StepFrame, landed: list[bool]) -> list[Payload]:
+    def _arrows(
+        self, frame: StepFrame, xs: list[float], ys: list[float], landed: list[bool], looks: _Looks
+    ) -> list[ArrowPrimitive]:
         """One arrow per airborne, moving drone, from its centre along its velocity."""
-        s = self.style
         v = np.asarray(frame.velocities, dtype=np.float64)
         speed = np.hypot(v[:, 0], v[:, 1])
         half_yaw = 0.5 * np.arctan2(v[:, 1], v[:, 0])  # rotation about z
-        qz = np.round(np.sin(half_yaw), 6).tolist()
-        qw = np.round(np.cos(half_yaw), 6).tolist()
-        shaft = np.round(s.arrow_scale * speed, s.decimals).tolist()
-        pos = np.round(frame.positions, s.decimals).tolist()
-        d = s.drone_diameter
-        return [
-            {
-                "pose": _pose(pos[i], {"x": 0.0, "y": 0.0, "z": qz[i], "w": qw[i]}),
-                "shaft_length": shaft[i],
-                "shaft_diameter": 0.2 * d,
-                "head_length": 0.5 * d,
-                "head_diameter": 0.5 * d,
-                "color": ARROW,
-            }
-            for i in range(len(pos))
-            if not landed[i] and speed[i] > 0.0
-        ]
-
-    def _destinations(self, frame: StepFrame) -> list[Payload]:
-        c = self.style.destination_size
-        size = {"x": c, "y": c, "z": c}
-        dest = np.round(frame.destinations, self.style.decimals).tolist()
-        return [{"pose": _pose(g), "size": size, "color": DESTINATION} for g in dest]
-
-    def _labels(self, pos: list[list[float]]) -> list[Payload]:
+        qz, qw = np.sin(half_yaw).tolist(), np.cos(half_yaw).tolist()
+        shaft = (self.style.arrow_scale * speed).tolist()
+        moving = (speed > 0.0).tolist()
         d = self.style.drone_diameter
         return [
-            {
-                "pose": _pose([p[0], p[1] + d]),
-                "billboard": True,
-                "font_size": d,
-                "scale_invariant": False,
-                "color": LABEL,
-                "text": str(i),
-            }
-            for i, p in enumerate(pos)
+            ArrowPrimitive(
+                pose=_at(xs[i], ys[i], Quaternion(x=0.0, y=0.0, z=qz[i], w=qw[i])),
+                shaft_length=shaft[i],
+                shaft_diameter=0.2 * d,
+                head_length=0.5 * d,
+                head_diameter=0.5 * d,
+                color=looks.arrow,
+            )
+            for i in range(looks.n)
+            if moving[i] and not landed[i]
+        ]
+
+    def _destinations(
+        self, frame: StepFrame, looks: _Looks
+    ) -> tuple[list[CubePrimitive], list[TextPrimitive]]:
+        """A cube per destination in its drone's colour, and its label; rebuilt on a change."""
+        goals = self._snap(frame.destinations)
+        key = goals.tobytes()
+        if self._goals is None or self._goals[0] != key:  # destinations rarely move
+            gx, gy = goals[:, 0].tolist(), goals[:, 1].tolist()
+            cubes = [
+                CubePrimitive(pose=_at(gx[i], gy[i]), size=looks.cube, color=looks.destination[i])
+                for i in range(looks.n)
+            ]
+            lift = self.style.destination_size
+            texts = self._texts(gx, gy, lift, looks) if self.style.labels else []
+            self._goals = (key, cubes, texts)
+        return self._goals[1], self._goals[2]
+
+    def _labels(self, xs: list[float], ys: list[float], looks: _Looks) -> list[TextPrimitive]:
+        """Each drone's index, just beside it."""
+        return self._texts(xs, ys, self.style.drone_diameter, looks)
+
+    def _texts(
+        self, xs: list[float], ys: list[float], lift: float, looks: _Looks
+    ) -> list[TextPrimitive]:
+        """Drone indices at (x, y + ``lift``), facing the camera, sized with the drones."""
+        size = self.style.drone_diameter
+        return [
+            TextPrimitive(
+                pose=_at(xs[i], ys[i] + lift),
+                billboard=True,
+                font_size=size,
+                scale_invariant=False,
+                color=looks.label,
+                text=looks.texts[i],
+            )
+            for i in range(looks.n)
+        ]
+
+    def _lines(self, looks: _Looks) -> list[LinePrimitive]:
+        """A line strip per drone through its last positions, in its colour, fainter."""
+        if not self._trails or len(self._trails[0]) < 2:  # a strip needs two points
+            return []
+        return [
+            LinePrimitive(
+                type=LinePrimitiveLineType.LineStrip,
+                pose=_ORIGIN,
+                thickness=self.style.trail_thickness,
+                scale_invariant=False,
+                points=list(trail),
+                color=looks.trail[i],
+            )
+            for i, trail in enumerate(self._trails)
         ]

@@ -6,27 +6,33 @@ at open, before the first chunk, so a file cut short still has it), then zstd ch
 summary. Every finished chunk is pushed to the OS at once, so a writer killed mid-episode
 loses only the chunk it was filling; ``flush()`` ends that chunk early.
 
+The ``/flock/*`` channels are JSON under flockctl's JSON schemas, ``/scene`` protobuf under
+foxglove-sdk's schema; one ``mcap`` writer writes them all, so a plain MCAP reader (``mcap``'s
+own, with ``mcap-protobuf-support`` to decode the scene) reads the file.
+
 Log and publish time are simulation time in ns and the sequence number is the step, and
 nothing reads the wall clock, so two runs with the same seed write byte-identical files.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
 
+from foxglove.messages import SceneEntity
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from flockctl import __version__
 from flockctl.io.codec import dumps, frame_payloads
-from flockctl.io.scene import SceneBuilder, SceneStyle
+from flockctl.io.scene import SceneBuilder, SceneStyle, scene_schema
 from flockctl.io.schemas import (
-    CHANNELS,
+    DATA_CHANNELS,
     MESSAGE_ENCODING,
     METADATA_NAME,
     PROFILE,
+    SCENE_ENCODING,
     SCENE_TOPIC,
     SCHEMA_ENCODING,
 )
@@ -53,7 +59,8 @@ class EpisodeWriter:
                 w.write(frame)
 
     ``metadata`` becomes the MCAP metadata record ``flockctl``. ``scene`` styles the
-    ``/scene`` channel (trail length, labels, sizes).
+    ``/scene`` channel (trail length, labels, sizes); ``scene_static`` are entities drawn
+    unchanged at every step (obstacles, say), see ``flockctl.io.scene.SceneBuilder``.
     """
 
     def __init__(
@@ -63,12 +70,13 @@ class EpisodeWriter:
         *,
         chunk_size: int = 32 * 1024,
         scene: SceneStyle | None = None,
+        scene_static: Sequence[SceneEntity] = (),
     ) -> None:
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be > 0 bytes, got {chunk_size}")
         meta = _check_metadata(metadata)
         self.path = Path(path)
-        self._scene = SceneBuilder(scene)
+        self._scene = SceneBuilder(scene, scene_static)
         self._last_step = -1
         self._n: int | None = None
         self._closed = False
@@ -85,13 +93,18 @@ class EpisodeWriter:
             # chunk), so it precedes every chunk and survives a crash.
             self._writer.add_metadata(METADATA_NAME, meta)
             self._channels: dict[str, int] = {}
-            for spec in CHANNELS:
+            for spec in DATA_CHANNELS:
                 schema_id = self._writer.register_schema(
                     spec.schema_name, SCHEMA_ENCODING, dumps(spec.schema)
                 )
                 self._channels[spec.topic] = self._writer.register_channel(
                     spec.topic, MESSAGE_ENCODING, schema_id
                 )
+            fox = scene_schema()
+            schema_id = self._writer.register_schema(fox.name, fox.encoding, fox.data)
+            self._channels[SCENE_TOPIC] = self._writer.register_channel(
+                SCENE_TOPIC, SCENE_ENCODING, schema_id
+            )
             self._file.flush()
         except BaseException:
             self._closed = True
@@ -163,10 +176,13 @@ def record_episode(
     *,
     chunk_size: int = 32 * 1024,
     scene: SceneStyle | None = None,
+    scene_static: Sequence[SceneEntity] = (),
 ) -> int:
     """Write ``frames`` (one episode, in order) to ``path``; returns the number written."""
     count = 0
-    with EpisodeWriter(path, metadata, chunk_size=chunk_size, scene=scene) as writer:
+    with EpisodeWriter(
+        path, metadata, chunk_size=chunk_size, scene=scene, scene_static=scene_static
+    ) as writer:
         for frame in frames:
             writer.write(frame)
             count += 1

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib as mpl
 import numpy as np
 import yaml
 from matplotlib.axes import Axes
-from matplotlib.colors import to_rgba_array
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from pydantic import ValidationError
 
 from flockctl.config import Config, EnvConfig
+from flockctl.palette import drone_colors as drone_colors  # shared with the Foxglove scene
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -41,19 +40,6 @@ def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)
     return out
-
-
-def drone_colors(n: int) -> FloatArray:
-    """(n, 4) RGBA, one distinct colour per drone, never grey (grey means landed).
-
-    tab10 up to 9 drones, tab20 up to 18 (their greys left out), a hue ramp beyond.
-    """
-    for name, greys in (("tab10", (7,)), ("tab20", (14, 15))):
-        cmap = mpl.colormaps[name]
-        pick = [i for i in range(cmap.N) if i not in greys]
-        if n <= len(pick):
-            return to_rgba_array(cmap(pick[:n]))
-    return to_rgba_array(mpl.colormaps["turbo"](np.linspace(0.05, 0.95, n)))
 
 
 def rgba(colors: FloatArray, alpha: float | None = None) -> list[tuple[float, float, float, float]]:
