@@ -24,13 +24,15 @@ train: $(STAMP)
 audit: $(STAMP)
 	$(VENV)/bin/flockctl reward audit
 
+# What CI runs: lint, types, then the tests (the e2e ones included, the slow ones not).
 # pytest exits 5 when it collects nothing; say so instead of failing with a bare code.
-test: $(STAMP)
+test: lint type
 	@$(PY) -m pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	@$(PY) -m pytest -q -m slow; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "error: pytest collected no slow tests" >&2; fi; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check flockctl tests benchmarks

@@ -17,9 +17,9 @@ import json
 import statistics
 import time
 
-from flockctl.agents import build_model
 from flockctl.config import load_config
 from flockctl.envs.vec import make_vec_env
+from flockctl.learn.agents import build_model
 
 
 def rate(control: str, n_drones: int, rollouts: int) -> tuple[float, int]:

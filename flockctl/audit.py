@@ -20,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.evaluation import Controller, constant, evaluate, seeds_from
+from flockctl.evaluation import Controller, EvalResult, constant, evaluate, seeds_from
 from flockctl.sim import FlockSim
+from flockctl.sim.layout import K_D, N_GAINS
 from flockctl.types import FloatArray
 
 STRATEGIES = ("straight", "loiter", "never")
@@ -29,8 +30,8 @@ STRATEGIES = ("straight", "loiter", "never")
 
 def _brake(sim: FlockSim) -> FloatArray:
     """Pure damping at the largest K_d: decelerate and hover."""
-    g = np.zeros(5)
-    g[4] = sim.params.gain_high[4]
+    g = np.zeros(N_GAINS)
+    g[K_D] = sim.params.gain_high[K_D]
     return g
 
 
@@ -40,7 +41,7 @@ def loiter(cfg: Config) -> Controller:
     a_max = cfg.env.a_max if cfg.env.a_max is not None else np.inf
 
     def act(sim: FlockSim) -> FloatArray:
-        gains = np.broadcast_to(base, (sim.batch, sim.n, 5)).copy()
+        gains = np.broadcast_to(base, (sim.batch, sim.n, N_GAINS)).copy()
         dist = np.linalg.norm(sim.destinations - sim.positions, axis=-1)
         speed2 = (sim.velocities**2).sum(axis=-1)
         # Brake early enough to stop at loiter_distance: stopping distance v²/(2 a_max).
@@ -54,7 +55,7 @@ def loiter(cfg: Config) -> Controller:
 
 def never(sim: FlockSim) -> FloatArray:
     """Hover in place: pure damping for every drone."""
-    return np.broadcast_to(_brake(sim), (sim.batch, sim.n, 5))
+    return np.broadcast_to(_brake(sim), (sim.batch, sim.n, N_GAINS))
 
 
 def controllers(cfg: Config) -> dict[str, Controller]:
@@ -74,25 +75,18 @@ class AuditRow:
     steps: float  # mean episode length
 
     @classmethod
-    def of(cls, strategy: str, agg: dict[str, dict[str, float | int | None]]) -> AuditRow:
-        """A strategy's row from the aggregates of its evaluation."""
-
-        def mean(key: str) -> float:
-            return float(agg[key]["mean"] or 0.0)
-
+    def of(cls, strategy: str, result: EvalResult) -> AuditRow:
+        """A strategy's row from its evaluation."""
         return cls(
             strategy=strategy,
-            mean_return=mean("return"),
-            std_return=float(agg["return"]["std"] or 0.0),
-            arrival=mean("arrival_fraction"),
-            steps=mean("steps"),
+            mean_return=result.mean("return"),
+            std_return=result.aggregates["return"].std or 0.0,
+            arrival=result.mean("arrival_fraction"),
+            steps=result.mean("steps"),
         )
 
 
 def audit(cfg: Config) -> list[AuditRow]:
     """Score every strategy on seeds ``audit.seed_offset + k``, k < ``audit.episodes``."""
     seeds = seeds_from(cfg.audit.seed_offset, cfg.audit.episodes)
-    return [
-        AuditRow.of(name, evaluate(cfg, c, seeds).aggregates)
-        for name, c in controllers(cfg).items()
-    ]
+    return [AuditRow.of(name, evaluate(cfg, c, seeds)) for name, c in controllers(cfg).items()]

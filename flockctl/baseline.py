@@ -10,16 +10,25 @@ Round 1 always contains ``baseline.gains``, so the winner is never worse on the 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from flockctl.config import Config
-from flockctl.evaluation import evaluate, per_flock, seeds_from
-from flockctl.runs import write_json
-from flockctl.sim import GAIN_NAMES
+from flockctl.config import Config, ConfigSource
+from flockctl.evaluation import (
+    EvalResult,
+    Reference,
+    constant,
+    eval_seeds,
+    evaluate,
+    per_flock,
+    reference,
+    seeds_from,
+)
+from flockctl.runs import create_run, mcap_metadata, running, save_metrics, write_json
+from flockctl.sim import GAIN_NAMES, N_GAINS, budget
 from flockctl.types import FloatArray
 
 
@@ -82,7 +91,7 @@ def tune(cfg: Config, on_round: Callable[[int, int, Candidate], None] | None = N
     board: list[Candidate] = []
     for k in range(rounds):
         size = min(b.tune_population, b.tune_budget - k * b.tune_population)
-        cand = np.clip(mean + std * rng.standard_normal((size, 5)), lo, hi)
+        cand = np.clip(mean + std * rng.standard_normal((size, N_GAINS)), lo, hi)
         if k == 0:
             cand[0] = mean
         ret, arr = score(cfg, cand, seeds)
@@ -104,3 +113,62 @@ def save_tune(result: TuneResult, run: Path) -> None:
     (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
     best = result.best
     write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
+
+
+def new_run(
+    kind: str, cfg: Config, source: ConfigSource | None = None,
+    argv: Sequence[str] | None = None, root: Path | None = None,
+) -> tuple[Path, list[str]]:  # fmt: skip
+    """A run folder for a ``constant-gains`` or ``tune`` run, made after the budget check;
+    returns it and any warning about the run's cost."""
+    b = cfg.baseline
+    batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
+    warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
+    return create_run(kind, cfg, source, argv, root), [warning] if warning else []
+
+
+def _evaluate(
+    cfg: Config, gains: Sequence[float], run: Path, on_episode: Callable[[int], None] | None
+) -> EvalResult:
+    record = run / "episodes" if cfg.eval.record_mcap else None
+    return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
+                    metadata=mcap_metadata(run, cfg), on_episode_end=on_episode)  # fmt: skip
+
+
+def constant_run(
+    cfg: Config, run: Path, on_episode: Callable[[int], None] | None = None
+) -> EvalResult:
+    """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
+    with running(run):
+        result = _evaluate(cfg, cfg.baseline.gains, run, on_episode)
+        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
+                     gains=list(cfg.baseline.gains))  # fmt: skip
+    return result
+
+
+@dataclass(frozen=True)
+class TuneOutcome:
+    """A tune run: the search, its winner on the evaluation seeds, and ``baseline.gains``
+    on the same seeds."""
+
+    search: TuneResult
+    winner: EvalResult
+    reference: Reference
+
+
+def tune_run(
+    cfg: Config,
+    run: Path,
+    on_round: Callable[[int, int, Candidate], None] | None = None,
+    on_episode: Callable[[int], None] | None = None,
+) -> TuneOutcome:
+    """Search the best constant gains on the tuning seeds, then evaluate the winner and
+    ``baseline.gains`` on the evaluation seeds; files in ``run`` (``save_tune``)."""
+    with running(run):
+        search = tune(cfg, on_round)
+        save_tune(search, run)
+        won = _evaluate(cfg, search.best.gains, run, on_episode)
+        ref = reference(cfg, won, cfg.baseline.gains)
+        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(search.best.gains),
+                     reference=ref.as_dict())  # fmt: skip
+    return TuneOutcome(search, won, ref)

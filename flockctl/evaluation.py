@@ -22,7 +22,8 @@ import numpy as np
 
 from flockctl.config import Config
 from flockctl.metrics import EpisodeMetrics, aggregate, paired_difference
-from flockctl.sim import FlockSim, SimParams
+from flockctl.sim import N_GAINS, FlockSim, SimParams
+from flockctl.stats import Summary
 from flockctl.trace import StepFrame
 from flockctl.types import FloatArray
 
@@ -45,7 +46,7 @@ def constant(gains: Sequence[float] | FloatArray) -> Controller:
     g = np.asarray(gains, dtype=np.float64)
 
     def act(sim: FlockSim) -> FloatArray:
-        return np.broadcast_to(g, (sim.batch, sim.n, 5))
+        return np.broadcast_to(g, (sim.batch, sim.n, N_GAINS))
 
     return act
 
@@ -55,18 +56,41 @@ def per_flock(gains: FloatArray) -> Controller:
     g = np.asarray(gains, dtype=np.float64)
 
     def act(sim: FlockSim) -> FloatArray:
-        return np.broadcast_to(g[:, None, :], (sim.batch, sim.n, 5))
+        return np.broadcast_to(g[:, None, :], (sim.batch, sim.n, N_GAINS))
 
     return act
 
 
 @dataclass
 class EvalResult:
-    """Per-episode metric rows, their aggregates, and the MCAP files written."""
+    """Per-episode metric rows, their summaries by metric name, and the MCAP files written."""
 
     rows: list[dict[str, Any]]
-    aggregates: dict[str, dict[str, float | int | None]]
+    aggregates: dict[str, Summary]
     files: list[Path] = field(default_factory=list)
+
+    def mean(self, metric: str) -> float:
+        """The mean of ``metric`` over the episodes (NaN when it has no value)."""
+        m = self.aggregates[metric].mean
+        return float("nan") if m is None else m
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Constant gains flown on an evaluation's seeds, and the paired difference of returns."""
+
+    gains: tuple[float, ...]
+    result: EvalResult
+    difference: Summary
+    """Per-seed return of the evaluation minus the reference's."""
+    source: str = ""
+    """Where the gains came from (``baseline.gains``, a tune run's ``best_gains.json``)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form, as ``metrics.json`` stores it."""
+        return {"gains": list(self.gains), "source": self.source,
+                "aggregates": {k: v.as_dict() for k, v in self.result.aggregates.items()},
+                "return_difference": self.difference.as_dict()}  # fmt: skip
 
 
 def episode_path(folder: Path, seed: int) -> Path:
@@ -129,9 +153,11 @@ def _step_metrics(acc: EpisodeMetrics, b: int) -> dict[str, float]:
     return {k: float(v[b]) for k, v in acc.last_step.items()}
 
 
-def reference(cfg: Config, result: EvalResult, gains: Sequence[float]) -> dict[str, Any]:
-    """Constant ``gains`` on the seeds of ``result``: their aggregates and the paired
-    difference of returns (``result`` − reference), as ``metrics.json`` records them."""
+def reference(
+    cfg: Config, result: EvalResult, gains: Sequence[float], source: str = "baseline.gains"
+) -> Reference:
+    """Constant ``gains`` on the seeds of ``result``, and the paired difference of returns
+    (``result`` − reference)."""
     ref = evaluate(cfg, constant(gains), [r["seed"] for r in result.rows])
-    return {"gains": list(gains), "aggregates": ref.aggregates,
-            "return_difference": paired_difference(result.rows, ref.rows)}  # fmt: skip
+    return Reference(tuple(float(g) for g in gains), ref,
+                     paired_difference(result.rows, ref.rows), source)  # fmt: skip

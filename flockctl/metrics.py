@@ -2,7 +2,7 @@
 
 Every metric is defined once here. Step metrics take batched state ``(B, N, …)`` and return
 ``(B,)``; ``EpisodeMetrics`` accumulates them over an episode batch; ``aggregate`` turns
-per-episode rows into mean, IQM and a Student-t 95 % confidence interval.
+per-episode rows into ``flockctl.stats.Summary`` s (mean, IQM, bootstrap 95 % interval).
 
 Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
 
@@ -15,9 +15,15 @@ Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
   ``time_to_arrival_mean`` over the landed ones.
 - ``min_distance`` = min_t min_{i<j ∈ A_t} ||p_i − p_j||; ``collisions`` = number of times an
   airborne pair comes closer than ``env.collision_radius`` (a pair that stays close counts once).
-- ``polarisation``, ``mean_flockmates``, ``cohesion_radius``: the step metrics below, averaged
-  over steps.
-- ``path_length_ratio`` = mean_i (Σ_t ||p_i(t) − p_i(t−1)||) / ||g_i − p_i(0)||.
+- ``polarisation``: the step polarisation averaged over the steps with at least two airborne
+  drones (null if there is none): with one drone left in the air φ is 1 by definition, and a
+  late straggler would otherwise pull the episode towards 1.
+- ``mean_flockmates``, ``cohesion_radius``: the step metrics below, averaged over steps.
+- ``path_length_ratio`` = mean over landed drones of (Σ_t ||p_i(t) − p_i(t−1)||) /
+  (||g_i − p_i(0)|| − arrival_radius): the path flown over the shortest path to the landing
+  disc, so it is ≥ 1 (a drone lands as soon as it is within ``env.arrival_radius`` of its
+  destination, so dividing by the full trip gave ratios below 1). Null if no drone landed or
+  no landed drone started outside its landing disc.
 - ``control_effort`` = (1/N) Σ_t Σ_i ||u_i||² dt, the mean per drone.
 - ``gain_mean_K``, ``gain_std_K``, ``gain_at_limit_K``: mean, std and share at a limit of the
   applied gain K over airborne drone-steps.
@@ -31,26 +37,29 @@ from typing import Any
 
 import numba as nb
 import numpy as np
-from scipy import stats
 
 from flockctl.config import Config
-from flockctl.sim import GAIN_NAMES, FlockSim
+from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
 from flockctl.sim import kernels as K
+from flockctl.stats import CI_METHOD, Summary
 from flockctl.types import BoolArray, FloatArray
 
-CI_METHOD = "student-t 95%"
+__all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "paired_difference"]
+
 STEP_METRICS = ("polarisation", "mean_flockmates", "cohesion_radius", "min_distance", "collisions")
 
 
 def polarisation(vel: FloatArray, airborne: BoolArray) -> FloatArray:
     """(B,) φ = ||Σ_i v_i|| / Σ_i ||v_i|| over airborne drones; 1 aligned, 0 opposed.
 
-    0 when no airborne drone moves (the heading is undefined).
+    NaN with fewer than two airborne drones (one drone is aligned with itself by definition,
+    which says nothing about a flock); 0 when no airborne drone moves.
     """
     v = vel * airborne[..., None]
     speed = np.linalg.norm(v, axis=-1).sum(axis=-1)
     net = np.linalg.norm(v.sum(axis=-2), axis=-1)
-    return np.divide(net, speed, out=np.zeros_like(net), where=speed > 0)
+    phi = np.divide(net, speed, out=np.zeros_like(net), where=speed > 0)
+    return np.where(airborne.sum(axis=-1) >= 2, phi, np.nan)
 
 
 def mean_flockmates(counts: FloatArray, airborne: BoolArray) -> FloatArray:
@@ -123,9 +132,10 @@ class EpisodeMetrics:
         self.collisions = np.zeros(b, dtype=np.int64)
         self.sums = {k: np.zeros(b) for k in ("polarisation", "mean_flockmates", "cohesion_radius")}
         self.n_air_steps = np.zeros(b)
-        self.gain_sum = np.zeros((b, 5))
-        self.gain_sq = np.zeros((b, 5))
-        self.gain_limit = np.zeros((b, 5))
+        self.n_flock_steps = np.zeros(b)  # steps with >= 2 airborne drones (polarisation)
+        self.gain_sum = np.zeros((b, N_GAINS))
+        self.gain_sq = np.zeros((b, N_GAINS))
+        self.gain_limit = np.zeros((b, N_GAINS))
         self.gain_count = np.zeros(b)
         self.start_pos = np.zeros((b, n, 2))
         self.last_step: dict[str, FloatArray] = {}
@@ -170,8 +180,12 @@ class EpisodeMetrics:
         self.path[live] += moved[live]
         self._prev_pos = s.positions.copy()
         self.effort[live] += (s.u[live] ** 2).sum(axis=(-1, -2)) * dt / s.n
-        for k in self.sums:
+        for k in ("mean_flockmates", "cohesion_radius"):
             self.sums[k][live] += step[k][live]
+        phi = step["polarisation"]
+        defined = live & np.isfinite(phi)
+        self.sums["polarisation"][defined] += phi[defined]
+        self.n_flock_steps[defined] += 1
         self.n_air_steps[live] += 1
         w = (was_air & live[:, None])[..., None]
         g = s.gains
@@ -186,12 +200,15 @@ class EpisodeMetrics:
         """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""
         s = self.sim
         dt = self.cfg.env.dt
-        trip = np.linalg.norm(s.destinations - self.start_pos, axis=-1)
+        # Shortest path to the landing disc: the trip less the arrival radius.
+        shortest = np.linalg.norm(s.destinations - self.start_pos, axis=-1)
+        shortest -= self.cfg.env.arrival_radius
         out = []
         for b, seed in enumerate(seeds):
             landed = self.land_step[b] >= 0
             tta = [float(k * dt) if k >= 0 else None for k in self.land_step[b]]
-            ratio = self.path[b] / np.maximum(trip[b], 1e-12)
+            counted = landed & (shortest[b] > 1e-9)
+            ratio = self.path[b][counted] / shortest[b][counted]
             k = max(self.n_air_steps[b], 1)
             cnt = max(self.gain_count[b], 1)
             mean_g = self.gain_sum[b] / cnt
@@ -210,10 +227,12 @@ class EpisodeMetrics:
                 if np.isfinite(self.min_distance[b])
                 else None,
                 "collisions": int(self.collisions[b]),
-                "polarisation": float(self.sums["polarisation"][b] / k),
+                "polarisation": float(self.sums["polarisation"][b] / self.n_flock_steps[b])
+                if self.n_flock_steps[b] > 0
+                else None,
                 "mean_flockmates": float(self.sums["mean_flockmates"][b] / k),
                 "cohesion_radius": float(self.sums["cohesion_radius"][b] / k),
-                "path_length_ratio": float(ratio.mean()),
+                "path_length_ratio": float(ratio.mean()) if ratio.size else None,
                 "control_effort": float(self.effort[b]),
                 "time_to_arrival": tta,
             }
@@ -225,30 +244,16 @@ class EpisodeMetrics:
         return out
 
 
-def summary(values: Sequence[float | None]) -> dict[str, float | int | None]:
-    """Mean, IQM (mean of the middle 50 %), std and a Student-t 95 % CI of ``values``."""
-    x = np.asarray([v for v in values if v is not None], dtype=np.float64)
-    n = int(x.size)
-    if n == 0:  # e.g. time to arrival when no drone arrived: JSON null, not NaN
-        return {"mean": None, "iqm": None, "std": None, "ci_low": None, "ci_high": None, "n": 0}
-    mean = float(x.mean())
-    std = float(x.std(ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else 0.0
-    iqm = float(stats.trim_mean(x, 0.25)) if n > 3 else mean
-    return {"mean": mean, "iqm": iqm, "std": std, "ci_low": mean - half,
-            "ci_high": mean + half, "n": n}  # fmt: skip
-
-
-def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | int | None]]:
-    """``summary`` of every scalar metric over the episode rows (seed excluded)."""
+def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Summary]:
+    """``Summary`` of every scalar metric over the episode rows (seed excluded)."""
     keys = [k for k, v in rows[0].items() if k != "seed" and not isinstance(v, list)]
-    return {k: summary([r[k] for r in rows]) for k in keys}
+    return {k: Summary.of([r[k] for r in rows]) for k in keys}
 
 
 def paired_difference(
     a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]], key: str = "return"
-) -> dict[str, float | int | None]:
-    """``summary`` of the per-seed differences a − b of ``key``: the paired comparison.
+) -> Summary:
+    """``Summary`` of the per-seed differences a − b of ``key``: the paired comparison.
 
     Both evaluations must have run on the same seeds, in the same order; pairing removes the
     scene-to-scene spread that dominates the unpaired intervals.
@@ -256,4 +261,5 @@ def paired_difference(
     seeds_a, seeds_b = [r["seed"] for r in a], [r["seed"] for r in b]
     if seeds_a != seeds_b:
         raise ValueError("paired comparison needs the same seeds in the same order")
-    return summary([ra[key] - rb[key] for ra, rb in zip(a, b, strict=True)])
+    pairs = [(ra[key], rb[key]) for ra, rb in zip(a, b, strict=True)]
+    return Summary.of([x - y for x, y in pairs if x is not None and y is not None])

@@ -1,9 +1,16 @@
 """Run folders: ``runs/<stamp>_<experiment>_<kind>_s<seed>/``, self-describing.
 
 Written before any work starts: ``run.json`` (kind, experiment, seed, command, overrides,
-versions, git commit, status) and ``config.yaml`` (the resolved config). The work then adds
-``metrics.json``, ``episodes/*.mcap`` and ``plots/``. ``eval``, ``plot`` and ``replay`` need
-nothing but the folder. The root is ``runs/`` in the working directory, or ``$FLOCKCTL_RUNS``.
+versions, git commit, status, and the process working on it: pid, host, its start time) and
+``config.yaml`` (the resolved config). The work then adds ``metrics.json``,
+``episodes/*.mcap`` and ``plots/``. ``eval``, ``plot`` and ``replay`` need nothing but the
+folder. The root is ``runs/`` in the working directory, or ``$FLOCKCTL_RUNS``; no folder made
+here ever lies outside it.
+
+Status: ``running`` while a process works on the run (``running()`` sets it, and the end
+state), then ``done``, ``failed`` or ``interrupted``. A run whose process died without saying
+so (SIGKILL, power loss) still reads ``running`` in ``run.json``; ``status()`` reports it as
+``stale`` when that process is gone from this host.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -20,17 +28,28 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from flockctl.config import Config, ConfigSource, display_path, load_config, to_yaml
+from flockctl.config import Config, ConfigSource, compose_saved, display_path, to_yaml
+from flockctl.errors import UserError
 from flockctl.evaluation import EvalResult
-from flockctl.metrics import CI_METHOD
+from flockctl.stats import CI_METHOD
 
 RUNS_ENV = "FLOCKCTL_RUNS"
 PACKAGES = ("flockctl", "numpy", "numba", "gymnasium", "stable-baselines3", "torch", "mcap",
-            "hydra-core", "pydantic")  # fmt: skip
+            "hydra-core", "pydantic", "foxglove-sdk")  # fmt: skip
+STATUSES = ("running", "done", "failed", "interrupted", "stale")
+"""Every status a run can report; ``stale`` is never written, only read off a dead process."""
 
 
-class RunError(ValueError):
-    """A run folder is missing or malformed."""
+class RunError(UserError):
+    """A run folder is missing or malformed, or cannot be made."""
+
+
+class Interrupted(Exception):
+    """The work stopped on request (Ctrl-C, SIGTERM) after saving what it had."""
+
+    def __init__(self, message: str, exit_code: int = 130) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 def runs_root() -> Path:
@@ -82,6 +101,34 @@ def read_json(path: Path) -> Any:
         raise RunError(f"{path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
 
 
+def inside(root: Path, name: str) -> Path:
+    """``root / name``, refused unless it is a direct child of ``root`` (no separator, no
+    ``..``, not absolute): a name read from a config can never place a folder elsewhere."""
+    child = root / name
+    if not name or Path(name).name != name or name in (".", "..") or child.parent != root:
+        raise RunError(f"folder name {name!r} would leave {root}")
+    return child
+
+
+def make_folder(root: Path, base: str) -> Path:
+    """A new folder ``root/base`` (``base-2``, ``base-3``… if taken); never reuses one."""
+    path, k = inside(root, base), 1
+    while True:
+        try:
+            path.mkdir(parents=True)
+            return path
+        except FileExistsError:  # never reuse a folder: nothing already written is lost
+            k += 1
+            path = inside(root, f"{base}-{k}")
+        except OSError as exc:
+            raise RunError(f"cannot create a folder under {root}: {exc.strerror or exc}") from None
+
+
+def stamp() -> str:
+    """The time stamp that starts every run folder's name."""
+    return datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
 def create_run(
     kind: str,
     cfg: Config,
@@ -91,18 +138,8 @@ def create_run(
 ) -> Path:
     """Make a new run folder and describe the run in it, before any work starts."""
     root = runs_root() if root is None else root
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = f"{stamp}_{cfg.experiment}_{kind}_s{cfg.seed}"
-    path = root / base
-    k = 1
-    while True:
-        try:
-            path.mkdir(parents=True)
-            break
-        except FileExistsError:  # never reuse a folder: nothing already written is lost
-            k += 1
-            path = root / f"{base}-{k}"
-    (path / "config.yaml").write_text(to_yaml(cfg))
+    path = make_folder(root, f"{stamp()}_{cfg.experiment}_{kind}_s{cfg.seed}")
+    write_config(path, cfg)
     info = {
         "kind": kind,
         "label": f"{cfg.experiment}/{kind}",
@@ -113,6 +150,7 @@ def create_run(
         "config_file": display_path(source.config_file) if source else None,
         "created": datetime.now().isoformat(timespec="seconds"),
         "status": "running",
+        **process(),
         "versions": versions(),
         "git_commit": git_commit(),
     }
@@ -120,11 +158,72 @@ def create_run(
     return path
 
 
+def _start_ticks(pid: int) -> int | None:
+    """The process's start time in clock ticks since boot (Linux), or None if unknown.
+
+    Together with the pid it names a process: a pid reused by a later process has another
+    start time.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[19])  # field 22, after the command name
+
+
+def process() -> dict[str, Any]:
+    """This process as ``run.json`` records it: pid, host and start time."""
+    return {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "pid_start": _start_ticks(os.getpid()),
+    }
+
+
+def _alive(info: dict[str, Any]) -> bool:
+    """Whether the process ``info`` names still runs; True when it cannot be told (another
+    host, or a run.json without a pid)."""
+    pid, host = info.get("pid"), info.get("host")
+    if not isinstance(pid, int) or host != socket.gethostname():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # exists, owned by someone else
+    start = info.get("pid_start")
+    return start is None or _start_ticks(pid) in (None, start)
+
+
+def status(run: Path) -> str:
+    """The run's status: ``run.json``'s, or ``stale`` when it says running and its process is
+    gone."""
+    info = run_info(run)
+    recorded = str(info.get("status", "unknown"))
+    return "stale" if recorded == "running" and not _alive(info) else recorded
+
+
 def set_status(run: Path, status: str, **extra: Any) -> None:
     """Update ``run.json``'s status (``running``, ``done``, ``failed``, ``interrupted``)."""
+    if status not in STATUSES or status == "stale":
+        raise ValueError(f"not a status to write: {status}")
+    ended = {} if status == "running" else {"ended": datetime.now().isoformat(timespec="seconds")}
+    update_info(run, status=status, **extra, **ended)
+
+
+def update_info(run: Path, **keys: Any) -> None:
+    """Add or change keys of ``run.json`` (atomically)."""
     info = read_json(run / "run.json")
-    info.update(status=status, **extra)
+    info.update(keys)
     write_json(run / "run.json", info)
+
+
+def write_config(run: Path, cfg: Config) -> None:
+    """(Re)write the run's resolved ``config.yaml`` atomically."""
+    tmp = run / "config.yaml.tmp"
+    tmp.write_text(to_yaml(cfg))
+    tmp.replace(run / "config.yaml")
 
 
 def run_info(run: Path) -> dict[str, Any]:
@@ -137,9 +236,9 @@ def run_info(run: Path) -> dict[str, Any]:
     return info
 
 
-def run_config(run: Path) -> Config:
-    """The resolved config the run was made with."""
-    return load_config(run / "config.yaml")
+def run_config(run: Path, overrides: Sequence[str] = ()) -> Config:
+    """The resolved config the run was made with, with ``overrides`` (group swaps too)."""
+    return compose_saved(run / "config.yaml", overrides)[0]
 
 
 def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> Path:
@@ -171,11 +270,14 @@ def mcap_metadata(run: Path, cfg: Config) -> dict[str, str]:
 
 
 @contextmanager
-def running(run: Path) -> Iterator[Path]:
-    """Mark the run ``done`` when the block ends, ``interrupted`` on Ctrl-C, else ``failed``."""
+def running(run: Path, **start: Any) -> Iterator[Path]:
+    """The one place a run's status changes: ``running`` (with this process) when the block
+    starts, then ``done``, ``interrupted`` (Ctrl-C, SIGTERM: ``Interrupted`` or
+    ``KeyboardInterrupt``) or ``failed`` with the error. ``start`` adds keys to ``run.json``."""
+    set_status(run, "running", **process(), **start)
     try:
         yield run
-    except KeyboardInterrupt:
+    except (Interrupted, KeyboardInterrupt):
         set_status(run, "interrupted")
         raise
     except BaseException as exc:
@@ -197,7 +299,7 @@ def save_metrics(
         "label": label,
         "ci": CI_METHOD,
         "episodes": result.rows,
-        "aggregates": result.aggregates,
+        "aggregates": {k: v.as_dict() for k, v in result.aggregates.items()},
         "files": [str(f.relative_to(folder)) for f in result.files],
         **extra,
     })  # fmt: skip

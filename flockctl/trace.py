@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from flockctl.sim import FlockSim
+from flockctl.sim import N_GAINS, FlockSim
 from flockctl.sim import kernels as K
 from flockctl.types import BoolArray, FloatArray, IntArray
 
@@ -22,7 +22,7 @@ ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
     "velocities": (2,),
     "destinations": (2,),
     "landed": (),
-    "gains": (5,),
+    "gains": (N_GAINS,),
     "u": (2,),
     "guidance": (5, 2),
     "flockmates": (),
@@ -70,7 +70,7 @@ class StepFrame:
             velocities=sim.velocities[b].copy(),
             destinations=sim.destinations[b].copy(),
             landed=sim.landed[b].copy(),
-            gains=np.zeros((n, 5)) if first else sim.gains[b].copy(),
+            gains=np.zeros((n, N_GAINS)) if first else sim.gains[b].copy(),
             u=np.zeros((n, 2)) if first else sim.u[b].copy(),
             guidance=(sim.guidance if first else sim.guidance_prev)[b].copy(),
             flockmates=(sim.flockmates if first else sim.flockmates_prev)[b].astype(np.int64),

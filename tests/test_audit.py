@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
-from typer.testing import CliRunner
 
 from flockctl.audit import AuditRow, audit
-from flockctl.cli.main import app
 from flockctl.config import load_config
 
 
@@ -30,8 +30,8 @@ def test_delivery_reward_prefers_straight_arrival() -> None:
     assert rows["never"].arrival == 0.0
 
 
-def test_cli_audit_prints_every_strategy() -> None:
-    result = CliRunner().invoke(app, ["reward", "audit", "audit.episodes=2", "reward=paper"])
-    assert result.exit_code == 0, result.output
+def test_cli_audit_prints_every_strategy(cli: Any) -> None:
+    result = cli("reward", "audit", "audit.episodes=2", "reward=paper")
+    assert result.code == 0, result.output
     for name in ("straight", "loiter", "never", "preset paper"):
         assert name in result.output

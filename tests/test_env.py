@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from reference import control_law, flockmate_counts
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import flockctl
@@ -18,22 +19,6 @@ from flockctl.envs import FlockEnv, LearnerView
 STATE_KEYS = {"positions", "velocities", "destinations", "landed", "flockmates"}
 STEP_KEYS = STATE_KEYS | {"gains", "u", "guidance", "reward_terms"}
 TERM_KEYS = {"flock", "endpoint", "penalty", "arrival", "total"}
-
-
-def flockmate_counts(p: np.ndarray, landed: np.ndarray, r_p: float) -> np.ndarray:
-    """|F_i| by brute force (SPEC §2.2)."""
-    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    mate = (d <= r_p) & ~landed[None, :]
-    np.fill_diagonal(mate, False)
-    return mate.sum(axis=1)
-
-
-def control_law(gains: np.ndarray, guidance: np.ndarray, a_max: float) -> np.ndarray:
-    """u = K_a V_E + K_s V_S + K_al V_Al + K_c V_C − K_d V_d, saturated to a_max."""
-    sign = np.array([1, 1, 1, 1, -1.0])
-    u = np.einsum("nk,nkd->nd", gains * sign, guidance)
-    norm = np.linalg.norm(u, axis=1, keepdims=True)
-    return np.where(norm > a_max, u * a_max / np.maximum(norm, 1e-300), u)
 
 
 def flat_info(info: dict[str, Any]) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Metrics on hand-made states (SPEC §7) and their aggregation."""
+"""flockctl/metrics.py: metrics on hand-made states (docs/model.md §7) and their aggregation."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ import pytest
 from flockctl.config import Config
 from flockctl.evaluation import constant, evaluate
 from flockctl.metrics import (
+    EpisodeMetrics,
     aggregate,
     cohesion_radius,
     mean_flockmates,
     pair_stats,
     polarisation,
-    summary,
 )
+from flockctl.sim import FlockSim, SimParams
 
 AIR3 = np.ones((1, 3), dtype=np.bool_)
 
@@ -35,6 +36,39 @@ def test_polarisation_ignores_landed_and_still_drones() -> None:
     airborne = np.array([[True, False, True]])
     assert polarisation(vel, airborne)[0] == pytest.approx(1.0)
     assert polarisation(np.zeros((1, 3, 2)), AIR3)[0] == 0.0
+
+
+def test_polarisation_needs_two_airborne_drones() -> None:
+    """One drone left in the air is aligned with itself: undefined, not 1."""
+    vel = np.array([[[1.0, 0.0], [0.0, 1.0], [3.0, 4.0]]])
+    assert math.isnan(polarisation(vel, np.array([[False, False, True]]))[0])
+    assert math.isnan(polarisation(vel, np.zeros((1, 3), dtype=np.bool_))[0])
+
+
+def test_episode_polarisation_leaves_out_a_lone_straggler() -> None:
+    """Two drones land at once; the third flies on alone: its steps do not count."""
+    cfg = Config.model_validate({"env": {"n_drones": 3, "t_max": 300, "perception_radius": 0}})
+    p = np.array([[10.0, 50.0], [10.0, 52.0], [10.0, 90.0]])
+    g = np.array([[30.0, 50.0], [30.0, 52.0], [95.0, 10.0]])
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
+    sim.reset([np.random.default_rng(0)], options={"positions": p, "destinations": g})
+    acc = EpisodeMetrics(sim, cfg)
+    acc.start()
+    phis, pairs = [], 0
+    live = np.ones(1, dtype=np.bool_)
+    gains = np.broadcast_to(np.array(cfg.baseline.gains), (1, 3, 5))
+    while live.any():
+        sim.step(gains)
+        acc.update(live)
+        air = ~sim.landed
+        if air.sum() >= 2:
+            phis.append(polarisation(sim.velocities, air)[0])
+            pairs += 1
+        live &= ~(sim.terminated | sim.truncated)
+    row = acc.rows([0])[0]
+    assert row["arrival_fraction"] == 1.0
+    assert 0 < pairs < row["steps"]  # the lone straggler flew steps that are left out
+    assert row["polarisation"] == pytest.approx(np.mean(phis))
 
 
 def test_cohesion_radius_and_flockmates() -> None:
@@ -64,25 +98,36 @@ def test_pair_stats_min_distance_and_collision_events() -> None:
     assert math.isinf(d[0]) and ev[0] == 0
 
 
-def test_summary_student_t_interval() -> None:
-    s = summary([1.0, 2.0, 3.0, 4.0])
-    assert s["mean"] == pytest.approx(2.5)
-    half = 3.182446305284263 * np.std([1, 2, 3, 4], ddof=1) / 2  # t_{0.975, 3}
-    assert s["ci_low"] == pytest.approx(2.5 - half) and s["ci_high"] == pytest.approx(2.5 + half)
-    assert s["iqm"] == pytest.approx(2.5)
-    assert summary([7.0])["ci_low"] == 7.0
-    assert summary([None, None])["n"] == 0  # e.g. no drone arrived: null, not NaN
-
-
 def test_episode_metrics_of_a_constant_gain_run() -> None:
     cfg = Config.model_validate({"env": {"n_drones": 3, "t_max": 400}})
     res = evaluate(cfg, constant(cfg.baseline.gains), [1, 2])
     row = res.rows[0]
     assert row["arrival_fraction"] == 1.0 and row["stragglers"] == 0
     assert row["steps"] == max(t for t in row["time_to_arrival"]) / cfg.env.dt
-    assert row["path_length_ratio"] >= 1.0 - 1e-9  # no path is shorter than the straight line
+    # The path flown over the shortest path to the landing disc (trip − arrival radius).
+    assert row["path_length_ratio"] >= 1.0
     assert 0.0 <= row["polarisation"] <= 1.0
     assert row["gain_mean_K_a"] == pytest.approx(5.0) and row["gain_std_K_a"] == pytest.approx(0)
     assert row["gain_at_limit_K_s"] == pytest.approx(1.0)  # K_s = 20 = the upper limit
-    assert res.aggregates["return"]["n"] == 2
+    assert res.aggregates["return"].n == 2
     assert set(aggregate(res.rows)) == set(res.aggregates)
+
+
+def test_path_length_ratio_of_a_straight_flight_is_one() -> None:
+    """A lone drone flying straight to its destination: path = trip − arrival radius (the
+    old definition, path / trip, gave 0.96 here)."""
+    cfg = Config.model_validate({"env": {"n_drones": 1, "t_max": 400}})
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
+    p, g = np.array([[10.0, 10.0]]), np.array([[60.0, 10.0]])
+    sim.reset([np.random.default_rng(0)], options={"positions": p, "destinations": g})
+    acc = EpisodeMetrics(sim, cfg)
+    acc.start()
+    live = np.ones(1, dtype=np.bool_)
+    while live.any():
+        sim.step(np.array([[[5.0, 0.0, 0.0, 0.0, 0.0]]]))
+        acc.update(live)
+        live &= ~(sim.terminated | sim.truncated)
+    row = acc.rows([0])[0]
+    flown = 60.0 - 10.0 - np.linalg.norm(sim.positions[0, 0] - g[0])
+    assert row["path_length_ratio"] == pytest.approx(flown / (50.0 - cfg.env.arrival_radius))
+    assert 1.0 <= row["path_length_ratio"] < 1.0 + cfg.env.arrival_radius / 48

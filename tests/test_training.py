@@ -1,222 +1,239 @@
-"""Training end to end on a tiny budget: train → eval, resume after SIGKILL, safe loading."""
+"""flockctl/learn/training.py end to end on a tiny budget: start, resume, interrupts, curves.
+
+The e2e tests run the real CLI (in-process through ``main``, or as a child process where a
+signal or a kill is part of the test).
+"""
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
 import pytest
-import torch
-from typer.testing import CliRunner
+from conftest import REPO, SMOKE, only_run, run_json, spawn, wait_for
 
-from flockctl.agents import CKPT, CheckpointError, build_model, load_weights, restore, save_state
-from flockctl.cli.main import app
 from flockctl.config import load_config
-from flockctl.envs.vec import make_vec_env
-from flockctl.runs import create_run
-from flockctl.training import train
+from flockctl.learn import training
+from flockctl.learn.agents import checkpoints
+from flockctl.runs import status
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = str(REPO / "conf" / "smoke.yaml")
-runner = CliRunner()
-
-
-@pytest.fixture
-def runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("FLOCKCTL_RUNS", str(tmp_path))
-    return tmp_path
+LONG = [SMOKE, "train.total_timesteps=400000", "train.checkpoint_every=512",
+        "train.eval_every=100000", "train.keep_checkpoints=50"]  # fmt: skip
 
 
-def _only_run(root: Path) -> Path:
-    (run,) = [p for p in root.iterdir() if (p / "run.json").exists()]
-    return run
+def _rows(path: Path, column: str) -> list[float]:
+    with path.open(newline="") as f:
+        return [float(r[column]) for r in csv.DictReader(f)]
 
 
+def _tree(run: Path) -> dict[str, str]:
+    """Every file of a run folder with a hash of its content."""
+    return {str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(run.rglob("*")) if p.is_file()}  # fmt: skip
+
+
+@pytest.mark.e2e
 @pytest.mark.parametrize("control", ["central", "shared"])
-def test_smoke_train_then_eval(runs: Path, control: str) -> None:
-    res = runner.invoke(app, ["train", SMOKE, f"env.control={control}"])
-    assert res.exit_code == 0, res.output
-    run = _only_run(runs)
-    info = json.loads((run / "run.json").read_text())
-    assert info["status"] == "done" and info["kind"] == "train"
+def test_smoke_train_eval_plot(cli: object, runs: Path, control: str) -> None:
+    res = cli("train", SMOKE, f"env.control={control}")  # type: ignore[operator]
+    assert res.code == 0, res.output
+    assert res.out.startswith("run folder: ")
+    run = only_run(runs)
+    info = run_json(run)
+    assert info["status"] == "done" and info["kind"] == "train" and info["pid"] == os.getpid()
+    assert info["agent_arguments"]["algo"] == "PPO"
     for name in ("config.yaml", "best.zip", "final.zip", "evals.csv", "episodes.csv",
                  "logs/progress.csv", "metrics.json"):  # fmt: skip
         assert (run / name).exists(), name
-    assert list((run / "checkpoints").glob("ckpt_*.zip"))
+    assert 1 <= len(checkpoints(run / "checkpoints")) <= 3  # train.keep_checkpoints
     assert len(list((run / "episodes").glob("*.mcap"))) == 2
-    res = runner.invoke(app, ["eval", str(run), "--deterministic", "--episodes", "2"])
-    assert res.exit_code == 0, res.output
-    assert "baseline.gains" in res.output and "return − baseline.gains" in res.output
+    res = cli("eval", str(run), "--deterministic", "--episodes", "2")  # type: ignore[operator]
+    assert res.code == 0, res.output
+    assert "baseline.gains" in res.out and "return − baseline.gains" in res.out
     (out,) = (run / "evals").glob("2*/metrics.json")
     assert len(json.loads(out.read_text())["episodes"]) == 2
-    res = runner.invoke(app, ["plot", str(run)])
-    assert res.exit_code == 0, res.output
-    for name in ("training", "trajectories", "gains", "metrics", "reward_field", "penalty"):
-        assert (run / "plots" / f"{name}.png").stat().st_size > 10_000, name
-    episode = sorted((run / "episodes").glob("*.mcap"))[0]
-    res = runner.invoke(app, ["replay", str(episode), "--out", str(run / "ep.gif")])
-    assert res.exit_code == 0, res.output
-    assert (run / "ep.gif").stat().st_size > 10_000
+    res = cli("plot", str(run))  # type: ignore[operator]
+    assert res.code == 0, res.output
 
 
-def test_shared_policy_runs_at_another_n(runs: Path) -> None:
-    assert runner.invoke(app, ["train", SMOKE, "env.control=shared"]).exit_code == 0
-    run = _only_run(runs)
-    res = runner.invoke(app, ["eval", str(run), "--episodes", "1", "env.n_drones=5"])
-    assert res.exit_code == 0, res.output
+def test_shared_policy_runs_at_another_n_and_in_another_scenario(
+    cli: object, trained: dict[str, Path]
+) -> None:
+    run = trained["shared"]
+    res = cli("eval", str(run), "env.n_drones=5", "scenario=corridor", "--episodes", "1",  # type: ignore[operator]
+              "--json")  # fmt: skip
+    assert res.code == 0, res.output
+    doc = json.loads(res.out)
+    assert doc["metrics"]["return"]["n"] == 1 and doc["status"] == "done"
+    saved = json.loads((Path(doc["folder"]) / "metrics.json").read_text())
+    assert saved["overrides"] == ["env.n_drones=5", "scenario=corridor", "eval.episodes=1"]
 
 
-def test_central_checkpoint_at_another_n_is_one_clear_error(runs: Path) -> None:
-    assert runner.invoke(app, ["train", SMOKE]).exit_code == 0
-    run = _only_run(runs)
-    res = runner.invoke(app, ["eval", str(run), "--episodes", "1", "env.n_drones=4"])
-    assert res.exit_code == 2
-    assert "best.zip does not fit this config" in res.output
-    assert "size mismatch" in res.output
-    cut = run / "cut.zip"
-    data = (run / "best.zip").read_bytes()
-    cut.write_bytes(data[: len(data) // 2])
-    res = runner.invoke(app, ["eval", str(run), "--checkpoint", str(cut)])
-    assert res.exit_code == 2 and "truncated or corrupt" in res.output
-    res = runner.invoke(app, ["eval", str(run), "--checkpoint", str(run / "nope.zip")])
-    assert res.exit_code == 2 and "checkpoint not found" in res.output
+def test_a_central_checkpoint_at_another_n_is_one_clear_error(
+    cli: object, trained: dict[str, Path]
+) -> None:
+    run = trained["central"]
+    before = _tree(run)
+    res = cli("eval", str(run), "env.n_drones=4")  # type: ignore[operator]
+    assert res.code == 2 and res.out == ""
+    assert res.err.count("\n") == 1 and res.err.startswith("error: checkpoint ")
+    assert "trained for ppo, central control, N = 9" in res.err and "N = 4" in res.err
+    assert _tree(run) == before  # nothing written
 
 
-def test_loading_runs_no_code_from_the_checkpoint(tmp_path: Path) -> None:
-    cfg = load_config(SMOKE)
-    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-    good = tmp_path / "model.zip"
-    model.save(good)
-    marker = tmp_path / "pwned"
-    payload = (
-        "import pickle, os\n"
-        "class P:\n"
-        f"    def __reduce__(self): return (os.system, ('touch {marker}',))\n"
-        "print(pickle.dumps(P()).hex())\n"
-    )
-    evil = bytes.fromhex(subprocess.check_output([sys.executable, "-c", payload], text=True))
-    crafted = tmp_path / "crafted.zip"
-    with zipfile.ZipFile(good) as src, zipfile.ZipFile(crafted, "w") as dst:
-        for item in src.infolist():
-            body = src.read(item.filename)
-            if item.filename == "data":
-                body = json.dumps({"policy_class": {":serialized:": evil.hex()}}).encode()
-            dst.writestr(item, body)
-    fresh = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-    load_weights(fresh, crafted)
-    assert not marker.exists()
-    for a, b in zip(model.policy.state_dict().values(), fresh.policy.state_dict().values(),
-                    strict=True):  # fmt: skip
-        assert torch.equal(a, b)
-    with pytest.raises(CheckpointError, match="not found"):
-        load_weights(fresh, tmp_path / "missing.zip")
-
-
-def _weights_hash(path: Path) -> str:
-    with zipfile.ZipFile(path) as z:
-        return hashlib.sha256(z.read("policy.pth")).hexdigest()
+def test_eval_of_another_runs_checkpoint_names_both_algorithms(
+    cli: object, trained: dict[str, Path], tmp_path: Path
+) -> None:
+    other = tmp_path / "a2c_run"
+    cfg = load_config(SMOKE, ["agent=a2c", "train.progress=false", "eval.record_mcap=false"])
+    run = training.new_run(cfg, root=tmp_path)
+    training.start(cfg, run)
+    run.rename(other)
+    res = cli("eval", str(trained["central"]), "--checkpoint", str(other / "final.zip"))  # type: ignore[operator]
+    assert res.code == 2
+    assert "was trained for a2c" in res.err and "this config asks for ppo" in res.err
 
 
 def test_same_seed_same_weights_and_metrics(tmp_path: Path) -> None:
     cfg = load_config(SMOKE, ["train.progress=false", "eval.record_mcap=false"])
     results = []
     for k in range(2):
-        run = create_run("train", cfg, root=tmp_path / str(k))
-        out = train(cfg, run)
-        assert out.final is not None
-        results.append((_weights_hash(run / "final.zip"), out.final.rows))
+        run = training.new_run(cfg, root=tmp_path / str(k))
+        out = training.start(cfg, run)
+        with zipfile.ZipFile(run / "final.zip") as z:
+            results.append((hashlib.sha256(z.read("policy.pth")).hexdigest(), out.final.rows))
     assert results[0] == results[1]
 
 
-def _spawn(args: list[str], env_runs: Path) -> subprocess.Popen[str]:
-    env = {**os.environ, "FLOCKCTL_RUNS": str(env_runs)}
-    cmd = [sys.executable, "-m", "flockctl", *args]
-    return subprocess.Popen(
-        cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
+@pytest.mark.filterwarnings("ignore:skipping ckpt_")
+@pytest.mark.parametrize("case", ["no checkpoints", "done", "running", "corrupt only"])
+def test_a_refused_resume_changes_nothing_on_disk(
+    cli: object, trained: dict[str, Path], tmp_path: Path, case: str
+) -> None:
+    run = Path(shutil.copytree(trained["central"], tmp_path / "run"))
+    if case == "no checkpoints":
+        shutil.rmtree(run / "checkpoints")
+    elif case == "corrupt only":
+        for _, p in checkpoints(run / "checkpoints"):
+            p.write_bytes(b"PK\x03\x04 cut")
+    elif case == "running":  # this very process claims the run
+        info = run_json(run)
+        info.update(status="running", pid=os.getpid())
+        (run / "run.json").write_text(json.dumps(info))
+    before = _tree(run)
+    extra = [] if case == "done" else ["train.total_timesteps=512"]
+    res = cli("train", "--resume", str(run), *extra)  # type: ignore[operator]
+    assert res.code == 2, res.output
+    assert res.err.startswith("error: ") and res.err.count("\n") == 1
+    expect = {
+        "no checkpoints": "nothing to resume from",
+        "corrupt only": "nothing to resume",
+        "done": "is done at 256 timesteps",
+        "running": "is being trained by process",
+    }
+    assert expect[case] in res.err
+    assert _tree(run) == before
 
 
-def _wait_for_checkpoint(root: Path, proc: subprocess.Popen[str], timeout: float = 120) -> Path:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        found = [p for p in root.glob("*/checkpoints/ckpt_*.zip") if CKPT.search(p.name)]
-        if found:
-            return found[0].parents[1]
-        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
-        time.sleep(0.2)
-    raise AssertionError("no checkpoint appeared")
+def test_resume_refuses_a_conf(cli: object, trained: dict[str, Path]) -> None:
+    res = cli("train", "--resume", str(trained["central"]), SMOKE)  # type: ignore[operator]
+    assert res.code == 2 and "drop CONF" in res.err
 
 
-LONG = [SMOKE, "train.total_timesteps=200000", "train.checkpoint_every=512",
-        "train.eval_every=100000"]  # fmt: skip
+def _start_long(root: Path, *extra: str) -> tuple[subprocess.Popen[str], Path]:
+    proc = spawn(["train", *LONG, *extra], root)
+    run = wait_for(lambda: next(iter(root.glob("*/checkpoints/ckpt_*.zip")), None), proc)
+    return proc, run.parents[1]
 
 
-def test_sigkill_then_resume(tmp_path: Path) -> None:
-    proc = _spawn(["train", *LONG], tmp_path)
-    run = _wait_for_checkpoint(tmp_path, proc)
-    time.sleep(1.0)
+def _curves_hold_each_timestep_once(run: Path) -> None:
+    for name, column in training.CURVES:
+        steps = _rows(run / name, column)
+        assert steps == sorted(steps), name
+        if name != "episodes.csv":  # several flocks may end an episode on the same step
+            assert len(steps) == len(set(steps)), name
+
+
+@pytest.mark.e2e
+def test_sigkill_leaves_a_stale_run_that_resumes_with_whole_curves(tmp_path: Path) -> None:
+    proc, run = _start_long(tmp_path)
+    wait_for(lambda: len(checkpoints(run / "checkpoints")) >= 3, proc)
     proc.kill()
     proc.wait()
+    assert run_json(run)["status"] == "running" and status(run) == "stale"
     (run / "checkpoints" / "ckpt_999999999999.zip").write_bytes(b"PK\x03\x04 half written")
     (run / "checkpoints" / "ckpt_999999999998.tmp.zip").write_bytes(b"PK")  # an unfinished save
-    # the kill may land mid-save and leave a ckpt_….tmp.zip: the library never reads those
-    names = [CKPT.search(p.name) for p in (run / "checkpoints").glob("ckpt_*.zip")]
-    steps = sorted(int(m.group(1)) for m in names if m and m.group(1) != "999999999999")
-    env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
-    resumed = subprocess.run(
-        [sys.executable, "-m", "flockctl", "train", "--resume", str(run),
-         f"train.total_timesteps={steps[-1] + 1024}"],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    assert "skipping ckpt_999999999999.zip" in resumed.stderr
-    info = json.loads((run / "run.json").read_text())
-    assert info["status"] == "done" and info["timesteps"] >= steps[-1] + 1024
-    assert (run / "final.zip").exists()
+    good = [s for s, _ in checkpoints(run / "checkpoints") if s != 999999999999]
+    rows_before = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
+    target = good[-1] + 1024
+    resumed = spawn(["train", "--resume", str(run), f"train.total_timesteps={target}"], tmp_path)
+    out, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, out
+    assert "skipping ckpt_999999999999.zip" in out and f"resuming at {good[-1]:,}" in out
+    info = run_json(run)
+    assert info["status"] == "done" and info["timesteps"] >= target
+    assert info["resumes"][0]["from"] == good[-1]
+    rows = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
+    kept = [r for r in rows_before if r <= good[-1]]
+    assert rows[: len(kept)] == kept and rows[len(kept)] > good[-1]  # rows before survive
+    _curves_hold_each_timestep_once(run)
+    lost = [r for r in rows_before if r > good[-1]]
+    if lost:  # the stretch after the checkpoint was trained again; its old rows are kept aside
+        assert _rows(run / "logs" / "progress.discarded.csv", "time/total_timesteps") == lost
 
 
-def test_sigint_stops_cleanly_with_exit_130(tmp_path: Path) -> None:
-    proc = _spawn(["train", *LONG], tmp_path)
-    run = _wait_for_checkpoint(tmp_path, proc)
+@pytest.mark.e2e
+def test_interrupts_and_resumes_keep_every_curve_row_once(tmp_path: Path) -> None:
+    proc, run = _start_long(tmp_path)
+    wait_for(lambda: (run / "logs" / "progress.csv").is_file() and len(
+        _rows(run / "logs" / "progress.csv", "time/total_timesteps")) >= 2, proc)  # fmt: skip
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out
-    info = json.loads((run / "run.json").read_text())
-    assert info["status"] == "interrupted"
-    assert "--resume" in out
+    assert run_json(run)["status"] == "interrupted" and "--resume" in out
+    first = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
+    stopped = run_json(run)["timesteps"]
+    resumed = spawn(["train", "--resume", str(run), f"train.total_timesteps={stopped + 2048}"],
+                    tmp_path)  # fmt: skip
+    out, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, out
+    rows = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
+    assert rows[: len(first)] == first and len(rows) > len(first)
+    _curves_hold_each_timestep_once(run)
 
 
-def test_bad_agent_params_fail_before_a_run_folder_exists(runs: Path) -> None:
-    res = runner.invoke(app, ["train", SMOKE, "agent.params.n_stepz=8"])
-    assert res.exit_code == 2
-    assert "agent.params.n_stepz: PPO takes no such argument" in res.output
+@pytest.mark.e2e
+def test_ctrl_c_to_a_pipeline_ends_interrupted(tmp_path: Path) -> None:
+    """Ctrl-C reaches every process of `flockctl train … | tail -3`; tail dies, flockctl must
+    still save, end `interrupted` and exit 130; its `run folder:` line reached the pipe."""
+    rc, first = tmp_path / "rc", tmp_path / "first"
+    train = " ".join([sys.executable, "-m", "flockctl", "train", *LONG])
+    script = f"({train}; echo $? > {rc}) | tee {first} | tail -3"
+    env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
+    shell = subprocess.Popen(
+        ["bash", "-c", script], cwd=REPO, env=env, start_new_session=True,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    ckpt = wait_for(lambda: next(iter(tmp_path.glob("*/checkpoints/ckpt_*.zip")), None), shell)
+    run = ckpt.parents[1]
+    assert first.read_text().startswith(f"run folder: {run}")  # flushed at once
+    os.killpg(shell.pid, signal.SIGINT)
+    shell.communicate(timeout=120)
+    wait_for(lambda: rc.is_file() and rc.read_text().strip(), timeout=60)
+    assert rc.read_text().strip() == "130"
+    assert run_json(run)["status"] == "interrupted"
+
+
+def test_bad_agent_params_fail_before_a_run_folder_exists(cli: object, runs: Path) -> None:
+    res = cli("train", SMOKE, "agent.params.n_stepz=8")  # type: ignore[operator]
+    assert res.code == 2
+    assert "agent.params.n_stepz: PPO takes no such argument" in res.err
     assert not list(runs.iterdir())
-
-
-def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
-    cfg = load_config(SMOKE, ["agent=sac", "agent.params.buffer_size=2000",
-                              "agent.params.learning_starts=50"])  # fmt: skip
-    model = build_model(cfg, make_vec_env(cfg))
-    model.learn(200)
-    save_state(model, tmp_path)
-    fresh = build_model(cfg, make_vec_env(cfg))
-    assert restore(fresh, tmp_path) == model.num_timesteps
-    a, b = model.replay_buffer, fresh.replay_buffer
-    assert a is not None and b is not None and a.pos == b.pos and a.pos > 0
-    assert (a.observations == b.observations).all() and (a.rewards == b.rewards).all()
-
-
-def test_even_minibatch_splits_the_rollout() -> None:
-    from flockctl.agents import even_minibatch
-
-    assert even_minibatch(9216, 1152) == 1152  # 8 flocks × 9 drones × 128 steps
-    assert even_minibatch(1024, 1152) == 1024  # central: one minibatch
-    assert even_minibatch(2304, 1024) == 1152
-    assert all(r % even_minibatch(r, t) == 0 for r in (640, 1000, 4608) for t in (64, 300))

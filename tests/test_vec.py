@@ -33,11 +33,13 @@ def test_vec_env_matches_gym_env(cls: type[CentralVecEnv]) -> None:
     for b, (_, o) in enumerate(twins):
         np.testing.assert_array_equal(obs.reshape(2, n, -1)[b], o)
     rng = np.random.default_rng(0)
+    last: dict[int, tuple[np.ndarray, bool]] = {}
     for _ in range(cfg.env.t_max):
         act = rng.uniform(-1, 1, size=(2, n, 5)).astype(np.float32)
         obs, rew, dones, infos = vec.step(act.reshape(vec.num_envs, *vec.action_space.shape))
         for b, (env, _) in enumerate(twins):
             o, r, term, trunc, info = env.step(vec.scale(act[b]))
+            last[b] = (o, bool(trunc and not term))
             got = obs.reshape(2, n, -1)[b] if not (term or trunc) else None
             if got is not None:
                 np.testing.assert_allclose(got, o, rtol=1e-6, atol=1e-7)
@@ -54,8 +56,12 @@ def test_vec_env_matches_gym_env(cls: type[CentralVecEnv]) -> None:
     per = vec.num_envs // 2
     for b in range(2):
         first = infos[b * per]
-        assert "terminal_observation" in first and first["TimeLimit.truncated"] in (True, False)
-        assert first["episode"]["l"] <= cfg.env.t_max
+        final_obs, cut = last[b]
+        assert first["TimeLimit.truncated"] is cut  # truncated at t_max, not all landed
+        terminal = np.stack([infos[b * per + k]["terminal_observation"] for k in range(per)])
+        np.testing.assert_allclose(terminal.reshape(final_obs.shape), final_obs, rtol=1e-6,
+                                   atol=1e-7)  # fmt: skip
+        assert first["episode"]["l"] == cfg.env.t_max
         assert all("episode" not in infos[b * per + k] for k in range(1, per))  # counted once
 
 

@@ -1,4 +1,4 @@
-"""Helpers shared by every command: the `[CONF] [KEY=VALUE]...` arguments and config loading."""
+"""Arguments shared by every command: `[CONF] [KEY=VALUE]...`, and config loading."""
 
 from __future__ import annotations
 
@@ -8,10 +8,7 @@ from typing import Annotated
 
 import typer
 
-from flockctl.config import Config, ConfigError, ConfigSource, compose
-
-EXIT_CONFIG = 2
-"""Exit code of a bad config or override, as of a command-line usage error."""
+from flockctl.config import Config, ConfigSource, compose
 
 ConfArg = Annotated[
     str | None,
@@ -29,11 +26,18 @@ OverridesArg = Annotated[
     typer.Argument(
         metavar="KEY=VALUE",
         help="Hydra overrides, e.g. env.n_drones=3 reward=paper env.v_max=null "
-        "env.action.low=[0,0,0,0,1].",
+        "baseline.gains=[5,20,1,0.1,0.25].",
         show_default=False,
     ),
 ]
 """Remaining positionals: config overrides."""
+
+EpisodesOpt = Annotated[
+    int | None, typer.Option("--episodes", help="Evaluation episodes (sets eval.episodes).")
+]
+JsonFlag = Annotated[
+    bool, typer.Option("--json", help="Print the results as one JSON document instead.")
+]
 
 
 def split_args(conf: str | None, overrides: Sequence[str] | None) -> tuple[str | None, list[str]]:
@@ -44,21 +48,16 @@ def split_args(conf: str | None, overrides: Sequence[str] | None) -> tuple[str |
     return conf, items
 
 
-def fail(message: str) -> typer.Exit:
-    """Print `error: <message>` on stderr and return the Exit (code 2) to raise."""
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(EXIT_CONFIG)
-
-
-def load_or_exit(
+def load(
     conf: str | Path | None, overrides: Sequence[str] | None = None
 ) -> tuple[Config, ConfigSource]:
-    """Compose and validate the config, or print the one-line error and exit with code 2.
+    """Compose and validate the config (a ``ConfigError`` is turned into exit 2 by ``main``).
 
     A `conf` that looks like an override (`key=value`) is taken as the first override.
     """
-    conf_str, items = split_args(str(conf) if conf is not None else None, overrides)
-    try:
-        return compose(conf_str, items)
-    except ConfigError as exc:
-        raise fail(str(exc)) from None
+    return compose(*split_args(str(conf) if conf is not None else None, overrides))
+
+
+def episodes_override(episodes: int | None) -> list[str]:
+    """``--episodes K`` as the override it stands for."""
+    return [f"eval.episodes={episodes}"] if episodes is not None else []

@@ -1,82 +1,134 @@
-"""Terminal output shared by commands: metric tables and progress bars (rich)."""
+"""Terminal output shared by commands: metric tables, JSON documents and progress bars.
+
+Results go to stdout, progress and notes to stderr. A table printed to a file or a pipe is
+laid out at its natural width (rich would wrap it at 80 columns, splitting numbers), and
+``--json`` replaces the tables by one JSON document with the same results.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import json
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
+import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
-from flockctl.config import Config
-from flockctl.evaluation import Controller, EvalResult, eval_seeds, evaluate
-from flockctl.metrics import CI_METHOD
-from flockctl.runs import mcap_metadata
+from flockctl.stats import CI_METHOD, Summary
 
 console = Console()
+"""stdout: results."""
+notes = Console(stderr=True)
+"""stderr: progress bars and notes."""
 
 SUMMARY_KEYS = ("return", "arrival_fraction", "steps", "stragglers", "time_to_arrival_mean",
                 "collisions", "min_distance", "polarisation", "mean_flockmates",
                 "cohesion_radius", "path_length_ratio", "control_effort")  # fmt: skip
 
+JsonOpt = typer.Option("--json", help="Print the results as one JSON document instead.")
 
-def _cell(stat: dict[str, Any]) -> str:
-    if not stat.get("n"):
+
+def _cell(stat: Summary) -> str:
+    if not stat.n or stat.mean is None:
         return "—"
-    return escape(
-        f"{stat['mean']:.4g}  [{stat['ci_low']:.4g}, {stat['ci_high']:.4g}]  iqm {stat['iqm']:.4g}"
-    )
+    return escape(f"{stat.mean:.4g}  [{stat.low:.4g}, {stat.high:.4g}]  iqm {stat.iqm:.4g}")
 
 
 def metrics_table(
-    title: str, columns: Sequence[tuple[str, dict[str, dict[str, Any]]]],
+    title: str, columns: Sequence[tuple[str, Mapping[str, Summary]]],
     keys: Sequence[str] = SUMMARY_KEYS,
 ) -> Table:  # fmt: skip
-    """Aggregates of several evaluations side by side: mean [95 % CI] and IQM per metric."""
-    table = Table(title=escape(title), caption=escape(f"mean [{CI_METHOD} CI], IQM over episodes"))
-    table.add_column("metric")
+    """Summaries of several evaluations side by side: mean [95 % interval] and IQM."""
+    table = Table(title=escape(title), caption=escape(f"mean [{CI_METHOD}], IQM over episodes"))
+    table.add_column("metric", no_wrap=True)
     for name, _ in columns:
-        table.add_column(escape(name), justify="right")
+        table.add_column(escape(name), justify="right", no_wrap=True)
     for key in keys:
         table.add_row(key, *(_cell(agg[key]) for _, agg in columns if key in agg))
     return table
 
 
+def show(table: Table) -> None:
+    """Print ``table`` to stdout; off a terminal at its natural width, so no cell wraps."""
+    if console.is_terminal:
+        console.print(table)
+        return
+    width = Console(width=10_000).measure(table).maximum
+    Console(width=max(width, 40), soft_wrap=False).print(table)
+
+
+def emit_json(document: Mapping[str, Any]) -> None:
+    """Print one JSON document on stdout."""
+    typer.echo(json.dumps(document, indent=2, allow_nan=False))
+
+
+def summaries(aggregates: Mapping[str, Summary]) -> dict[str, dict[str, float | int | None]]:
+    """Summaries in their JSON form."""
+    return {k: v.as_dict() for k, v in aggregates.items()}
+
+
+class Bar:
+    """A progress bar on stderr that appears once ``start(total)`` (or the first update)
+    is called, so that nothing is drawn before the work has passed its checks."""
+
+    def __init__(self, what: str, quiet: bool) -> None:
+        self.what, self.quiet = what, quiet
+        self._bar: Progress | None = None
+        self._task: TaskID | None = None
+
+    def start(self, total: int | None = None) -> None:
+        """Show the bar (idempotent)."""
+        if self._bar is not None or self.quiet:
+            return
+        self._bar = Progress(TextColumn(self.what), BarColumn(), MofNCompleteColumn(),
+                             TimeElapsedColumn(), console=notes)  # fmt: skip
+        self._bar.start()
+        self._task = self._bar.add_task(self.what, total=total)
+
+    def __call__(self, done: int) -> None:
+        """``done`` items finished."""
+        self.start()
+        if self._bar is not None and self._task is not None:
+            self._bar.update(self._task, completed=done)
+
+    def stop(self) -> None:
+        """Take the bar down."""
+        if self._bar is not None:
+            self._bar.stop()
+
+
 @contextmanager
-def progress_bar(what: str, total: int) -> Iterator[Any]:
-    """A progress bar; yields ``advance_to(k)`` for ``k`` items done."""
-    with Progress(
-        TextColumn(what), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=console, transient=False,
-    ) as bar:  # fmt: skip
-        task = bar.add_task(what, total=total)
-
-        def advance_to(k: int) -> None:
-            bar.update(task, completed=k)
-
-        yield advance_to
+def progress_bar(what: str, total: int | None = None, quiet: bool = False) -> Iterator[Bar]:
+    """A ``Bar`` for the block, shown at once when ``total`` is given (nothing if ``quiet``)."""
+    bar = Bar(what, quiet)
+    if total is not None:
+        bar.start(total)
+    try:
+        yield bar
+    finally:
+        bar.stop()
 
 
-def paired_line(what: str, diff: dict[str, Any]) -> str:
-    """One line for a paired difference: mean and 95 % CI, and whether the CI excludes 0."""
-    if not diff.get("n"):
+def paired_line(what: str, diff: Summary) -> str:
+    """One line for a paired difference: mean and 95 % interval, and whether it excludes 0."""
+    if not diff.n or diff.mean is None or diff.low is None or diff.high is None:
         return f"{what}: no episodes"
-    lo, hi = diff["ci_low"], diff["ci_high"]
-    verdict = "better" if lo > 0 else "worse" if hi < 0 else "no significant difference"
-    return f"{what}: {diff['mean']:+.4g} [{lo:+.4g}, {hi:+.4g}] per seed ({verdict})"
+    verdict = ("better" if diff.low > 0 else "worse") if diff.excludes_zero else (
+        "no significant difference: the interval includes 0")  # fmt: skip
+    return f"{what}: {diff.mean:+.4g} [{diff.low:+.4g}, {diff.high:+.4g}] per seed ({verdict})"
 
 
-def evaluate_with_progress(
-    cfg: Config, controller: Controller, run: Path, record_dir: Path | None, what: str = "episodes"
-) -> EvalResult:
-    """``evaluate`` on the evaluation seeds with a progress bar, episodes recorded (when
-    ``eval.record_mcap``) into ``record_dir`` with the run's MCAP metadata."""
-    seeds = eval_seeds(cfg)
-    record = record_dir if cfg.eval.record_mcap else None
-    with progress_bar(what, len(seeds)) as advance:
-        return evaluate(cfg, controller, seeds, record_dir=record,
-                        metadata=mcap_metadata(run, cfg), on_episode_end=advance)  # fmt: skip
+def note(message: str) -> None:
+    """A one-line note on stderr (``warning: …`` and the like)."""
+    typer.echo(message, err=True)

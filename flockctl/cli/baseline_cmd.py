@@ -6,18 +6,24 @@ from typing import Annotated
 
 import typer
 
-from flockctl.baseline import save_tune
-from flockctl.baseline import tune as run_tune
-from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
+from flockctl.baseline import constant_run, new_run, tune_run
+from flockctl.cli._common import (
+    ConfArg,
+    EpisodesOpt,
+    JsonFlag,
+    OverridesArg,
+    episodes_override,
+    load,
+)
 from flockctl.cli._report import (
-    console,
-    evaluate_with_progress,
+    emit_json,
     metrics_table,
+    note,
     paired_line,
     progress_bar,
+    show,
+    summaries,
 )
-from flockctl.evaluation import constant, reference
-from flockctl.runs import create_run, running, save_metrics
 
 app = typer.Typer(
     name="baseline",
@@ -25,10 +31,6 @@ app = typer.Typer(
     help="Static-gain baselines (the paper's 'no agent' run, and tuned constant gains).\n\n"
     "Example: flockctl baseline constant-gains --episodes 10",
 )
-
-EpisodesOpt = Annotated[
-    int | None, typer.Option("--episodes", help="Evaluation episodes (sets eval.episodes).")
-]
 
 
 @app.command("constant-gains")
@@ -40,25 +42,28 @@ def constant_gains(
         str | None,
         typer.Option("--gains", help="K_a,K_s,K_al,K_c,K_d (sets baseline.gains)."),
     ] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Fly one gain vector for every drone and step (paper §5.1) and measure it.
 
     Writes a run folder (config, run.json, metrics.json, episodes/*.mcap) and prints the
-    metrics with 95 % confidence intervals over the evaluation seeds.
+    metrics with 95 % bootstrap intervals over the evaluation seeds. Gains outside
+    env.action.low/high are refused, not clipped.
 
     Example: flockctl baseline constant-gains reward=paper --episodes 10 --gains 5,20,1,0.1,0.25
     """
-    extra = [f"eval.episodes={episodes}"] if episodes is not None else []
-    extra += [f"baseline.gains=[{gains}]"] if gains is not None else []
-    cfg, source = load_or_exit(conf, [*(overrides or []), *extra])
-    run = create_run("constant-gains", cfg, source)
-    with running(run):
-        result = evaluate_with_progress(cfg, constant(cfg.baseline.gains), run, run / "episodes")
-        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
-                     gains=list(cfg.baseline.gains))  # fmt: skip
-    console.print(
-        metrics_table(f"constant gains {list(cfg.baseline.gains)}", [("", result.aggregates)])
-    )
+    extra = episodes_override(episodes) + ([f"baseline.gains=[{gains}]"] if gains else [])
+    cfg, source = load(conf, [*(overrides or []), *extra])
+    run, warnings = new_run("constant-gains", cfg, source)
+    for w in warnings:
+        note(f"warning: {w}")
+    with progress_bar("episodes", cfg.eval.episodes, quiet=as_json) as advance:
+        result = constant_run(cfg, run, advance)
+    if as_json:
+        emit_json({"run": str(run), "gains": list(cfg.baseline.gains),
+                   "metrics": summaries(result.aggregates)})  # fmt: skip
+        return
+    show(metrics_table(f"constant gains {list(cfg.baseline.gains)}", [("", result.aggregates)]))
     typer.echo(f"run folder: {run}")
 
 
@@ -70,6 +75,7 @@ def tune(
         int | None, typer.Option("--budget", help="Candidates to evaluate (baseline.tune_budget).")
     ] = None,
     episodes: EpisodesOpt = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Search the gain box for the best constant gains, then evaluate the winner.
 
@@ -79,23 +85,25 @@ def tune(
 
     Example: flockctl baseline tune --budget 512
     """
-    extra = [f"baseline.tune_budget={budget}"] if budget is not None else []
-    extra += [f"eval.episodes={episodes}"] if episodes is not None else []
-    cfg, source = load_or_exit(conf, [*(overrides or []), *extra])
-    run = create_run("tune", cfg, source)
-    with running(run):
-        rounds = -(-cfg.baseline.tune_budget // cfg.baseline.tune_population)
-        with progress_bar("search rounds", rounds) as advance:
-            result = run_tune(cfg, lambda k, _n, _best: advance(k))
-        best = result.best
-        save_tune(result, run)
-        won = evaluate_with_progress(cfg, constant(best.gains), run, run / "episodes", "winner")
-        ref = reference(cfg, won, cfg.baseline.gains)
-        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(best.gains), reference=ref)
-    console.print(metrics_table(
+    extra = episodes_override(episodes)
+    extra += [f"baseline.tune_budget={budget}"] if budget is not None else []
+    cfg, source = load(conf, [*(overrides or []), *extra])
+    run, warnings = new_run("tune", cfg, source)
+    for w in warnings:
+        note(f"warning: {w}")
+    rounds = -(-cfg.baseline.tune_budget // cfg.baseline.tune_population)
+    with progress_bar("search rounds", rounds, quiet=as_json) as advance:
+        out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k))
+    best = out.search.best
+    if as_json:
+        emit_json({"run": str(run), "gains": list(best.gains),
+                   "tuning_return": best.mean_return, "metrics": summaries(out.winner.aggregates),
+                   "reference": out.reference.as_dict()})  # fmt: skip
+        return
+    show(metrics_table(
         "tuned vs baseline.gains on the evaluation seeds",
-        [(f"tuned {[round(g, 3) for g in best.gains]}", won.aggregates),
-         (f"baseline.gains {list(cfg.baseline.gains)}", ref["aggregates"])],
+        [(f"tuned {[round(g, 3) for g in best.gains]}", out.winner.aggregates),
+         (f"baseline.gains {list(cfg.baseline.gains)}", out.reference.result.aggregates)],
     ))  # fmt: skip
-    typer.echo(paired_line("tuned − baseline.gains, return", ref["return_difference"]))
+    typer.echo(paired_line("tuned − baseline.gains, return", out.reference.difference))
     typer.echo(f"run folder: {run}")

@@ -6,7 +6,7 @@ import dataclasses
 
 import typer
 
-from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
+from flockctl.cli._common import ConfArg, OverridesArg, load
 from flockctl.config import display_path, reward_constants, to_yaml
 
 app = typer.Typer(
@@ -23,7 +23,7 @@ def show(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
 
     Example: flockctl config show conf/paper.yaml env.n_drones=3 reward.k_f=0.3
     """
-    cfg, source = load_or_exit(conf, overrides)
+    cfg, source = load(conf, overrides)
     typer.echo(f"# experiment file: {display_path(source.config_file)}")
     if source.overrides:
         typer.echo(f"# overrides: {' '.join(source.overrides)}")

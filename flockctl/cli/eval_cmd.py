@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import OverridesArg, fail, load_or_exit
-from flockctl.cli._report import console, evaluate_with_progress, metrics_table, paired_line
-from flockctl.runs import RunError, latest_run, run_info, save_metrics
+from flockctl.cli._common import EpisodesOpt, JsonFlag, OverridesArg, episodes_override
+from flockctl.cli._report import (
+    emit_json,
+    metrics_table,
+    note,
+    paired_line,
+    progress_bar,
+    show,
+    summaries,
+)
 
 NAME = "eval"
 
@@ -22,54 +28,46 @@ def command(
     ] = None,
     overrides: OverridesArg = None,
     deterministic: Annotated[
-        bool, typer.Option("--deterministic/--stochastic", help="Mean action, or sampled.")
-    ] = True,
-    episodes: Annotated[
-        int | None, typer.Option("--episodes", help="Evaluation episodes (eval.episodes).")
+        bool | None,
+        typer.Option(
+            "--deterministic/--stochastic",
+            help="Mean action, or sampled (default eval.deterministic).",
+        ),
     ] = None,
+    episodes: EpisodesOpt = None,
     checkpoint: Annotated[
         str, typer.Option("--checkpoint", help="best, final, or a checkpoint file.")
     ] = "best",
+    as_json: JsonFlag = False,
 ) -> None:
     """Evaluate a trained policy on the evaluation seeds, beside baseline.gains.
 
     Writes evals/<stamp>/metrics.json and episodes/*.mcap into the run folder. Overrides
-    apply to the run's config: a shared policy runs at any N (env.n_drones=25).
+    apply to the run's config, group swaps too: a shared policy runs at any N
+    (env.n_drones=25) and in another scenario (scenario=corridor).
 
     Example: flockctl eval runs/20261212-080000_default_train_s0 --deterministic env.n_drones=25
     """
-    from flockctl.agents import CheckpointError, build_model, controller, load_weights
-    from flockctl.envs.vec import make_vec_env
-    from flockctl.evaluation import eval_seeds, reference
+    from flockctl.learn.policy import evaluate_run  # torch and SB3 load only for this command
 
     if run is not None and "=" in str(run):  # `flockctl eval env.n_drones=25`: an override
         overrides, run = [str(run), *(overrides or [])], None
-    try:
-        run = latest_run(kinds=("train",)) if run is None else run
-        run_info(run)
-    except RunError as exc:
-        raise fail(str(exc)) from None
-    extra = [f"eval.episodes={episodes}"] if episodes is not None else []
-    cfg, _ = load_or_exit(run / "config.yaml", [*(overrides or []), *extra])
-    path = {"best": run / "best.zip", "final": run / "final.zip"}.get(checkpoint, Path(checkpoint))
-    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-    try:
-        load_weights(model, path)
-    except CheckpointError as exc:
-        raise fail(str(exc)) from None
-    out = run / "evals" / datetime.now().strftime("%Y%m%d-%H%M%S")
-    seeds = eval_seeds(cfg)
-    agent = evaluate_with_progress(
-        cfg, controller(model, cfg, deterministic), run, out / "episodes"
-    )
-    ref = reference(cfg, agent, cfg.baseline.gains)
-    save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", agent, folder=out,
-                 checkpoint=str(path), deterministic=deterministic, overrides=overrides or [],
-                 reference=ref)  # fmt: skip
-    console.print(metrics_table(
-        f"{path.name} vs baseline.gains, seeds {seeds[0]}–{seeds[-1]}",
-        [(f"agent ({'mean action' if deterministic else 'sampled'})", agent.aggregates),
-         (f"baseline.gains {list(cfg.baseline.gains)}", ref["aggregates"])],
+    items = [*(overrides or []), *episodes_override(episodes)]
+    with progress_bar("episodes", quiet=as_json) as bar:
+        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=bar.start, on_episode=bar)
+    if ev.status in ("stale", "running", "failed", "interrupted"):
+        note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
+    diff = ev.reference.difference
+    if as_json:
+        emit_json({"run": str(ev.run), "status": ev.status, "checkpoint": str(ev.checkpoint),
+                   "deterministic": ev.deterministic, "metrics": summaries(ev.result.aggregates),
+                   "reference": ev.reference.as_dict(), "folder": str(ev.folder)})  # fmt: skip
+        return
+    seeds = [r["seed"] for r in ev.result.rows]
+    show(metrics_table(
+        f"{ev.checkpoint.name} vs baseline.gains, seeds {seeds[0]}–{seeds[-1]}",
+        [(f"agent ({'mean action' if ev.deterministic else 'sampled'})", ev.result.aggregates),
+         (f"baseline.gains {list(ev.reference.gains)}", ev.reference.result.aggregates)],
     ))  # fmt: skip
-    typer.echo(paired_line("return − baseline.gains", ref["return_difference"]))
-    typer.echo(f"metrics: {out / 'metrics.json'}")
+    typer.echo(paired_line("return − baseline.gains", diff))
+    typer.echo(f"metrics: {ev.folder / 'metrics.json'}")

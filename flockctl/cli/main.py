@@ -1,18 +1,25 @@
 """The `flockctl` command.
 
 Each command group lives in its own file of this folder and exposes a `typer.Typer` named
-`app` (with `name=` set); add the module to `_COMMANDS` to register it. Commands take the
-`ConfArg`/`OverridesArg` parameters of `flockctl.cli._common` and load their config with
-`load_or_exit(conf, overrides)`, which turns a bad config into `error: ...` and exit code 2.
-Every help text carries an `Example:` line (tests/test_cli_config.py checks each command).
+`app` (with `name=` set); single commands expose `NAME` and `command`. Commands parse, call a
+library entry point and print. Every user error is a `flockctl.errors.UserError`; `main` turns
+it into `error: <message>` on stderr and exit code 2, here and nowhere else; an interrupted
+run (Ctrl-C, SIGTERM) exits with 130. Every help text carries an `Example:` line
+(tests/test_cli.py checks each command).
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import warnings
+from collections.abc import Sequence
+from typing import Annotated
 
+import click
 import typer
 
+from flockctl import __version__
 from flockctl.cli import (
     baseline_cmd,
     config_cmd,
@@ -22,8 +29,13 @@ from flockctl.cli import (
     reward_cmd,
     train_cmd,
 )
-from flockctl.cli._common import EXIT_CONFIG
-from flockctl.config import ConfigError
+from flockctl.errors import UserError
+from flockctl.runs import Interrupted
+
+EXIT_USER = 2
+"""Exit code of a user error (bad config, run folder, checkpoint, …), as of a usage error."""
+EXIT_INTERRUPTED = 130
+"""Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT)."""
 
 app = typer.Typer(
     name="flockctl",
@@ -34,26 +46,55 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 
-_COMMANDS = (config_cmd, reward_cmd, baseline_cmd)
-"""Command-group modules, each with a Typer `app`."""
 
-for _module in _COMMANDS:
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"flockctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = False,
+) -> None:
+    """Learned gain scheduling for boids + potential-field UAV flocking."""
+
+
+for _module in (config_cmd, reward_cmd, baseline_cmd):
     app.add_typer(_module.app)
-
-_VERBS = (train_cmd, eval_cmd, plot_cmd, replay_cmd)
-"""Single-command modules, each with a `NAME` and a `command` function."""
-
-for _verb in _VERBS:
+for _verb in (train_cmd, eval_cmd, plot_cmd, replay_cmd):
     app.command(_verb.NAME)(_verb.command)
 
 
-def main() -> None:
-    """Console entry point: run the app; a config error is one line on stderr, exit code 2."""
+def _one_line(message: Warning | str, category: type[Warning], *_: object, **__: object) -> str:
+    return f"warning: {message}\n"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: run the app; every way of ending becomes its exit code."""
+    warnings.formatwarning = _one_line  # library warnings as `warning: …` lines
     try:
-        app()
-    except ConfigError as exc:
+        code = app(args=list(argv) if argv is not None else None, standalone_mode=False)
+    except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
-        sys.exit(EXIT_CONFIG)
+        code = EXIT_USER
+    except Interrupted as exc:
+        typer.echo(f"{exc}", err=True)
+        code = exc.exit_code
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        typer.echo("interrupted", err=True)
+        code = EXIT_INTERRUPTED
+    except click.exceptions.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except BrokenPipeError:
+        # The reader of stdout went away (`flockctl … | head`): stop writing to it quietly.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = 141
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import fail
-from flockctl.runs import RunError, latest_run
+from flockctl.cli._report import note
+from flockctl.runs import latest_run, status
 
 NAME = "plot"
 
@@ -23,17 +23,17 @@ def command(
 
     Trajectories (paper figs. 18/20), reward field (fig. 16), penalty (fig. 17), gains and
     step metrics of the first episode; training curves (fig. 19) for training runs; with
-    several runs a comparison of their metrics with 95 % CIs (and an evaluation band for
-    several training runs) in the first run's plots/.
+    several runs a comparison of their metrics with 95 % intervals (and an evaluation band
+    for several training runs) in the first run's plots/.
 
     Example: flockctl plot runs/20261212-0800_default_train_s0 runs/20261212-0810_default_tune_s0
     """
     from flockctl.plots import plot_runs  # matplotlib loads only for this command
 
-    try:
-        folders = list(runs) if runs else [latest_run()]
-        written = plot_runs(folders, warn=lambda msg: typer.echo(f"warning: {msg}", err=True))
-    except RunError as exc:
-        raise fail(str(exc)) from None
+    folders = list(runs) if runs else [latest_run()]
+    written = plot_runs(folders, warn=lambda msg: note(f"warning: {msg}"))
+    for folder in folders:
+        if (now := status(folder)) in ("stale", "running", "failed", "interrupted"):
+            note(f"note: {folder} is {now}: its figures show it as it stands")
     for path in written:
         typer.echo(str(path))

@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import fail
 from flockctl.cli._report import progress_bar
 
 NAME = "replay"
@@ -24,14 +23,11 @@ def command(
 
     Example: flockctl replay runs/20261212-0800_default_train_s0/episodes/seed_010000.mcap
     """
-    from flockctl.io import EpisodeFileError, read_episode
-    from flockctl.plots import AnimationError, frame_steps, render_animation
+    from flockctl.io import read_episode
+    from flockctl.plots import frame_steps, render_animation
 
     target = episode.with_suffix(".gif") if out is None else out
-    try:
-        trace = read_episode(episode)
-        with progress_bar("frames", len(frame_steps(trace.n_steps))) as advance:
-            render_animation(trace, target, fps=fps, progress=lambda done, _total: advance(done))
-    except (EpisodeFileError, AnimationError) as exc:
-        raise fail(str(exc)) from None
+    trace = read_episode(episode)
+    with progress_bar("frames", len(frame_steps(trace.n_steps))) as advance:
+        render_animation(trace, target, fps=fps, progress=lambda done, _total: advance(done))
     typer.echo(str(target))

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from flockctl.audit import audit as run_audit
-from flockctl.cli._common import ConfArg, OverridesArg, load_or_exit
+from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, load
+from flockctl.cli._report import emit_json, note, show
+from flockctl.sim import budget
 
 app = typer.Typer(
     name="reward",
@@ -17,7 +20,7 @@ app = typer.Typer(
 
 
 @app.command("audit")
-def audit(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
+def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFlag = False) -> None:
     """Score scripted strategies (straight arrival, loiter then land late, never arrive).
 
     Every strategy flies the same seeds (audit.seed_offset + k for k < audit.episodes) under
@@ -26,21 +29,25 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
 
     Example: flockctl reward audit reward=paper audit.episodes=20
     """
-    cfg, _ = load_or_exit(conf, overrides)
+    cfg, _ = load(conf, overrides)
+    warning = budget.check(cfg.env, cfg.audit.episodes, "episodes")
+    if warning:
+        note(f"warning: {warning}")
     rows = run_audit(cfg)
+    ranked = sorted(rows, key=lambda r: r.mean_return, reverse=True)
+    if as_json:
+        first = cfg.audit.seed_offset
+        strategies = [{**asdict(r), "rank": ranked.index(r) + 1} for r in rows]
+        emit_json({"preset": cfg.reward.preset, "episodes": cfg.audit.episodes,
+                   "first_seed": first, "strategies": strategies})  # fmt: skip
+        return
     table = Table(
         title=f"reward audit: preset {cfg.reward.preset}, {cfg.env.n_drones} drones, "
         f"{cfg.audit.episodes} seeds from {cfg.audit.seed_offset}"
     )
     for col in ("strategy", "return (mean ± std)", "arrival", "steps", "rank"):
-        table.add_column(col, justify="left" if col == "strategy" else "right")
-    ranked = sorted(rows, key=lambda r: r.mean_return, reverse=True)
+        table.add_column(col, justify="left" if col == "strategy" else "right", no_wrap=True)
     for r in rows:
-        table.add_row(
-            r.strategy,
-            f"{r.mean_return:.1f} ± {r.std_return:.1f}",
-            f"{r.arrival:.2f}",
-            f"{r.steps:.0f}",
-            str(ranked.index(r) + 1),
-        )
-    Console().print(table)
+        table.add_row(r.strategy, f"{r.mean_return:.1f} ± {r.std_return:.1f}",
+                      f"{r.arrival:.2f}", f"{r.steps:.0f}", str(ranked.index(r) + 1))  # fmt: skip
+    show(table)

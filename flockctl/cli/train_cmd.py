@@ -7,13 +7,11 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import ConfArg, OverridesArg, fail, load_or_exit
-from flockctl.cli._report import console, metrics_table
-from flockctl.config import ConfigError, to_yaml
-from flockctl.runs import RunError, create_run, run_info, set_status
+from flockctl.cli._common import ConfArg, OverridesArg, load, split_args
+from flockctl.cli._report import console, metrics_table, note, show
+from flockctl.config import ConfigError
 
 NAME = "train"
-EXIT_INTERRUPTED = 130
 
 
 def command(
@@ -33,41 +31,26 @@ def command(
 
     Example: flockctl train conf/shared.yaml train.total_timesteps=2000000
     """
-    from flockctl.training import preflight, train  # torch and SB3 load only for this command
+    from flockctl.learn import training  # torch and SB3 load only for this command
 
     if resume is not None:
-        if conf is not None and "=" not in conf:
-            raise fail(f"--resume continues with the run's own config; drop CONF ({conf})")
-        try:
-            run_info(resume)
-        except RunError as exc:
-            raise fail(str(exc)) from None
-        cfg, _ = load_or_exit(
-            resume / "config.yaml", [*([conf] if conf else []), *(overrides or [])]
-        )
+        conf_arg, items = split_args(conf, overrides)
+        if conf_arg is not None:
+            raise ConfigError(f"--resume continues with the run's own config; drop CONF ({conf})")
+        outcome = training.resume(resume, items, on_ready=lambda p: _started(p.run, p.steps))
     else:
-        cfg, source = load_or_exit(conf, overrides)
-    try:
-        preflight(cfg)
-    except ConfigError as exc:
-        raise fail(str(exc)) from None
-    if resume is not None:
-        run = resume
-        (run / "config.yaml").write_text(to_yaml(cfg))
-        set_status(run, "running", resumed_with=list(overrides or []))
-    else:
-        run = create_run("train", cfg, source)
-    typer.echo(f"run folder: {run}")
-    try:
-        outcome = train(cfg, run, resume=resume is not None)
-    except BaseException as exc:
-        set_status(run, "failed", error=f"{type(exc).__name__}: {exc}")
-        raise
-    set_status(run, "interrupted" if outcome.interrupted else "done", timesteps=outcome.timesteps)
-    if outcome.interrupted:
-        typer.echo(f"interrupted at {outcome.timesteps} timesteps; checkpoint saved. "
-                   f"Continue with: flockctl train --resume {run}", err=True)  # fmt: skip
-        raise typer.Exit(EXIT_INTERRUPTED)
-    assert outcome.final is not None
-    console.print(metrics_table(f"final policy, {cfg.eval.episodes} evaluation episodes",
-                                [(cfg.experiment, outcome.final.aggregates)]))  # fmt: skip
+        cfg, source = load(conf, overrides)
+        for warning in training.preflight(cfg):
+            note(f"warning: {warning}")
+        run = training.new_run(cfg, source)
+        _started(run, None)
+        outcome = training.start(cfg, run)
+    console.print(f"done at {outcome.timesteps:,} timesteps")
+    show(metrics_table(f"final policy, {len(outcome.final.rows)} evaluation episodes",
+                       [("final.zip", outcome.final.aggregates)]))  # fmt: skip
+
+
+def _started(run: Path, steps: int | None) -> None:
+    """Say where the run is, at once (flushed), before training starts."""
+    where = f" (resuming at {steps:,} timesteps)" if steps is not None else ""
+    typer.echo(f"run folder: {run}{where}")

@@ -12,69 +12,57 @@ from gymnasium import spaces
 
 from flockctl.config import Config, load_config
 from flockctl.sim import FlockSim, SimParams
+from flockctl.sim.layout import describe, observation_bounds
 from flockctl.trace import StepFrame
 from flockctl.types import Float32Array
-
-
-def observation_bounds(params: SimParams) -> tuple[Float32Array, Float32Array]:
-    """(D,) per-component bounds of one drone's observation.
-
-    Bounded: V_E (unit vector), V_C (inside r_p), v and V_Al (|v| ≤ v_max when set) and the
-    flockmate count. V_S grows as 1/d and positions may leave the map: those get the largest
-    float32 (an infinite bound makes gymnasium's checker warn).
-    """
-    e = params.env
-    norm = e.obs.normalize
-    inf = float(np.finfo(np.float32).max)
-    v_lim = (1.0 if norm else e.v_max) if e.v_max is not None else inf
-    c_lim = 1.0 if norm and e.perception_radius > 0 else e.perception_radius
-    places = [inf] * (2 if e.obs.frame == "paper" else 1)  # p, g or g − p
-    per_axis = [1.0, inf, min(2 * v_lim, inf), c_lim, v_lim, *places]
-    n_hi = 1.0 if norm else float(params.n_drones - 1)
-    hi = np.array(per_axis * 2 + [n_hi], dtype=np.float32)
-    lo = -hi
-    lo[-1] = 0.0
-    return lo, hi
 
 
 class FlockEnv(gym.Env[Float32Array, Float32Array]):
     """N drones flown by one centralised agent that sets every drone's five gains each step.
 
-    ## Description
-    Boids separation, alignment and cohesion, attraction to each drone's own destination and
-    damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (SPEC §2, paper eq. 16);
-    double-integrator dynamics with speed and acceleration limits; drones land on arrival.
+        ## Description
+        Boids separation, alignment and cohesion, attraction to each drone's own destination and
+        damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (SPEC §2, paper eq. 16);
+        double-integrator dynamics with speed and acceleration limits; drones land on arrival.
 
-    ## Action Space
-    ``Box(low, high, (N, 5), float32)`` in gain units, order ``K_a K_s K_al K_c K_d``, limits
-    ``env.action.low/high`` (default 0-20). Out-of-range gains are clipped; landed drones
-    ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
+        ## Action Space
+        ``Box(low, high, (N, 5), float32)`` in gain units, order ``K_a K_s K_al K_c K_d``, limits
+        ``env.action.low/high`` (default 0-20). Out-of-range gains are clipped; landed drones
+        ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
 
-    ## Observation Space
-    ``Box((N, 15), float32)``, per drone ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, V_Ey V_Sy V_Aly
-    V_Cy v_y p_y g_y, |F_i|]`` (SPEC §4.1); ``env.obs.frame=relative`` gives ``(N, 13)`` with
-    ``g − p`` instead of ``p, g``. Normalised by default (scales in ``kernels.observe``); raw
-    values are in ``info``.
+        ## Observation Space
+        ``Box((N, D), float32)``, per drone the columns of ``flockctl.sim.layout`` (SPEC §4.1),
+        normalised by default (``SimParams.obs_scales``); raw values are in ``info``. The paper's
+        frame (``env.obs.frame=paper``, D = 15)::
 
-    ## Rewards
-    Team reward = mean over drones of the preset's per-drone reward (SPEC §3): ``delivery``
-    (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
-    (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
-    ``info["reward_terms"]``.
+    {paper}
 
-    ## Starting State
-    Starts and destinations sampled in the map shrunk by ``env.margin`` (or the scenario's
-    regions) with minimum separation and trip length, velocities 0; or posed with
-    ``reset(options={"positions": P, "velocities": V, "destinations": G})``.
+        ``env.obs.frame=relative`` (D = 13) keeps ``g − p`` instead of ``p`` and ``g``::
 
-    ## Episode End
-    Terminated when every drone has landed; truncated after ``env.t_max`` steps.
+    {relative}
 
-    ## Arguments
-    ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3", "reward=paper"])``;
-    ``conf`` names an experiment file or folder, ``config`` passes a resolved ``Config``.
+        ## Rewards
+        Team reward = mean over drones of the preset's per-drone reward (SPEC §3): ``delivery``
+        (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
+        (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
+        ``info["reward_terms"]``.
+
+        ## Starting State
+        Starts and destinations sampled in the map shrunk by ``env.margin`` (or the scenario's
+        regions) with minimum separation and trip length, velocities 0; or posed with
+        ``reset(options={"positions": P, "velocities": V, "destinations": G})``.
+
+        ## Episode End
+        Terminated when every drone has landed; truncated after ``env.t_max`` steps.
+
+        ## Arguments
+        ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3", "reward=paper"])``;
+        ``conf`` names an experiment file or folder, ``config`` passes a resolved ``Config``.
     """
 
+    # The observation tables come from the layout, so the docstring cannot drift from it.
+    __doc__ = (__doc__ or "").replace("{paper}", describe("paper"))
+    __doc__ = __doc__.replace("{relative}", describe("relative"))
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(
@@ -93,7 +81,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
             high=np.tile(hi, (n, 1)).astype(np.float32),
             dtype=np.float32,
         )
-        o_lo, o_hi = observation_bounds(self.params)
+        o_lo, o_hi = observation_bounds(self.config.env, n)
         self.observation_space = spaces.Box(
             low=np.tile(o_lo, (n, 1)), high=np.tile(o_hi, (n, 1)), dtype=np.float32
         )

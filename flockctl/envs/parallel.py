@@ -1,6 +1,6 @@
 """``FlockParallelEnv``: the shared-parameter structure as a PettingZoo ``ParallelEnv``.
 
-Agents ``drone_0 … drone_{N−1}``; each observes its own 15 numbers (SPEC §4.1) and sets its own
+Agents ``drone_0 … drone_{N−1}``; each observes its own numbers (SPEC §4.1) and sets its own
 five gains in gain units (as ``flockctl/Flock-v0`` does), rewarded ``λ·r_i + (1 − λ)·mean_j r_j``
 (``reward.credit_lambda``, SPEC §3.3). Every agent stays until the flock's episode ends — a
 landed drone keeps observing, its actions are ignored and, under ``delivery``, it earns 0 — so
@@ -19,7 +19,8 @@ from pettingzoo import ParallelEnv
 
 from flockctl.config import Config
 from flockctl.envs.flock_env import FlockEnv
-from flockctl.sim import kernels as K
+from flockctl.envs.structure import credit
+from flockctl.sim.layout import N_GAINS
 from flockctl.sim.scene import POSE_KEYS
 from flockctl.types import Float32Array
 
@@ -50,7 +51,7 @@ class FlockParallelEnv(ParallelEnv[AgentID, Float32Array, Float32Array]):
         self._credit = self.config.reward.credit_lambda
 
     def observation_space(self, agent: AgentID) -> spaces.Box:
-        """Every drone observes the same 15 (or 13) numbers."""
+        """Every drone observes the same numbers (``flockctl.sim.layout``)."""
         return self._obs_space
 
     def action_space(self, agent: AgentID) -> spaces.Box:
@@ -76,13 +77,13 @@ class FlockParallelEnv(ParallelEnv[AgentID, Float32Array, Float32Array]):
         dict[AgentID, bool], dict[AgentID, dict[str, Any]],
     ]:  # fmt: skip
         """Apply every agent's gains (missing agents: zero gains) for one step."""
-        gains = np.zeros((len(self.possible_agents), 5), dtype=np.float32)
+        gains = np.zeros((len(self.possible_agents), N_GAINS), dtype=np.float32)
         for i, a in enumerate(self.possible_agents):
             if a in actions:
                 gains[i] = actions[a]
-        obs, team, terminated, truncated, info = self._env.step(gains)
-        own = self._env.sim.terms[0, :, K.TERM_TOTAL]
-        reward = self._credit * own + (1.0 - self._credit) * team
+        obs, _, terminated, truncated, info = self._env.step(gains)
+        sim = self._env.sim
+        reward = credit(sim.drone_rewards[0], sim.reward[0], self._credit)
         agents = self.agents
         out = (
             {a: obs[i] for i, a in enumerate(agents)},

@@ -1,18 +1,25 @@
 """SB3 agents from config, their checkpoints (save, load, resume), and controllers (SPEC §5).
 
-A checkpoint is SB3's own zip (``model.save``), but it is loaded without ever touching its
-``data`` member, which holds cloudpickled objects: the model is built from the run's config
-and only the ``*.pth`` tensors are read, with ``torch.load(weights_only=True)``.
+A checkpoint is SB3's own zip (``model.save``) plus a member ``flockctl.json`` that records
+what the policy was trained for: algorithm, control structure, observation layout, and N for
+``central`` (whose network size depends on it). Loading compares that record with the run's
+config first, so an A2C checkpoint is never silently flown as a PPO policy. The zip is loaded
+without ever touching its ``data`` member, which holds cloudpickled objects: the model is
+built from the config and only the ``*.pth`` tensors are read, with
+``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
 import inspect
 import io
+import json
 import os
+import pickle
 import re
 import warnings
 import zipfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,19 +31,55 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
+from flockctl import __version__
 from flockctl.config import Config, ConfigError
+from flockctl.envs.structure import slot_gains, slot_observations
 from flockctl.envs.wrappers import GainScale
+from flockctl.errors import UserError
 from flockctl.evaluation import Controller
 from flockctl.sim import FlockSim
+from flockctl.sim.layout import layout_name
 from flockctl.types import FloatArray
 
 # Typed as Any: the four constructors differ, and agent.params is checked against each one.
 ALGOS: dict[str, Any] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
+LAYOUT_MEMBER = "flockctl.json"
+"""Zip member of a checkpoint that records what the policy was trained for."""
+SQUASH_LIMIT = 1.0 - 1e-6
+"""|a| bound before arctanh for the squashed policies (SAC, TD3): 1e-5 of a gain's range."""
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError):
     """A checkpoint is missing, truncated, or does not fit the config."""
+
+
+class LayoutMismatch(CheckpointError):
+    """A checkpoint was trained for another algorithm, structure, observation or N."""
+
+
+@dataclass(frozen=True)
+class PolicyLayout:
+    """What a policy was trained for; a checkpoint loads only into the same layout."""
+
+    algo: str
+    control: str
+    observation: str
+    """Observation layout, e.g. ``paper-15`` (``flockctl.sim.layout.layout_name``)."""
+    n_drones: int | None
+    """N for ``central`` (its network size depends on it); None for ``shared``."""
+
+    @classmethod
+    def of(cls, cfg: Config) -> PolicyLayout:
+        """The layout a policy built from ``cfg`` has."""
+        central = cfg.env.control == "central"
+        return cls(cfg.agent.algo, cfg.env.control, layout_name(cfg.env.obs.frame),
+                   cfg.env.n_drones if central else None)  # fmt: skip
+
+    def describe(self) -> str:
+        """E.g. ``a2c, central control, N = 9, observation paper-15``."""
+        n = f", N = {self.n_drones}" if self.n_drones is not None else ""
+        return f"{self.algo}, {self.control} control{n}, observation {self.observation}"
 
 
 def check_params(cfg: Config) -> None:
@@ -56,25 +99,35 @@ def check_params(cfg: Config) -> None:
             )
 
 
-def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) -> BaseAlgorithm:
-    """A fresh SB3 model for ``env`` from ``cfg.agent``; torch threads set from config."""
-    check_params(cfg)
-    torch.set_num_threads(cfg.agent.torch_threads)
+def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:
+    """The keyword arguments the SB3 constructor receives, as ``run.json`` records them.
+
+    PPO's ``batch_size`` is the one given after ``even_minibatch`` made it divide the rollout.
+    """
     a = cfg.agent
-    policy_kwargs: dict[str, Any] = {"net_arch": list(a.net_arch),
-                                     "activation_fn": ACTIVATIONS[a.activation]}  # fmt: skip
+    policy_kwargs: dict[str, Any] = {"net_arch": list(a.net_arch), "activation_fn": a.activation}
     if a.log_std_init is not None and a.algo in ("ppo", "a2c", "sac"):
         policy_kwargs["log_std_init"] = a.log_std_init
     params: dict[str, Any] = dict(a.params)
     if a.algo == "ppo" and "batch_size" in params:
-        rollout = int(params.get("n_steps", 2048)) * env.num_envs
+        rollout = int(params.get("n_steps", 2048)) * num_envs
         params["batch_size"] = even_minibatch(rollout, int(params["batch_size"]))
-    model = ALGOS[a.algo](
-        "MlpPolicy", env, learning_rate=a.learning_rate, gamma=a.gamma, seed=cfg.seed,
-        device="cpu", verbose=0, policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log,
-        **params,
-    )  # fmt: skip
-    if a.init_gains == "baseline":
+    return {"algo": ALGOS[a.algo].__name__, "learning_rate": a.learning_rate, "gamma": a.gamma,
+            "seed": cfg.seed, "policy_kwargs": policy_kwargs, **params}  # fmt: skip
+
+
+def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) -> BaseAlgorithm:
+    """A fresh SB3 model for ``env`` from ``cfg.agent``; torch threads set from config."""
+    check_params(cfg)
+    torch.set_num_threads(cfg.agent.torch_threads)
+    args = model_arguments(cfg, env.num_envs)
+    args.pop("algo")
+    args["policy_kwargs"] = {**args["policy_kwargs"],
+                             "activation_fn": ACTIVATIONS[cfg.agent.activation]}  # fmt: skip
+    model = ALGOS[cfg.agent.algo](
+        "MlpPolicy", env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
+    )
+    if cfg.agent.init_gains == "baseline":
         start_at(model, cfg.baseline.gains, GainScale(cfg.env.action.low, cfg.env.action.high))
     return model
 
@@ -96,15 +149,17 @@ def start_at(model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale) -
     """Make the policy's initial mean action ``gains`` (for every observation, nearly).
 
     The output layer's weights shrink to 1 % and its bias becomes the action of ``gains``
-    (through tanh's inverse where the policy squashes), so learning starts from the
-    classical law with constant gains and schedules around it.
+    (through tanh's inverse where the policy squashes, SAC and TD3), so learning starts from
+    the classical law with constant gains and schedules around it. A gain at its limit maps
+    to ``|a| = 1``, where arctanh is infinite: ``SQUASH_LIMIT`` keeps it finite at a cost of
+    1e-5 of the gain's range (a clip at 0.97 had put K_c = 0.1 at 0.3).
     """
     a0 = np.clip(2.0 * (np.asarray(gains) - scale.low) / np.maximum(scale.span, 1e-12) - 1.0,
                  -1.0, 1.0)  # fmt: skip
     policy: Any = model.policy
     if isinstance(model, SAC | TD3):
         layer = policy.actor.mu if isinstance(model, SAC) else policy.actor.mu[-2]
-        target = np.arctanh(np.clip(a0, -0.97, 0.97))
+        target = np.arctanh(np.clip(a0, -SQUASH_LIMIT, SQUASH_LIMIT))
     else:
         layer = policy.action_net
         target = a0
@@ -116,43 +171,77 @@ def start_at(model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale) -
         policy.actor_target.load_state_dict(policy.actor.state_dict())
 
 
-def save_checkpoint(model: BaseAlgorithm, path: Path) -> None:
-    """``model.save`` to a temporary file, then rename: a crash never leaves half a zip."""
+def save_checkpoint(model: BaseAlgorithm, path: Path, cfg: Config) -> None:
+    """``model.save`` with the layout record, to a temporary file, then rename: a crash never
+    leaves half a zip under the final name."""
     tmp = path.with_name(path.stem + ".tmp.zip")
     model.save(tmp)
+    record = {**asdict(PolicyLayout.of(cfg)), "timesteps": int(model.num_timesteps),
+              "flockctl": __version__}  # fmt: skip
+    with zipfile.ZipFile(tmp, "a") as z:
+        z.writestr(LAYOUT_MEMBER, json.dumps(record, indent=2))
     os.replace(tmp, path)
 
 
-def load_weights(model: BaseAlgorithm, path: Path) -> None:
-    """Load a checkpoint's tensors into ``model``; no code from the file runs.
+def read_layout(path: Path) -> PolicyLayout | None:
+    """The layout a checkpoint records; None for a checkpoint saved without one."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            if LAYOUT_MEMBER not in z.namelist():
+                return None
+            record = json.loads(z.read(LAYOUT_MEMBER))
+        return PolicyLayout(str(record["algo"]), str(record["control"]),
+                            str(record["observation"]), record.get("n_drones"))  # fmt: skip
+    except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None
 
-    Raises ``CheckpointError`` naming the file when it is missing, truncated, or its
-    tensors do not fit the model (another N for ``central``, other spaces or network).
+
+# What torch.load(weights_only=True) and zipfile raise on a file that is not a clean checkpoint
+# (a pickle payload in a .pth member raises UnpicklingError: refused, never run).
+_LOAD_ERRORS = (zipfile.BadZipFile, EOFError, RuntimeError, OSError, pickle.UnpicklingError,
+                ValueError, KeyError, TypeError, AttributeError)  # fmt: skip
+
+
+def load_weights(model: BaseAlgorithm, path: Path, cfg: Config) -> None:
+    """Load a checkpoint's tensors into ``model`` (built from ``cfg``); no code from the file
+    runs.
+
+    Raises ``CheckpointError`` naming the file when it is missing, truncated, trained for
+    another layout (algorithm, control structure, observation, N) or its tensors do not fit.
     """
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
+    trained, wanted = read_layout(path), PolicyLayout.of(cfg)
+    if trained is not None and trained != wanted:
+        raise LayoutMismatch(
+            f"checkpoint {path} was trained for {trained.describe()}; "
+            f"this config asks for {wanted.describe()}"
+        )
     try:
-        with zipfile.ZipFile(path) as z:
+        with zipfile.ZipFile(path) as z, warnings.catch_warnings():
+            # A foreign pickle protocol makes torch warn before it refuses the file.
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
             names = [n for n in z.namelist() if n.endswith(".pth")]
             params = {n[: -len(".pth")]: torch.load(io.BytesIO(z.read(n)), map_location="cpu",
                                                     weights_only=True) for n in names}  # fmt: skip
-    except (zipfile.BadZipFile, EOFError, RuntimeError, OSError) as exc:
-        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None
+    except _LOAD_ERRORS as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({detail})") from None
     extra = params.pop("pytorch_variables", {})
     if "policy" not in params:
         raise CheckpointError(
             f"checkpoint {path} is truncated or corrupt (no policy weights in it)"
         )
     try:
-        model.set_parameters(params, exact_match=False, device="cpu")
-    except (RuntimeError, ValueError) as exc:
-        first = str(exc).strip().splitlines()
+        model.set_parameters(params, exact_match=True, device="cpu")
+    except _LOAD_ERRORS as exc:
+        first = str(exc).strip().splitlines() or [type(exc).__name__]
         detail = next((ln.strip() for ln in first if "size mismatch" in ln), first[0])
         raise CheckpointError(
             f"checkpoint {path} does not fit this config: {detail} "
             "(trained with another env.n_drones, observation frame or network?)"
         ) from None
-    for name, value in extra.items():
+    for name, value in extra.items() if isinstance(extra, dict) else ():
         target = getattr(model, name, None)
         if isinstance(target, torch.Tensor) and isinstance(value, torch.Tensor):
             with torch.no_grad():
@@ -166,12 +255,11 @@ def controller(model: BaseAlgorithm, cfg: Config, deterministic: bool = True) ->
     to the same policy, so it runs at any N.
     """
     scale = GainScale(cfg.env.action.low, cfg.env.action.high)
-    shared = cfg.env.control == "shared"
+    control = cfg.env.control
 
     def act(sim: FlockSim) -> FloatArray:
-        obs = sim.obs.reshape(sim.batch * sim.n, -1) if shared else sim.obs.reshape(sim.batch, -1)
-        action, _ = model.predict(obs, deterministic=deterministic)
-        return scale(np.asarray(action).reshape(sim.batch, sim.n, 5))
+        action, _ = model.predict(slot_observations(sim, control), deterministic=deterministic)
+        return slot_gains(action, sim, scale)
 
     return act
 
@@ -180,8 +268,16 @@ CKPT = re.compile(r"ckpt_(\d+)\.zip$")
 BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
-def save_state(model: BaseAlgorithm, folder: Path) -> Path:
-    """Checkpoint ``model`` as ``folder/ckpt_<timesteps>.zip``, atomically.
+def checkpoints(folder: Path) -> list[tuple[int, Path]]:
+    """``(timesteps, path)`` of every finished periodic checkpoint in ``folder``, oldest first
+    (an unfinished ``ckpt_….tmp.zip`` is not one)."""
+    found = [(int(m.group(1)), p) for p in folder.glob("ckpt_*.zip") if (m := CKPT.search(p.name))]
+    return sorted(found)
+
+
+def save_state(model: BaseAlgorithm, folder: Path, cfg: Config, keep: int | None = None) -> Path:
+    """Checkpoint ``model`` as ``folder/ckpt_<timesteps>.zip``, atomically; keep the newest
+    ``keep`` (default ``train.keep_checkpoints``) and delete older ones and unfinished saves.
 
     Off-policy agents also get their replay buffer as plain arrays (``.npz``, no pickle).
     """
@@ -193,20 +289,32 @@ def save_state(model: BaseAlgorithm, folder: Path) -> Path:
         arrays = {k: getattr(buf, k) for k in BUFFER_FIELDS if getattr(buf, k, None) is not None}
         np.savez(tmp, pos=buf.pos, full=buf.full, **arrays)
         tmp.replace(path.with_suffix(".buffer.npz"))
-    save_checkpoint(model, path)  # last: a zip whose buffer is missing is never newest
+    save_checkpoint(model, path, cfg)  # last: a zip whose buffer is missing is never newest
+    _prune(folder, cfg.train.keep_checkpoints if keep is None else keep)
     return path
 
 
-def restore(model: BaseAlgorithm, folder: Path) -> int:
+def _prune(folder: Path, keep: int) -> None:
+    """Delete all but the newest ``keep`` checkpoints (with their buffers) and any unfinished
+    save: this process is the folder's only writer, so a ``.tmp`` file is a dead save's."""
+    for _, old in checkpoints(folder)[:-keep]:
+        old.unlink(missing_ok=True)
+        old.with_suffix(".buffer.npz").unlink(missing_ok=True)
+    for tmp in [*folder.glob("*.tmp.zip"), *folder.glob("*.tmp.npz")]:
+        tmp.unlink(missing_ok=True)
+
+
+def restore(model: BaseAlgorithm, folder: Path, cfg: Config) -> int:
     """Load the newest checkpoint that loads; set the timestep counter; returns it.
 
-    A checkpoint that fails to load (half written, corrupt) is skipped with a warning.
+    A checkpoint that fails to load (half written, corrupt) is skipped with a warning; one
+    trained for another layout is an error (resuming it would train something else).
     """
-    found = sorted((int(m.group(1)), p) for p in folder.glob("ckpt_*.zip")
-                   if (m := CKPT.search(p.name)))  # fmt: skip
-    for steps, path in reversed(found):
+    for steps, path in reversed(checkpoints(folder)):
         try:
-            load_weights(model, path)
+            load_weights(model, path, cfg)
+        except LayoutMismatch:
+            raise
         except CheckpointError as exc:
             warnings.warn(f"skipping {path.name}: {exc}", stacklevel=2)
             continue
@@ -221,4 +329,4 @@ def restore(model: BaseAlgorithm, folder: Path) -> int:
                         setattr(buf, k, data[k])
                 buf.pos, buf.full = int(data["pos"]), bool(data["full"])
         return steps
-    raise CheckpointError(f"no checkpoint under {folder} loads")
+    raise CheckpointError(f"no checkpoint under {folder} loads: nothing to resume from")

@@ -4,9 +4,12 @@
 - ``PeriodicEval``: deterministic evaluation on fixed seeds through the evaluation path,
   logged to CSV; keeps ``best.zip`` by mean eval return (the guard against the collapse the
   paper saw in §5.2) and the best evaluation's MCAP episodes.
-- ``Checkpoints``: atomic ``checkpoints/ckpt_<timesteps>.zip`` every ``checkpoint_every``.
-- ``StopOnSignal``: ends training cleanly after SIGINT or SIGTERM.
-- ``ProgressBar``: timesteps, speed, ETA and the latest eval return and arrival fraction.
+- ``Checkpoints``: atomic ``checkpoints/ckpt_<timesteps>.zip`` every ``checkpoint_every``,
+  the newest ``keep_checkpoints`` kept.
+- ``StopOnSignal``: ends training cleanly at the next step once a ``StopRequest`` caught
+  SIGINT or SIGTERM.
+- ``ProgressBar``: timesteps, speed, ETA and the latest eval return and arrival fraction, on
+  stderr (stdout stays for results, and a closed pipe there cannot end the run).
 """
 
 from __future__ import annotations
@@ -14,18 +17,22 @@ from __future__ import annotations
 import csv
 import shutil
 import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import numpy as np
+from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from stable_baselines3.common.callbacks import BaseCallback
 
-from flockctl.agents import controller, save_checkpoint, save_state
 from flockctl.config import Config
 from flockctl.evaluation import EvalResult, evaluate, seeds_from
+from flockctl.learn.agents import controller, save_checkpoint, save_state
 from flockctl.runs import read_json, write_json
 
 EVAL_FIELDS = ("timesteps", "return", "return_ci_low", "return_ci_high", "arrival_fraction",
@@ -96,15 +103,15 @@ class PeriodicEval(BaseCallback):
         shutil.rmtree(latest, ignore_errors=True)
         res = evaluate(self.cfg, controller(self.model, self.cfg), self.seeds,
                        record_dir=latest, metadata=self.metadata)  # fmt: skip
-        agg = res.aggregates
-        self.latest = {k: float(agg[k]["mean"] or 0.0) for k in ("return", "arrival_fraction")}
-        row = {"timesteps": self.num_timesteps, "return": agg["return"]["mean"],
-               "return_ci_low": agg["return"]["ci_low"], "return_ci_high": agg["return"]["ci_high"],
-               **{k: agg[k]["mean"] for k in EVAL_FIELDS[4:]}}  # fmt: skip
+        ret = res.aggregates["return"]
+        self.latest = {k: res.mean(k) for k in ("return", "arrival_fraction")}
+        row = {"timesteps": self.num_timesteps, "return": ret.mean, "return_ci_low": ret.low,
+               "return_ci_high": ret.high,
+               **{k: res.aggregates[k].mean for k in EVAL_FIELDS[4:]}}  # fmt: skip
         _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
         if self.latest["return"] > self.best:
             self.best = self.latest["return"]
-            save_checkpoint(self.model, self.run / "best.zip")
+            save_checkpoint(self.model, self.run / "best.zip", self.cfg)
             write_json(self.run / "best.json", {"timesteps": self.num_timesteps, **self.latest})
             shutil.rmtree(best_dir, ignore_errors=True)
             latest.rename(best_dir)
@@ -116,6 +123,7 @@ class Checkpoints(BaseCallback):
 
     def __init__(self, cfg: Config, folder: Path) -> None:
         super().__init__()
+        self.cfg = cfg
         self.every = cfg.train.checkpoint_every
         self.folder = folder
         self._next = self.every
@@ -131,30 +139,64 @@ class Checkpoints(BaseCallback):
 
     def save(self) -> Path:
         """Write ``ckpt_<timesteps>.zip`` (and the replay buffer of off-policy agents)."""
-        return save_state(self.model, self.folder)
+        return save_state(self.model, self.folder, self.cfg)
+
+
+class StopRequest:
+    """SIGINT and SIGTERM while training, as a request to stop cleanly.
+
+    Inside ``soft()`` (the learning loop, which checks ``requested`` every step through
+    ``StopOnSignal``) a signal only records itself; anywhere else it raises
+    ``KeyboardInterrupt`` at once. Installed for the whole training call, so a Ctrl-C sent to
+    a pipeline (``flockctl train … | tail``) ends the run ``interrupted`` wherever it lands.
+    Outside the main thread (where Python allows no handlers) it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._soft = False
+        self._old: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop signal arrived."""
+        return self.signum is not None
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.signum = signum
+        if not self._soft:
+            raise KeyboardInterrupt
+
+    @contextmanager
+    def soft(self) -> Iterator[None]:
+        """A block in which a signal is only recorded."""
+        self._soft = True
+        try:
+            yield
+        finally:
+            self._soft = False
 
 
 class StopOnSignal(BaseCallback):
-    """Turns SIGINT and SIGTERM into a clean stop at the next step."""
+    """Ends the learning loop at the next step once ``request`` caught a signal."""
 
-    def __init__(self) -> None:
+    def __init__(self, request: StopRequest) -> None:
         super().__init__()
-        self.stopped: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _on_training_start(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        self.stopped = signum
+        self.request = request
 
     def _on_step(self) -> bool:
-        return self.stopped is None
-
-    def _on_training_end(self) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
+        return not self.request.requested
 
 
 class ProgressBar(BaseCallback):
@@ -173,7 +215,8 @@ class ProgressBar(BaseCallback):
         self._bar = Progress(TextColumn("train"), BarColumn(),
                              TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
                              TextColumn("{task.fields[speed]}"), TimeRemainingColumn(),
-                             TextColumn("{task.fields[last]}"))  # fmt: skip
+                             TextColumn("{task.fields[last]}"),
+                             console=Console(stderr=True))  # fmt: skip
         self._bar.start()
         self._task = self._bar.add_task("train", total=self.total, completed=self.num_timesteps,
                                         speed="", last="")  # fmt: skip

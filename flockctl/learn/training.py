@@ -1,80 +1,267 @@
 """Training: an SB3 agent on the configured control structure, extended by callbacks.
 
-``train(cfg, run)`` fills a run folder made by ``flockctl.runs.create_run``:
-``logs/progress.csv`` (SB3's training curves), ``episodes.csv``, ``evals.csv``, ``best.zip``,
-``checkpoints/ckpt_<timesteps>.zip``, ``final.zip`` and, after a final evaluation on the
-evaluation seeds, ``metrics.json`` and ``episodes/*.mcap``. Timesteps count VecEnv slots:
-flock-steps under ``central``, drone-steps under ``shared``. A resumed run restarts the
-running reward scale of ``train.normalize_reward`` (it only shapes training, never the
-reported returns).
+Two entry points, both owning the run's status through ``flockctl.runs.running``:
+
+- ``start(cfg, run)`` trains in a run folder made by ``new_run`` (``create_run`` after
+  ``preflight``);
+- ``resume(run, overrides)`` continues a run from its newest loadable checkpoint. Every check
+  comes first (the run exists, no live process works on it, the config composes, a
+  checkpoint loads, there is budget left), so a refused resume changes nothing on disk. Then
+  the curve files are cut back to the checkpoint (the rows after it are moved to
+  ``*.discarded.csv`` beside them, nothing is deleted), so after any number of interrupts and
+  resumes each curve holds every timestep once, from 0.
+
+A run fills ``logs/progress.csv`` (SB3's training curves), ``episodes.csv``, ``evals.csv``,
+``best.zip``, ``checkpoints/ckpt_<timesteps>.zip`` (the newest ``train.keep_checkpoints``),
+``final.zip`` and, after a final evaluation on the evaluation seeds, ``metrics.json`` and
+``episodes/*.mcap``. Timesteps count VecEnv slots: flock-steps under ``central``, drone-steps
+under ``shared``. SIGINT or SIGTERM saves a checkpoint and raises ``runs.Interrupted``. A
+resumed run restarts the running reward scale of ``train.normalize_reward`` (it only shapes
+training, never the reported returns).
 """
 
 from __future__ import annotations
 
+import csv
 import importlib.util
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from flockctl.agents import build_model, check_params, controller, restore, save_checkpoint
-from flockctl.callbacks import Checkpoints, EpisodeLog, PeriodicEval, ProgressBar, StopOnSignal
-from flockctl.config import Config, ConfigError
+from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
 from flockctl.evaluation import EvalResult, eval_seeds, evaluate
-from flockctl.runs import mcap_metadata, save_metrics
+from flockctl.learn.agents import (
+    build_model,
+    check_params,
+    controller,
+    model_arguments,
+    restore,
+    save_checkpoint,
+)
+from flockctl.learn.callbacks import (
+    Checkpoints,
+    EpisodeLog,
+    PeriodicEval,
+    ProgressBar,
+    StopOnSignal,
+    StopRequest,
+)
+from flockctl.runs import (
+    Interrupted,
+    RunError,
+    create_run,
+    mcap_metadata,
+    run_config,
+    run_info,
+    running,
+    save_metrics,
+    status,
+    update_info,
+    write_config,
+)
+from flockctl.sim import budget
+
+CURVES = (("logs/progress.csv", "time/total_timesteps"), ("episodes.csv", "timesteps"),
+          ("evals.csv", "timesteps"))  # fmt: skip
+"""The curve files of a training run and the column that holds each row's timesteps."""
 
 
 @dataclass(frozen=True)
 class TrainOutcome:
-    """How training ended, and the final evaluation when it completed."""
+    """How training ended: its timesteps, where it resumed from, and the final evaluation."""
 
     timesteps: int
-    interrupted: bool
     resumed_from: int | None
-    final: EvalResult | None
+    final: EvalResult
 
 
-def preflight(cfg: Config) -> None:
-    """Reject what would fail only once training starts, as a ``ConfigError``, before work."""
+def preflight(cfg: Config) -> list[str]:
+    """Reject what would fail only once training starts, before any work; returns warnings."""
     check_params(cfg)
     if cfg.train.tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ConfigError(
-            "train.tensorboard=true needs the tensorboard package (pip install tensorboard)"
+            "train.tensorboard=true needs the tensorboard package (pip install -e '.[tensorboard]')"
         )
+    batch = max(cfg.train.n_envs, cfg.eval.episodes, cfg.train.eval_episodes)
+    warning = budget.check(cfg.env, batch, "flocks")
+    return [warning] if warning else []
 
 
-def train(cfg: Config, run: Path, resume: bool = False) -> TrainOutcome:
-    """Train ``cfg.agent`` in ``run``; from its newest checkpoint when ``resume``."""
-    env: VecEnv = make_vec_env(cfg)
+def new_run(
+    cfg: Config, source: ConfigSource | None = None, argv: Sequence[str] | None = None,
+    root: Path | None = None,
+) -> Path:  # fmt: skip
+    """The run folder of a training run of ``cfg``, made after ``preflight`` passed."""
+    preflight(cfg)
+    return create_run("train", cfg, source, argv, root)
+
+
+def _vec_env(cfg: Config) -> VecEnv:
+    env = make_vec_env(cfg)
     if cfg.train.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.agent.gamma)
+    return env
+
+
+def _model(cfg: Config, run: Path) -> BaseAlgorithm:
     tb = str(run / "tensorboard") if cfg.train.tensorboard else None
-    model = build_model(cfg, env, tensorboard_log=tb)
-    start = restore(model, run / "checkpoints") if resume else None
-    model.set_logger(configure(str(run / "logs"), ["csv"] + (["tensorboard"] if tb else [])))
+    return build_model(cfg, _vec_env(cfg), tensorboard_log=tb)
+
+
+def start(cfg: Config, run: Path) -> TrainOutcome:
+    """Train ``cfg.agent`` from scratch in ``run`` (made by ``new_run``)."""
+    with running(run, agent_arguments=model_arguments(cfg, _slots(cfg))):
+        return _learn(cfg, run, _model(cfg, run), resumed_from=None)
+
+
+@dataclass(frozen=True)
+class ResumePlan:
+    """A resume that passed every check: the run, its new config, the model at ``steps``."""
+
+    run: Path
+    cfg: Config
+    overrides: tuple[str, ...]
+    model: BaseAlgorithm
+    steps: int
+
+
+def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
+    """Every check of a resume, writing nothing: raises a ``UserError`` naming what is wrong."""
+    info = run_info(run)
+    if info.get("kind") != "train":
+        raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
+    now = status(run)
+    if now == "running":
+        raise RunError(
+            f"{run} is being trained by process {info.get('pid')} on {info.get('host')}; "
+            "stop it first (or wait: a dead process makes the run stale)"
+        )
+    cfg = run_config(run, overrides)
+    preflight(cfg)
+    done_at = int(info.get("timesteps") or 0)
+    if now == "done" and cfg.train.total_timesteps <= done_at:
+        raise RunError(
+            f"{run} is done at {done_at:,} timesteps (train.total_timesteps="
+            f"{cfg.train.total_timesteps:,}): raise train.total_timesteps to train on"
+        )
+    model = _model(cfg, run)
+    steps = restore(model, run / "checkpoints", cfg)
+    return ResumePlan(run, cfg, tuple(overrides), model, steps)
+
+
+def resume(
+    run: Path, overrides: Sequence[str] = (), on_ready: Callable[[ResumePlan], None] | None = None
+) -> TrainOutcome:
+    """Continue ``run`` from its newest loadable checkpoint, ``overrides`` applied to its
+    config; ``on_ready(plan)`` runs once every check passed, before anything is written."""
+    plan = plan_resume(run, overrides)
+    if on_ready is not None:
+        on_ready(plan)
+    write_config(run, plan.cfg)
+    trim_curves(run, plan.steps)
+    resumes = [*run_info(run).get("resumes", []),
+               {"from": plan.steps, "overrides": list(overrides),
+                "at": datetime.now().isoformat(timespec="seconds")}]  # fmt: skip
+    with running(run, resumes=resumes,
+                 agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))):  # fmt: skip
+        return _learn(plan.cfg, run, plan.model, resumed_from=plan.steps)
+
+
+def _slots(cfg: Config) -> int:
+    n = cfg.env.n_drones if cfg.env.control == "shared" else 1
+    return cfg.train.n_envs * n
+
+
+class _AppendingCSV(CSVOutputFormat):
+    """SB3's CSV logger continuing an existing file (its own truncates it on open)."""
+
+    def __init__(self, filename: str) -> None:
+        path = Path(filename)
+        exists = path.is_file() and path.stat().st_size > 0
+        self.file = path.open("r+" if exists else "w+")
+        header = self.file.readline().strip() if exists else ""
+        self.keys = header.split(",") if header else []
+        self.file.seek(0, 2)  # append after the rows already there
+        self.separator = ","
+        self.quotechar = '"'
+
+
+def trim_curves(run: Path, steps: int) -> None:
+    """Cut every curve file back to the rows at or before ``steps``; the rows after it (a
+    stretch that will be trained again) move to ``<name>.discarded.csv`` beside the file."""
+    for name, column in CURVES:
+        path = run / name
+        if not path.is_file():
+            continue
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows or column not in rows[0]:
+            continue
+        k = rows[0].index(column)
+        keep = [r for r in rows[1:] if r and r[k] and float(r[k]) <= steps]
+        dropped = [r for r in rows[1:] if r and r not in keep]
+        if dropped:
+            side = path.with_name(path.stem + ".discarded.csv")
+            new_side = not side.exists()
+            with side.open("a", newline="") as f:
+                w = csv.writer(f)
+                if new_side:
+                    w.writerow(rows[0])
+                w.writerows(dropped)
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows([rows[0], *keep])
+        tmp.replace(path)
+
+
+def _logger(cfg: Config, run: Path) -> Logger:
+    formats: list[KVWriter] = [_AppendingCSV(str(run / "logs" / "progress.csv"))]
+    if cfg.train.tensorboard:
+        formats.append(make_output_format("tensorboard", str(run / "tensorboard")))
+    (run / "logs").mkdir(parents=True, exist_ok=True)
+    return Logger(str(run / "logs"), formats)
+
+
+def _learn(cfg: Config, run: Path, model: BaseAlgorithm, resumed_from: int | None) -> TrainOutcome:
+    """The learning loop with its callbacks, then ``final.zip`` and the final evaluation."""
+    (run / "logs").mkdir(parents=True, exist_ok=True)
+    model.set_logger(_logger(cfg, run))
     meta = mcap_metadata(run, cfg)
     evaluator = PeriodicEval(cfg, run, meta)
-    stop = StopOnSignal()
     ckpt = Checkpoints(cfg, run / "checkpoints")
-    cbs: list[BaseCallback] = [EpisodeLog(run / "episodes.csv"), evaluator, ckpt, stop]
-    if cfg.train.progress:
-        cbs.append(ProgressBar(cfg.train.total_timesteps, evaluator))
-    remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
-    if remaining:
-        model.learn(remaining, callback=CallbackList(cbs), reset_num_timesteps=start is None)
-    ckpt.save()
-    if stop.stopped is not None:
-        return TrainOutcome(model.num_timesteps, True, start, None)
-    save_checkpoint(model, run / "final.zip")
-    if not (run / "best.zip").exists():  # budget below one evaluation period
-        evaluator.init_callback(model)
-        evaluator.evaluate_now()
-    record = run / "episodes" if cfg.eval.record_mcap else None
-    final = evaluate(cfg, controller(model, cfg), eval_seeds(cfg), record_dir=record,
-                     metadata=meta)  # fmt: skip
-    save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} final", final,
-                 checkpoint="final.zip", timesteps=model.num_timesteps)  # fmt: skip
-    return TrainOutcome(model.num_timesteps, False, start, final)
+    with StopRequest() as stop:
+        cbs: list[BaseCallback] = [EpisodeLog(run / "episodes.csv"), evaluator, ckpt,
+                                   StopOnSignal(stop)]  # fmt: skip
+        if cfg.train.progress:
+            cbs.append(ProgressBar(cfg.train.total_timesteps, evaluator))
+        remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
+        if remaining:
+            with stop.soft():
+                model.learn(remaining, callback=CallbackList(cbs),
+                            reset_num_timesteps=resumed_from is None)  # fmt: skip
+        ckpt.init_callback(model)
+        ckpt.save()
+        update_info(run, timesteps=int(model.num_timesteps))
+        if stop.requested:
+            raise Interrupted(
+                f"interrupted at {model.num_timesteps:,} timesteps; checkpoint saved. "
+                f"Continue with: flockctl train --resume {run}"
+            )
+        save_checkpoint(model, run / "final.zip", cfg)
+        if not (run / "best.zip").exists():  # budget below one evaluation period
+            evaluator.init_callback(model)
+            evaluator.evaluate_now()
+        record = run / "episodes" if cfg.eval.record_mcap else None
+        final = evaluate(cfg, controller(model, cfg, cfg.eval.deterministic), eval_seeds(cfg),
+                         record_dir=record, metadata=meta)  # fmt: skip
+        save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} final", final,
+                     checkpoint="final.zip", timesteps=model.num_timesteps,
+                     deterministic=cfg.eval.deterministic)  # fmt: skip
+    return TrainOutcome(int(model.num_timesteps), resumed_from, final)

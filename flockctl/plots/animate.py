@@ -13,6 +13,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from flockctl.config import Config
+from flockctl.errors import UserError
 from flockctl.plots._common import (
     LANDED_GREY,
     draw_map,
@@ -33,7 +34,7 @@ ARROW_S = 1.0
 """A velocity arrow spans the distance flown in this time [s]: 10 m/s draws a 10 m arrow."""
 
 
-class AnimationError(RuntimeError):
+class AnimationError(UserError, RuntimeError):
     """The animation cannot be written (unknown format, missing encoder)."""
 
 

@@ -13,13 +13,16 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import ScenarioConfig
+from flockctl.config.schema import GAIN_NAMES
+from flockctl.errors import UserError
 from flockctl.sim import kernels as K
-from flockctl.sim.params import GAIN_NAMES, N_GAINS, SimParams
+from flockctl.sim.layout import N_GAINS
+from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 
-class SimulationDiverged(RuntimeError):
+class SimulationDiverged(UserError, RuntimeError):
     """The state became non-finite or exploded, or an action was not finite."""
 
 
@@ -69,6 +72,11 @@ class FlockSim:
         self._status: IntArray = np.zeros((b, 2), dtype=np.int64)
         self._scratch: Float32Array = np.zeros((2, n), dtype=np.float32)  # float32 positions
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
+
+    @property
+    def drone_rewards(self) -> FloatArray:
+        """(B, N) each drone's own reward r_i of the last step (a view)."""
+        return self.terms[:, :, K.TERM_TOTAL]
 
     def reset(
         self,

@@ -20,6 +20,7 @@ import numba as nb
 import numpy as np
 
 from flockctl.sim import params as P
+from flockctl.sim.layout import K_D, N_GAINS
 from flockctl.sim.pairs import FAST, exp32, flock_sums_all, guidance, sort_by_x
 
 __all__ = ["FAST", "exp32", "flock_sums_all", "guidance", "sort_by_x"]  # re-exported
@@ -65,21 +66,21 @@ def control(
     bad = -1
     for i in range(n):
         if landed[i]:
-            for m in range(5):
+            for m in range(N_GAINS):
                 out_gains[i, m] = 0.0
             out_u[i, 0] = 0.0
             out_u[i, 1] = 0.0
             continue
         ux = 0.0
         uy = 0.0
-        for m in range(5):
+        for m in range(N_GAINS):
             g = gains[i, m]
             if not np.isfinite(g):
                 bad = i if bad < 0 else bad
                 g = 0.0
             g = min(max(g, lo[m]), hi[m])
             out_gains[i, m] = g
-            sign = -1.0 if m == 4 else 1.0
+            sign = -1.0 if m == K_D else 1.0
             ux += sign * g * v[i, m, 0]
             uy += sign * g * v[i, m, 1]
         ux, uy = saturate(ux, uy, a_max)

@@ -15,7 +15,7 @@ import numpy as np
 
 from flockctl.config import Config, EnvConfig, PaperReward, RewardConfig
 from flockctl.config.derived import reward_constants
-from flockctl.config.schema import GAIN_NAMES
+from flockctl.sim.layout import observation_columns
 from flockctl.types import FloatArray
 
 # Slots of the packed parameter vector (see ``SimParams.pack``).
@@ -52,13 +52,10 @@ PRESETS = ("paper", "delivery")
 FLOCK_NORMS = ("others", "flockmates")
 FRAMES = ("paper", "relative")
 
-N_GAINS = len(GAIN_NAMES)
-GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
-
 
 def obs_dim(frame: str) -> int:
     """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one."""
-    return 15 if frame == "paper" else 13
+    return len(observation_columns(frame))
 
 
 @dataclass(frozen=True)

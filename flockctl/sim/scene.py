@@ -9,13 +9,14 @@ import numba as nb
 import numpy as np
 
 from flockctl.config import EnvConfig, ScenarioConfig
+from flockctl.errors import UserError
 from flockctl.types import BoolArray, FloatArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
 SCENE_ATTEMPTS = 5  # fresh starts tried when no destinations fit the drawn ones
 
 
-class SceneError(ValueError):
+class SceneError(UserError, ValueError):
     """A scene cannot be sampled under the constraints, or a posed scene is malformed."""
 
 

@@ -1,0 +1,87 @@
+"""A trained policy evaluated from its run folder: what ``flockctl eval`` does, as a library.
+
+``evaluate_run(run, overrides)`` loads the run's config (``overrides`` applied, group swaps
+included), builds the policy and loads a checkpoint (``best``, ``final`` or a file; one trained
+for another layout is refused), evaluates it on the evaluation seeds beside constant gains on
+the same seeds, and writes ``evals/<stamp>/metrics.json`` and ``episodes/*.mcap`` in the run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from flockctl.config import Config
+from flockctl.envs.vec import make_vec_env
+from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
+from flockctl.learn.agents import build_model, controller, load_weights
+from flockctl.runs import (
+    RunError,
+    latest_run,
+    make_folder,
+    mcap_metadata,
+    run_config,
+    run_info,
+    save_metrics,
+    stamp,
+    status,
+)
+
+
+@dataclass(frozen=True)
+class RunEvaluation:
+    """One evaluation of a run's policy, and where it was written."""
+
+    run: Path
+    status: str
+    """The run's status when it was evaluated (``stale``: its process died mid-training)."""
+    checkpoint: Path
+    config: Config
+    deterministic: bool
+    result: EvalResult
+    reference: Reference
+    folder: Path
+    """``evals/<stamp>/`` of the run: ``metrics.json``, ``episodes/``."""
+
+
+def checkpoint_path(run: Path, which: str) -> Path:
+    """``best`` → ``run/best.zip``, ``final`` → ``run/final.zip``, else the path given."""
+    return {"best": run / "best.zip", "final": run / "final.zip"}.get(which, Path(which))
+
+
+def evaluate_run(
+    run: Path | None = None,
+    overrides: Sequence[str] = (),
+    checkpoint: str = "best",
+    deterministic: bool | None = None,
+    on_start: Callable[[int], None] | None = None,
+    on_episode: Callable[[int], None] | None = None,
+) -> RunEvaluation:
+    """Evaluate a training run's policy (default the newest training run) beside
+    ``baseline.gains`` on the same seeds; ``deterministic`` None takes ``eval.deterministic``.
+
+    ``on_start(episodes)`` is called once every check passed, ``on_episode(k)`` with the
+    number of finished episodes.
+    """
+    run = latest_run(kinds=("train",)) if run is None else run
+    info = run_info(run)
+    if info.get("kind") != "train":
+        raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
+    cfg = run_config(run, overrides)
+    mean_action = cfg.eval.deterministic if deterministic is None else deterministic
+    path = checkpoint_path(run, checkpoint)
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+    load_weights(model, path, cfg)
+    folder = make_folder(run / "evals", stamp())
+    if on_start is not None:
+        on_start(cfg.eval.episodes)
+    record = folder / "episodes" if cfg.eval.record_mcap else None
+    result = evaluate(cfg, controller(model, cfg, mean_action), eval_seeds(cfg),
+                      record_dir=record, metadata=mcap_metadata(run, cfg),
+                      on_episode_end=on_episode)  # fmt: skip
+    ref = reference(cfg, result, cfg.baseline.gains)
+    save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", result, folder=folder,
+                 checkpoint=str(path), deterministic=mean_action, overrides=list(overrides),
+                 reference=ref.as_dict())  # fmt: skip
+    return RunEvaluation(run, status(run), path, cfg, mean_action, result, ref, folder)

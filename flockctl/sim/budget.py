@@ -1,0 +1,103 @@
+"""What a batch of flocks costs before it runs: memory and time per step, estimated.
+
+``env.n_drones=100000`` is a valid config but not a feasible simulation: the collision
+metric keeps one flag per pair of drones (N² bytes per flock, 10 GB at N = 100,000) and the
+flocking reward sums over all pairs (N² exponentials per step). ``check`` refuses a batch
+whose memory exceeds what the machine has free, and returns a warning with the estimated
+time when a step will be slow, so the user learns both before any work starts.
+
+The constants are rounded up from ``benchmarks/sim_throughput.py`` on a 2-core machine
+(one core): about 0.7 ns per pair per step for the reward's pair loop, about 1 ns more per
+pair for the metrics of an evaluation, and about 0.2 µs per drone for the rest.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from flockctl.config import EnvConfig
+from flockctl.errors import UserError
+
+BYTES_PER_DRONE = 600
+"""State and output buffers of ``FlockSim`` and ``EpisodeMetrics``, per drone [B]."""
+SECONDS_PER_PAIR = 2e-9
+"""Pair loops of a step (flocking reward, collision metric), per pair of drones [s]."""
+SECONDS_PER_DRONE = 2e-7
+"""Everything else in a step, per drone [s]."""
+SLOW_EPISODE = 600.0
+"""An episode estimated to take longer than this is warned about [s]."""
+
+
+class BudgetError(UserError):
+    """A batch of flocks would not fit in memory."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Estimated cost of stepping ``batch`` flocks of ``n`` drones."""
+
+    n: int
+    batch: int
+    bytes: float
+    """Memory of the simulator and its metrics [B]."""
+    seconds_per_step: float
+    """Wall time of one step of the whole batch, on one core [s]."""
+
+    @classmethod
+    def of(cls, n: int, batch: int, metrics: bool = True) -> Budget:
+        """The estimate for ``batch`` flocks of ``n``; ``metrics`` adds the pair flags."""
+        per_flock = BYTES_PER_DRONE * n + (n * n if metrics else 0)
+        step = SECONDS_PER_PAIR * n * n + SECONDS_PER_DRONE * n
+        return cls(n, batch, float(batch * per_flock), batch * step)
+
+
+def available_memory() -> float:
+    """Memory this process may still use [B]: MemAvailable, else physical memory."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+def _size(b: float) -> str:
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if b >= scale:
+            return f"{b / scale:.1f} {unit}"
+    return f"{b:.0f} B"
+
+
+def _duration(s: float) -> str:
+    for unit, scale in (("h", 3600.0), ("min", 60.0), ("s", 1.0)):
+        if s >= scale:
+            return f"{s / scale:.1f} {unit}"
+    return f"{s * 1e3:.1f} ms"
+
+
+def check(env: EnvConfig, batch: int, what: str = "flocks") -> str | None:
+    """Refuse (``BudgetError``) a batch that does not fit in memory; return a warning with
+    the numbers when an episode will take longer than ``SLOW_EPISODE``, else None."""
+    est = Budget.of(env.n_drones, batch)
+    free = available_memory()
+    if est.bytes > 0.8 * free:
+        raise BudgetError(
+            f"env.n_drones={env.n_drones} with {batch} {what} needs about {_size(est.bytes)} "
+            f"(N² = {env.n_drones**2:,} pair flags per flock), more than the "
+            f"{_size(0.8 * free)} this machine can spare: lower env.n_drones or the batch"
+        )
+    episode = est.seconds_per_step * env.t_max
+    if episode > SLOW_EPISODE:
+        return (
+            f"env.n_drones={env.n_drones} with {batch} {what}: about "
+            f"{_duration(est.seconds_per_step)} per step, {_duration(episode)} per episode of "
+            f"{env.t_max} steps (estimated)"
+        )
+    return None

@@ -1,0 +1,131 @@
+"""Statistics over episodes and seeds: means, IQMs and bootstrap intervals that respect support.
+
+Every interval flockctl prints is a percentile bootstrap of the statistic: resample the values
+with replacement, recompute, take the 2.5th and 97.5th percentiles. A percentile interval of a
+mean lies between the smallest and the largest value, so it never leaves the support of its
+metric — a fraction stays in [0, 1], a count stays >= 0 — which a Student-t interval of
+``collisions 0.2`` or ``arrival 0.056`` does not (it gave [−0.10, 0.50] and [−0.65, 0.76]).
+The resampling generator has a fixed seed, so the same values always give the same interval.
+With very few values (n < 10) the interval is narrow and its coverage below 95 %: read it as
+a description of the values, not as an estimate.
+
+``stratified`` resamples within groups (episodes within training seeds, docs/model.md §7):
+the spread across seeds and the spread across episodes both enter the interval.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from flockctl.types import FloatArray
+
+RESAMPLES = 10_000
+"""Bootstrap resamples per interval."""
+LEVEL = 0.95
+"""Coverage aimed at by every interval."""
+CI_METHOD = f"percentile bootstrap {LEVEL:.0%} ({RESAMPLES:,} resamples)"
+"""How every interval is computed, as the output states it."""
+
+Statistic = Callable[[FloatArray], FloatArray]
+"""Values (R, n) → one statistic per row (R,)."""
+
+
+def mean_rows(x: FloatArray) -> FloatArray:
+    """Row means of (R, n)."""
+    return np.asarray(x.mean(axis=-1))
+
+
+def iqm_rows(x: FloatArray) -> FloatArray:
+    """Row interquartile means of (R, n): the mean of the middle 50 % (25 % cut each side).
+
+    With n < 4 nothing is cut (the IQM is the mean), as ``scipy.stats.trim_mean`` does.
+    """
+    n = x.shape[-1]
+    cut = int(0.25 * n) if n >= 4 else 0
+    s = np.sort(x, axis=-1)
+    return np.asarray(s[..., cut : n - cut].mean(axis=-1))
+
+
+def _percentiles(stats: FloatArray) -> tuple[float, float]:
+    tail = 100 * (1 - LEVEL) / 2
+    lo, hi = np.percentile(stats, [tail, 100 - tail])
+    return float(lo), float(hi)
+
+
+def bootstrap(
+    x: FloatArray, statistic: Statistic = mean_rows, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over the values ``x`` (n,)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.size == 1:
+        v = float(statistic(x[None])[0])
+        return v, v
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(RESAMPLES, x.size))
+    return _percentiles(statistic(x[idx]))
+
+
+def stratified(
+    groups: Sequence[FloatArray], statistic: Statistic = mean_rows, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic`` over groups resampled within each.
+
+    Each group (e.g. one training seed's episodes) is resampled with replacement on its own,
+    the resampled groups are pooled, and the statistic is taken over the pool; so every
+    resample keeps each group's size and no group can drop out.
+    """
+    arrays = [np.asarray(g, dtype=np.float64) for g in groups if len(g)]
+    rng = np.random.default_rng(seed)
+    parts = [g[rng.integers(0, g.size, size=(RESAMPLES, g.size))] for g in arrays]
+    return _percentiles(statistic(np.concatenate(parts, axis=1)))
+
+
+@dataclass(frozen=True)
+class Summary:
+    """A metric over episodes (or seeds): mean, IQM, standard deviation, bootstrap interval.
+
+    All None (``n = 0``) when there are no values, e.g. the arrival time when no drone landed.
+    """
+
+    mean: float | None
+    iqm: float | None
+    std: float | None
+    low: float | None
+    high: float | None
+    n: int
+
+    @classmethod
+    def of(cls, values: Sequence[float | None]) -> Summary:
+        """The summary of the values that are not None."""
+        x = np.asarray([v for v in values if v is not None], dtype=np.float64)
+        if x.size == 0:
+            return cls(None, None, None, None, None, 0)
+        low, high = bootstrap(x)
+        std = float(x.std(ddof=1)) if x.size > 1 else 0.0
+        return cls(float(x.mean()), float(iqm_rows(x[None])[0]), std, low, high, int(x.size))
+
+    @property
+    def excludes_zero(self) -> bool:
+        """True when the interval lies strictly on one side of 0."""
+        return self.low is not None and self.high is not None and (self.low > 0 or self.high < 0)
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        """JSON form, as ``metrics.json`` stores it."""
+        return {"mean": self.mean, "iqm": self.iqm, "std": self.std, "ci_low": self.low,
+                "ci_high": self.high, "n": self.n}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Summary:
+        """Inverse of ``as_dict``."""
+        return cls(d.get("mean"), d.get("iqm"), d.get("std"), d.get("ci_low"), d.get("ci_high"),
+                   int(d.get("n") or 0))  # fmt: skip
+
+
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, None when it is not finite (JSON has no NaN)."""
+    return float(x) if math.isfinite(x) else None

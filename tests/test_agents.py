@@ -1,0 +1,182 @@
+"""flockctl/learn/agents.py over every algorithm and control structure: build, learn a few
+steps, save, load, and an untrained policy that flies baseline.gains."""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from flockctl.config import load_config
+from flockctl.envs.vec import make_vec_env
+from flockctl.learn.agents import (
+    LAYOUT_MEMBER,
+    CheckpointError,
+    LayoutMismatch,
+    PolicyLayout,
+    build_model,
+    checkpoints,
+    controller,
+    load_weights,
+    model_arguments,
+    read_layout,
+    restore,
+    save_checkpoint,
+    save_state,
+)
+from flockctl.sim import FlockSim, SimParams
+
+SMOKE = str(Path(__file__).resolve().parents[1] / "conf" / "smoke.yaml")
+ALGOS = ["a2c", "ppo", "sac", "td3"]
+CONTROLS = ["central", "shared"]
+START_TOLERANCE = 0.05
+"""|gain − baseline.gains| an untrained policy may show [gain units]: 0.25 % of the 0–20 box."""
+
+
+def _cfg(algo: str, control: str, *more: str) -> object:
+    small = ["agent.params.learning_starts=16", "agent.params.buffer_size=500"]
+    off_policy = small if algo in ("sac", "td3") else []
+    return load_config(SMOKE, [f"agent={algo}", f"env.control={control}", *off_policy, *more])
+
+
+@pytest.mark.parametrize("control", CONTROLS)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_build_learn_save_load(tmp_path: Path, algo: str, control: str) -> None:
+    cfg = _cfg(algo, control)
+    model = build_model(cfg, make_vec_env(cfg))  # type: ignore[arg-type]
+    model.learn(64)
+    path = tmp_path / "m.zip"
+    save_checkpoint(model, path, cfg)  # type: ignore[arg-type]
+    assert read_layout(path) == PolicyLayout.of(cfg)  # type: ignore[arg-type]
+    fresh = build_model(cfg, make_vec_env(cfg))  # type: ignore[arg-type]
+    load_weights(fresh, path, cfg)  # type: ignore[arg-type]
+    for a, b in zip(model.policy.state_dict().values(), fresh.policy.state_dict().values(),
+                    strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("control", CONTROLS)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_an_untrained_policy_flies_baseline_gains(algo: str, control: str) -> None:
+    """agent.init_gains=baseline: every gain within START_TOLERANCE of baseline.gains along
+    real episodes (the ±0.97 clip of SAC/TD3 had started K_c at 0.3 instead of 0.1)."""
+    cfg = _cfg(algo, control)
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))  # type: ignore[arg-type]
+    sim = FlockSim(SimParams.from_config(cfg), batch=4)  # type: ignore[arg-type]
+    sim.reset([np.random.default_rng(k) for k in range(4)])
+    act = controller(model, cfg)  # type: ignore[arg-type]
+    base = np.array(cfg.baseline.gains)  # type: ignore[attr-defined]
+    for _ in range(60):
+        gains = act(sim)
+        assert np.abs(gains - base).max() < START_TOLERANCE
+        sim.step(gains)
+
+
+def test_model_arguments_record_the_batch_size_sb3_gets() -> None:
+    cfg = load_config(None, ["agent.params.batch_size=1100"])
+    args = model_arguments(cfg, num_envs=72)  # 8 flocks × 9 drones
+    assert args["algo"] == "PPO" and args["n_steps"] == 128
+    assert args["batch_size"] == 1152  # 9216 samples in 8 equal minibatches
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=8))
+    assert model.batch_size == args["batch_size"]  # type: ignore[attr-defined]
+    json.dumps(args)  # JSON-ready for run.json
+
+
+def test_a_checkpoint_of_another_algorithm_is_refused_naming_both(tmp_path: Path) -> None:
+    a2c = load_config(SMOKE, ["agent=a2c"])
+    model = build_model(a2c, make_vec_env(a2c, n_flocks=1))
+    save_checkpoint(model, tmp_path / "a2c.zip", a2c)
+    ppo = load_config(SMOKE)
+    target = build_model(ppo, make_vec_env(ppo, n_flocks=1))
+    with pytest.raises(LayoutMismatch) as info:
+        load_weights(target, tmp_path / "a2c.zip", ppo)
+    msg = str(info.value)
+    assert "trained for a2c, central control, N = 9, observation paper-15" in msg
+    assert "this config asks for ppo, central control, N = 9, observation paper-15" in msg
+    shared = load_config(SMOKE, ["env.control=shared", "env.obs.frame=relative"])
+    with pytest.raises(LayoutMismatch, match="shared control, observation relative-13"):
+        load_weights(build_model(shared, make_vec_env(shared, n_flocks=1)),
+                     tmp_path / "a2c.zip", shared)  # fmt: skip
+
+
+def _with_member(src: Path, dst: Path, name: str, body: bytes) -> Path:
+    with zipfile.ZipFile(src) as a, zipfile.ZipFile(dst, "w") as b:
+        for item in a.infolist():
+            b.writestr(item, body if item.filename == name else a.read(item.filename))
+    return dst
+
+
+def test_a_pickle_payload_is_refused_and_never_runs(tmp_path: Path) -> None:
+    cfg = load_config(SMOKE)
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+    good = tmp_path / "good.zip"
+    save_checkpoint(model, good, cfg)
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self) -> tuple[object, tuple[str]]:
+            import os
+
+            return (os.system, (f"touch {marker}",))
+
+    evil = _with_member(good, tmp_path / "evil.zip", "policy.pth", pickle.dumps(Payload()))
+    with pytest.raises(CheckpointError, match=r"truncated or corrupt"):
+        load_weights(build_model(cfg, make_vec_env(cfg, n_flocks=1)), evil, cfg)
+    assert not marker.exists()
+    data = _with_member(good, tmp_path / "data.zip", "data", pickle.dumps(Payload()))
+    load_weights(build_model(cfg, make_vec_env(cfg, n_flocks=1)), data, cfg)  # data: never read
+    assert not marker.exists()
+    buf = io.BytesIO()
+    torch.save({"x": torch.zeros(1)}, buf)
+    odd = _with_member(good, tmp_path / "odd.zip", "policy.pth", buf.getvalue())
+    with pytest.raises(CheckpointError, match="does not fit"):
+        load_weights(build_model(cfg, make_vec_env(cfg, n_flocks=1)), odd, cfg)
+
+
+def test_old_checkpoints_without_a_layout_still_load(tmp_path: Path) -> None:
+    cfg = load_config(SMOKE)
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+    model.save(tmp_path / "plain.zip")  # SB3's own save: no flockctl.json
+    assert read_layout(tmp_path / "plain.zip") is None
+    with zipfile.ZipFile(tmp_path / "plain.zip") as z:
+        assert LAYOUT_MEMBER not in z.namelist()
+    load_weights(build_model(cfg, make_vec_env(cfg, n_flocks=1)), tmp_path / "plain.zip", cfg)
+
+
+def test_checkpoints_are_pruned_to_the_newest_k(tmp_path: Path) -> None:
+    cfg = load_config(SMOKE, ["train.keep_checkpoints=3"])
+    model = build_model(cfg, make_vec_env(cfg))
+    (tmp_path / "ckpt_000000000007.tmp.zip").write_bytes(b"PK")  # a dead save
+    for k in range(1, 7):
+        model.num_timesteps = 100 * k
+        save_state(model, tmp_path, cfg)
+    assert [s for s, _ in checkpoints(tmp_path)] == [400, 500, 600]
+    assert not list(tmp_path.glob("*.tmp.zip"))
+
+
+def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
+    cfg = load_config(SMOKE, ["agent=sac", "agent.params.buffer_size=2000",
+                              "agent.params.learning_starts=50"])  # fmt: skip
+    model = build_model(cfg, make_vec_env(cfg))
+    model.learn(200)
+    save_state(model, tmp_path, cfg)
+    fresh = build_model(cfg, make_vec_env(cfg))
+    assert restore(fresh, tmp_path, cfg) == model.num_timesteps
+    a, b = model.replay_buffer, fresh.replay_buffer
+    assert a is not None and b is not None and a.pos == b.pos and a.pos > 0
+    assert (a.observations == b.observations).all() and (a.rewards == b.rewards).all()
+
+
+def test_even_minibatch_splits_the_rollout() -> None:
+    from flockctl.learn.agents import even_minibatch
+
+    assert even_minibatch(9216, 1152) == 1152  # 8 flocks × 9 drones × 128 steps
+    assert even_minibatch(1024, 1152) == 1024  # central: one minibatch
+    assert even_minibatch(2304, 1024) == 1152
+    assert all(r % even_minibatch(r, t) == 0 for r in (640, 1000, 4608) for t in (64, 300))

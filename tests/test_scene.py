@@ -1,0 +1,106 @@
+"""Tests of flockctl/sim/scene.py: sampled and posed starting scenes (SPEC §2.6).
+
+Reset constraints (margin, separation, trip length), reproducibility per seed, the scenario
+regions, infeasible scenes, and malformed or partial ``reset`` options.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from reference import H_DEFAULT, make_cfg, make_sim, pairwise_min
+
+from flockctl.sim import FlockSim, SceneError, SimParams
+from flockctl.sim.scene import regions
+
+# --------------------------------------------------------------------------------------------
+# reset (SPEC §2.6)
+
+
+@pytest.mark.parametrize(
+    ("n", "env"),
+    [
+        (9, {}),
+        (60, {"min_separation": 6.0}),
+        (5, {"width": 200, "height": 40, "margin": 10, "min_trip": 0.4}),
+    ],
+)
+def test_reset_constraints(n: int, env: dict[str, Any]) -> None:
+    sim = make_sim(n, env=env)
+    e = sim.params.env
+    for seed in range(10):
+        sim.reset([np.random.default_rng(seed)])
+        p, g = sim.positions[0], sim.destinations[0]
+        assert pairwise_min(p) >= e.min_separation
+        assert pairwise_min(g) >= e.min_separation
+        assert (np.linalg.norm(g - p, axis=1) >= e.min_trip * sim.params.h).all()
+        np.testing.assert_array_equal(sim.velocities[0], 0.0)
+        assert not sim.landed[0].any() and sim.t[0] == 0
+        for pts in (p, g):
+            assert (pts[:, 0] >= e.margin).all() and (pts[:, 0] <= e.width - e.margin).all()
+            assert (pts[:, 1] >= e.margin).all() and (pts[:, 1] <= e.height - e.margin).all()
+
+
+def test_reset_is_reproducible() -> None:
+    a, b = make_sim(9), make_sim(9)
+    a.reset([np.random.default_rng(42)])
+    b.reset([np.random.default_rng(42)])
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.destinations, b.destinations)
+    b.reset([np.random.default_rng(43)])
+    assert not np.array_equal(a.positions, b.positions)
+
+
+@pytest.mark.parametrize("name", ["crossing", "corridor"])
+def test_scenario_regions(name: str) -> None:
+    cfg = make_cfg(9, scenario={"name": name})
+    sim = FlockSim(SimParams.from_config(cfg), scenario=cfg.scenario)
+    start, dest = regions(cfg.env, cfg.scenario)
+    for seed in range(5):
+        sim.reset([np.random.default_rng(seed)])
+        p, g = sim.positions[0], sim.destinations[0]
+        assert ((p >= start[:, 0]) & (p <= start[:, 1])).all()
+        assert ((g >= dest[:, 0]) & (g <= dest[:, 1])).all()
+        assert pairwise_min(p) >= 2.0 and pairwise_min(g) >= 2.0
+    # the regions are what the scenario says (spread 0.15 of the 90 m sampling area)
+    side = 0.15 * 90
+    if name == "corridor":
+        assert (p[:, 0] <= 5 + side).all() and (g[:, 0] >= 95 - side).all()
+        assert (np.abs(p[:, 1] - 50) <= side / 2).all()
+    else:
+        assert (p[0::2, 0] <= 5 + side).all() and (g[0::2, 0] >= 95 - side).all()
+        assert (p[1::2, 1] <= 5 + side).all() and (g[1::2, 1] >= 95 - side).all()
+
+
+def test_infeasible_scene_raises() -> None:
+    sim = make_sim(500, env={"min_separation": 50})
+    with pytest.raises(SceneError, match="could not place"):
+        sim.reset([np.random.default_rng(0)])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"positions": np.zeros((4, 2))},
+        {"destinations": np.zeros((3, 3))},
+        {"velocities": [(0, 0), (np.nan, 0), (0, 0)]},
+        {"positions": [(0, 0), (1, np.inf), (2, 2)]},
+        {"landed": [True, False, False]},
+    ],
+)
+def test_malformed_options_raise(options: dict[str, Any]) -> None:
+    sim = make_sim(3)
+    with pytest.raises(SceneError):
+        sim.reset([np.random.default_rng(0)], options=options)
+
+
+def test_partial_options_sample_the_rest() -> None:
+    sim = make_sim(3)
+    p = np.array([(10.0, 10.0), (50.0, 50.0), (90.0, 90.0)])
+    sim.reset([np.random.default_rng(0)], options={"positions": p})
+    np.testing.assert_array_equal(sim.positions[0], p)
+    g = sim.destinations[0]
+    assert (np.linalg.norm(g - p, axis=1) >= 0.3 * H_DEFAULT).all()
+    np.testing.assert_array_equal(sim.velocities[0], 0.0)
