@@ -1,7 +1,7 @@
 """flockctl: learned gain scheduling for boids + potential-field UAV flocking.
 
 ``import flockctl`` registers the gymnasium id ``flockctl/Flock-v0`` (centralised control,
-SPEC §10); ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3"])``.
+docs/model.md §10); ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3"])``.
 """
 
 from __future__ import annotations

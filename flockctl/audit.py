@@ -1,4 +1,4 @@
-"""Reward audit: score scripted strategies under a reward config, side by side (SPEC §3.2).
+"""Reward audit: score scripted strategies under a reward config, side by side (docs/model.md §3.2).
 
 A reward is only as good as the behaviour it ranks first. Three scripted controllers fly the
 same seeded scenes:

@@ -2,7 +2,7 @@
 
 Baselines, the reward audit, tuning and trained agents all go through ``evaluate``: one flock
 per seed in a single ``FlockSim``, stepped together until every episode has ended (a flock
-that has ended is stepped with the others but no longer counted), SPEC §7 metrics per
+that has ended is stepped with the others but no longer counted), docs/model.md §7 metrics per
 episode, and on request one MCAP file per episode.
 
 Seeds are documented lists: evaluation uses ``eval.seed_offset + k`` for
@@ -107,9 +107,9 @@ def evaluate(
     metadata: Mapping[str, str] | None = None,
     on_episode_end: Callable[[int], None] | None = None,
 ) -> EvalResult:
-    """Run one episode per seed, all batched, and measure them (SPEC §7).
+    """Run one episode per seed, all batched, and measure them (docs/model.md §7).
 
-    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (SPEC §8)
+    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md §8)
     with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
     ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
     """

@@ -1,4 +1,4 @@
-"""Flocking metrics (SPEC §7): per step, per episode, and aggregated over episodes.
+"""Flocking metrics (docs/model.md §7): per step, per episode, and aggregated over episodes.
 
 Every metric is defined once here. Step metrics take batched state ``(B, N, …)`` and return
 ``(B,)``; ``EpisodeMetrics`` accumulates them over an episode batch; ``aggregate`` turns
@@ -111,7 +111,7 @@ def pair_stats(
 
 
 class EpisodeMetrics:
-    """Accumulates SPEC §7 metrics for a batch of episodes, one per flock of a ``FlockSim``.
+    """Accumulates docs/model.md §7 metrics for a batch of episodes, one per flock of a ``FlockSim``.
 
     Call ``start`` after the reset, ``update`` after every step with the mask of flocks still
     running, and ``rows`` at the end. ``last_step`` holds the step metrics of the latest update.

@@ -16,7 +16,7 @@ from flockctl.sim import N_GAINS, FlockSim
 from flockctl.sim import kernels as K
 from flockctl.types import BoolArray, FloatArray, IntArray
 
-# Per-drone array fields of a frame, with their per-drone shapes (SPEC §8, §10).
+# Per-drone array fields of a frame, with their per-drone shapes (docs/model.md §8, §10).
 ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
     "positions": (2,),
     "velocities": (2,),

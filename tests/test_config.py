@@ -1,4 +1,4 @@
-"""Config layer: every YAML composes, defaults match SPEC §9.1, overrides and one-line errors."""
+"""Config layer: every YAML composes, defaults match docs/model.md §9.1, overrides and one-line errors."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def test_experiment_presets() -> None:
 
 # --- defaults -----------------------------------------------------------------------------
 
-SPEC_DEFAULTS = {
+MODEL_DEFAULTS = {
     "env.n_drones": 9,
     "env.width": 100,
     "env.height": 100,
@@ -138,7 +138,7 @@ SPEC_DEFAULTS = {
 
 @pytest.mark.parametrize("cfg", [Config(), load_config()], ids=["schema", "conf/default.yaml"])
 def test_defaults_match_spec(cfg: Config) -> None:
-    for key, value in SPEC_DEFAULTS.items():
+    for key, value in MODEL_DEFAULTS.items():
         assert _get(cfg, key) == value, key
 
 

@@ -1,4 +1,4 @@
-"""The gymnasium environment and the learner wrapper (SPEC §4.2, §10)."""
+"""The gymnasium environment and the learner wrapper (docs/model.md §4.2, §10)."""
 
 from __future__ import annotations
 
@@ -100,7 +100,7 @@ def test_sb3_env_checker(n: int) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# info (SPEC §10)
+# info (docs/model.md §10)
 
 
 def test_info_keys_and_shapes() -> None:

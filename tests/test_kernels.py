@@ -20,7 +20,7 @@ from flockctl.sim import SimulationDiverged
 from flockctl.sim import kernels as K
 
 # --------------------------------------------------------------------------------------------
-# control (SPEC §2.4)
+# control (docs/model.md §2.4)
 
 
 def guidance_rows() -> np.ndarray:
@@ -112,7 +112,7 @@ def test_control_in_sim_with_and_without_a_max() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# dynamics (SPEC §2.5)
+# dynamics (docs/model.md §2.5)
 
 
 def run_integrate(
@@ -216,7 +216,7 @@ def test_update_reads_pre_step_state_only() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# termination (SPEC §2.7)
+# termination (docs/model.md §2.7)
 
 
 def test_terminated_when_all_landed() -> None:

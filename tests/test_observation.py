@@ -1,6 +1,6 @@
 """Tests of the observation writer, ``kernels.observe``, and of the layout table it follows.
 
-The writer against hand-computed rows on a posed scene (SPEC §4.1), and against the table of
+The writer against hand-computed rows on a posed scene (docs/model.md §4.1), and against the table of
 ``flockctl.sim.layout.observation_columns``: a numpy oracle (``reference.observation``) builds
 every column from its name and scale, and the compiled writer must agree with it column by
 column on random flocks; ``obs_dim`` is the number of columns; every column stays inside
@@ -34,7 +34,7 @@ from flockctl.sim import params as P
 FRAMES = ("paper", "relative")
 
 # --------------------------------------------------------------------------------------------
-# hand-computed rows (SPEC §4.1)
+# hand-computed rows (docs/model.md §4.1)
 
 
 def test_observation_raw_layout() -> None:

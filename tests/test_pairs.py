@@ -39,7 +39,7 @@ def run_guidance(
 
 
 # --------------------------------------------------------------------------------------------
-# guidance (SPEC §2.2-2.3)
+# guidance (docs/model.md §2.2-2.3)
 
 
 def test_guidance_two_mates_and_a_loner() -> None:
@@ -177,7 +177,7 @@ def test_coincident_drones_in_sim_stay_finite() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# flocking sums and exp32 (SPEC §3.1)
+# flocking sums and exp32 (docs/model.md §3.1)
 
 
 def test_flock_sums_all_matches_float64() -> None:

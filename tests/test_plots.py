@@ -188,7 +188,7 @@ def test_reward_field_figure(preset: str) -> None:
     assert others.shape == (8, 2)
     z = np.asarray(ax.collections[0].get_array())
     if preset == "delivery":
-        assert z.max() < 0.0  # an airborne step always costs (SPEC §3.2)
+        assert z.max() < 0.0  # an airborne step always costs (docs/model.md §3.2)
     else:
         assert z.min() > 0.0 and z.max() <= 2.0
     # The field peaks near the destination, not far from it.
@@ -265,7 +265,7 @@ def test_gains_over_time(landing_trace: EpisodeTrace) -> None:
     # A gain at or near a limit shows the limit; one far from both is fitted on its own.
     assert fig.axes[1].get_ylim()[1] > 20.0 and fig.axes[3].get_ylim()[0] < 0.0
     assert 4.0 < fig.axes[0].get_ylim()[0] < 5.0 < fig.axes[0].get_ylim()[1] < 6.0
-    # A landed drone's gains are ignored (SPEC §2.5): its line stops at the landing.
+    # A landed drone's gains are ignored (docs/model.md §2.5): its line stops at the landing.
     land = plots._common.landing_steps(landing_trace)[0]
     y0 = np.asarray(fig.axes[0].lines[0].get_ydata())
     assert np.isfinite(y0[:land]).all() and np.isnan(y0[land:]).all()

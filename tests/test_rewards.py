@@ -1,4 +1,4 @@
-"""Tests of the reward (SPEC §3): ``kernels.rewards`` and the constants of ``SimParams``.
+"""Tests of the reward (docs/model.md §3): ``kernels.rewards`` and the constants of ``SimParams``.
 
 The reward constants k_f, k_e, k_p; both presets (``paper``, ``delivery``) worked out by hand
 on posed scenes; the penalty schedule; the episodic arrival term; the ``flockmates``
@@ -20,7 +20,7 @@ from flockctl.sim import FlockSim
 from flockctl.sim import kernels as K
 
 # --------------------------------------------------------------------------------------------
-# reward (SPEC §3)
+# reward (docs/model.md §3)
 
 
 def test_reward_constants() -> None:
@@ -193,7 +193,7 @@ def test_flock_norm_flockmates() -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# property: under delivery, flying costs and the ground is free (SPEC §3.2)
+# property: under delivery, flying costs and the ground is free (docs/model.md §3.2)
 
 _SIMS: dict[int, FlockSim] = {}
 

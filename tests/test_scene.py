@@ -1,4 +1,4 @@
-"""Tests of flockctl/sim/scene.py: sampled and posed starting scenes (SPEC §2.6).
+"""Tests of flockctl/sim/scene.py: sampled and posed starting scenes (docs/model.md §2.6).
 
 Reset constraints (margin, separation, trip length), reproducibility per seed, the scenario
 regions, infeasible scenes, and malformed or partial ``reset`` options.
@@ -16,7 +16,7 @@ from flockctl.sim import FlockSim, SceneError, SimParams
 from flockctl.sim.scene import regions
 
 # --------------------------------------------------------------------------------------------
-# reset (SPEC §2.6)
+# reset (docs/model.md §2.6)
 
 
 @pytest.mark.parametrize(

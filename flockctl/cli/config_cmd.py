@@ -29,5 +29,5 @@ def show(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
         typer.echo(f"# overrides: {' '.join(source.overrides)}")
     typer.echo(to_yaml(cfg), nl=False)
     derived = dataclasses.asdict(reward_constants(cfg.env, cfg.reward))
-    typer.echo("# derived (SPEC §3.1): computed from the config, not part of it")
+    typer.echo("# derived (docs/model.md §3.1): computed from the config, not part of it")
     typer.echo(to_yaml({"derived": derived}), nl=False)

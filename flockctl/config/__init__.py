@@ -1,4 +1,4 @@
-"""Typed config: schema, Hydra composition with overrides, derived constants (SPEC §9)."""
+"""Typed config: schema, Hydra composition with overrides, derived constants (docs/model.md §9)."""
 
 from flockctl.config.compose import (
     ConfigSource,

@@ -1,4 +1,4 @@
-"""Compose an experiment config with Hydra, validate it against the schema (SPEC §9).
+"""Compose an experiment config with Hydra, validate it against the schema (docs/model.md §9).
 
 Hydra does the composition and the override grammar; the schema is the single source of
 defaults. Composition starts from a root node in Hydra's ConfigStore that names every schema

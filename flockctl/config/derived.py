@@ -1,4 +1,4 @@
-"""Constants derived from the config (SPEC §3.1); computed on use, never written back."""
+"""Constants derived from the config (docs/model.md §3.1); computed on use, never written back."""
 
 from __future__ import annotations
 
@@ -23,10 +23,10 @@ class RewardConstants:
 
 
 def reward_constants(env: EnvConfig, reward: RewardConfig) -> RewardConstants:
-    """h, k_f, k_e, k_p of SPEC §3.1; an explicit `reward.k_f`/`reward.k_e` wins."""
+    """h, k_f, k_e, k_p of docs/model.md §3.1; an explicit `reward.k_f`/`reward.k_e` wins."""
     h = math.hypot(env.width, env.height)
     # k = ln(1/r_t)/ρ: the exponential term falls to r_t at the reference distance ρ. The
-    # paper's k = ln(r_t)/ρ has the wrong sign (SPEC §3.1).
+    # paper's k = ln(r_t)/ρ has the wrong sign (docs/model.md §3.1).
     decay = math.log(1.0 / reward.r_t)
     k_f = reward.k_f if reward.k_f is not None else decay / (reward.flock_frac * h)
     k_e = reward.k_e if reward.k_e is not None else decay / (reward.endpoint_frac * h)

@@ -1,4 +1,4 @@
-"""Typed config schema (SPEC §9.1): defaults and one-line docs live here, YAML holds presets only.
+"""Typed config schema (docs/model.md §9.1): defaults and one-line docs live here, YAML holds presets only.
 
 Every model is frozen and rejects unknown keys. Units are given in brackets in each field's
 docstring; pydantic reads these docstrings as the field descriptions.
@@ -20,7 +20,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 GAIN_NAMES: tuple[str, str, str, str, str] = ("K_a", "K_s", "K_al", "K_c", "K_d")
-"""Gain order of every action and gain vector (SPEC §2.3)."""
+"""Gain order of every action and gain vector (docs/model.md §2.3)."""
 
 Gains = tuple[float, float, float, float, float]
 """Five gains in the order of `GAIN_NAMES`."""
@@ -72,7 +72,7 @@ class ActionLimits(Strict):
 
 
 class ObsConfig(Strict):
-    """Observation options (SPEC §4.1)."""
+    """Observation options (docs/model.md §4.1)."""
 
     normalize: bool = True
     """Scale observations to roughly unit range [-]."""
@@ -81,7 +81,7 @@ class ObsConfig(Strict):
 
 
 class EnvConfig(Strict):
-    """The simulated world (SPEC §2)."""
+    """The simulated world (docs/model.md §2)."""
 
     n_drones: Int = Field(default=9, ge=1, le=100_000)
     """Number of drones N [-]."""
@@ -102,7 +102,7 @@ class EnvConfig(Strict):
     arrival_radius: float = Field(default=2.0, ge=0)
     """Distance to the destination at which a drone lands [m]."""
     margin: float = Field(default=5.0, ge=0)
-    """Distance of sampled starts and destinations from the map edge [m] (SPEC §2.6)."""
+    """Distance of sampled starts and destinations from the map edge [m] (docs/model.md §2.6)."""
     min_separation: float = Field(default=2.0, ge=0)
     """Minimum distance between sampled starts, and between destinations [m]."""
     min_trip: float = Field(default=0.3, ge=0, lt=1)
@@ -127,7 +127,7 @@ class EnvConfig(Strict):
 
 
 class ScenarioConfig(Strict):
-    """How starts and destinations are sampled (SPEC §2.6)."""
+    """How starts and destinations are sampled (docs/model.md §2.6)."""
 
     name: Literal["uniform", "crossing", "corridor"] = "uniform"
     """Sampling scenario."""
@@ -289,7 +289,7 @@ class BaselineConfig(Strict):
 
 
 class AuditConfig(Strict):
-    """Reward audit of scripted strategies (SPEC §3.2).
+    """Reward audit of scripted strategies (docs/model.md §3.2).
 
     `loiter_until` is not checked against `env.t_max`: with `loiter_until >= t_max` the
     loitering strategy simply never lands.

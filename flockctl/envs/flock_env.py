@@ -22,7 +22,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
 
         ## Description
         Boids separation, alignment and cohesion, attraction to each drone's own destination and
-        damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (SPEC §2, paper eq. 16);
+        damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (docs/model.md §2, paper eq. 16);
         double-integrator dynamics with speed and acceleration limits; drones land on arrival.
 
         ## Action Space
@@ -31,7 +31,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
         ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
 
         ## Observation Space
-        ``Box((N, D), float32)``, per drone the columns of ``flockctl.sim.layout`` (SPEC §4.1),
+        ``Box((N, D), float32)``, per drone the columns of ``flockctl.sim.layout`` (docs/model.md §4.1),
         normalised by default (``SimParams.obs_scales``); raw values are in ``info``. The paper's
         frame (``env.obs.frame=paper``, D = 15)::
 
@@ -42,7 +42,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
     {relative}
 
         ## Rewards
-        Team reward = mean over drones of the preset's per-drone reward (SPEC §3): ``delivery``
+        Team reward = mean over drones of the preset's per-drone reward (docs/model.md §3): ``delivery``
         (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
         (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
         ``info["reward_terms"]``.

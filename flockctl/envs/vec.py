@@ -1,11 +1,11 @@
-"""SB3 VecEnvs over one batched ``FlockSim``: no Python loop over flocks (SPEC §4.2).
+"""SB3 VecEnvs over one batched ``FlockSim``: no Python loop over flocks (docs/model.md §4.2).
 
 ``FlockVecEnv`` maps the flocks to learner slots through ``flockctl.envs.structure``:
 
 - ``central``: one slot per flock: observation ``N·D`` (flat), action ``(N, 5)`` in
   ``[-1, 1]``, the team reward (``CentralVecEnv``).
 - ``shared``: one slot per drone of every flock (``num_envs = B·N``): observation ``D``,
-  action ``5``, reward ``λ·r_i + (1 − λ)·mean_j r_j`` (``reward.credit_lambda``, SPEC §3.3)
+  action ``5``, reward ``λ·r_i + (1 − λ)·mean_j r_j`` (``reward.credit_lambda``, docs/model.md §3.3)
   (``SharedVecEnv``). A flock's slots end and reset together.
 
 A flock is reset as soon as its episode ends; its slots get ``terminal_observation`` and

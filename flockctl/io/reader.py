@@ -1,4 +1,4 @@
-"""Read an episode file back into arrays (SPEC §8), also when its writer died mid-episode.
+"""Read an episode file back into arrays (docs/model.md §8), also when its writer died mid-episode.
 
 The file is read front to back with mcap's ``StreamReader``, validating every CRC (each
 chunk's, the data section's, the summary's). A file that stops early — no footer: the writer

@@ -1,4 +1,4 @@
-"""Channels of an episode file (SPEC §8): topics, schema names and their schemas.
+"""Channels of an episode file (docs/model.md §8): topics, schema names and their schemas.
 
 The ``/flock/*`` channels carry the raw arrays of ``flockctl.trace.StepFrame`` as JSON nested
 lists (a number that is not finite is written as ``null``), each described by a JSON Schema
@@ -143,7 +143,7 @@ DATA_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(
         REWARD_TOPIC,
         REWARD_SCHEMA,
-        _raw_schema(REWARD_SCHEMA, "Reward terms of the step (SPEC §3).", _REWARD_FIELDS),
+        _raw_schema(REWARD_SCHEMA, "Reward terms of the step (docs/model.md §3).", _REWARD_FIELDS),
         _REWARD_FIELDS,
     ),
     ChannelSpec(METRICS_TOPIC, METRICS_SCHEMA, _METRICS, ("step", "metrics")),

@@ -1,4 +1,4 @@
-"""Write an episode to MCAP (SPEC §8): one message per channel per step, simulation time.
+"""Write an episode to MCAP (docs/model.md §8): one message per channel per step, simulation time.
 
 Layout of a file: header, the ``flockctl`` metadata record (config, seed, versions — written
 at open, before the first chunk, so a file cut short still has it), then zstd chunks of

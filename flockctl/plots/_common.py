@@ -49,7 +49,7 @@ def rgba(colors: FloatArray, alpha: float | None = None) -> list[tuple[float, fl
 
 
 def draw_map(ax: Axes, env: EnvConfig) -> None:
-    """The map rectangle (sampling area and reward scale, not a wall: SPEC §2)."""
+    """The map rectangle (sampling area and reward scale, not a wall: docs/model.md §2)."""
     ax.add_patch(
         Rectangle(
             (0.0, 0.0),

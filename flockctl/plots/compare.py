@@ -1,4 +1,4 @@
-"""Runs side by side: each metric's mean with its 95 % confidence interval (SPEC §7)."""
+"""Runs side by side: each metric's mean with its 95 % confidence interval (docs/model.md §7)."""
 
 from __future__ import annotations
 

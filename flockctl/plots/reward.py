@@ -1,5 +1,5 @@
 """The reward landscape: the per-step reward over the map (paper figure 16) and the time
-penalty r_p(t) (figure 17), both from the configured preset and derived constants (SPEC §3)."""
+penalty r_p(t) (figure 17), both from the configured preset and derived constants (docs/model.md §3)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def field_values(
 
     ``points`` (M, 2), the other drones ``others`` (N−1, 2), all airborne, the drone's
     destination ``dest`` (2,). Preset ``paper``: r_f + r_e; ``delivery``:
-    w_f·r_f + w_e·r_e − (w_f + w_e). r_f, r_e as eqs. 22–23 with SPEC §3.1 constants.
+    w_f·r_f + w_e·r_e − (w_f + w_e). r_f, r_e as eqs. 22–23 with docs/model.md §3.1 constants.
     """
     r = cfg.reward
     k = reward_constants(cfg.env, r)
@@ -41,7 +41,7 @@ def field_values(
             total = np.where(mates, pair, 0.0).sum(axis=1)
             r_f[a : a + block] = np.divide(total, count, out=np.zeros(len(d)), where=count > 0)
         else:
-            r_f[a : a + block] = pair.mean(axis=1)  # 1/(N−1) Σ_j (SPEC §3.1)
+            r_f[a : a + block] = pair.mean(axis=1)  # 1/(N−1) Σ_j (docs/model.md §3.1)
     r_e = np.exp(-k.k_e * np.linalg.norm(points - dest, axis=-1))
     if r.preset == "delivery":
         w_f, w_e = r.flock_weight, r.endpoint_weight
@@ -95,7 +95,7 @@ def reward_field(
     others = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
     dest = np.asarray(destination, dtype=np.float64).reshape(2)
     e = cfg.env
-    # The grid spans the map and every posed point: drones may leave the map (SPEC §2).
+    # The grid spans the map and every posed point: drones may leave the map (docs/model.md §2).
     pts = np.vstack([others, dest[None]])
     lo = np.minimum(pts.min(axis=0), 0.0)
     hi = np.maximum(pts.max(axis=0), [e.width, e.height])

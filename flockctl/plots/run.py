@@ -1,7 +1,7 @@
 """Every plot of a run folder: ``plot_runs([run, …])`` writes them into each ``run/plots/``.
 
 A run folder holds ``config.yaml``, ``run.json``, ``metrics.json`` and ``episodes/*.mcap``
-(SPEC §9). Each per-run plot is a ``RunPlot``: a file stem and a function of the loaded
+(docs/model.md §9). Each per-run plot is a ``RunPlot``: a file stem and a function of the loaded
 ``RunData``. A plot whose input is absent raises ``MissingData`` and is skipped with a
 one-line warning. To add a plot (e.g. training curves), append a ``RunPlot`` to
 ``RUN_PLOTS`` (with ``when`` if it only fits some runs) and, for a new input, a loader

@@ -36,7 +36,7 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     """One panel per gain (K_a … K_d), one line per drone over time [s].
 
     Step 0 (the reset, no control) is left out, and a drone's line ends where it landed: its
-    gains are ignored from then on (SPEC §2.5). With ``cfg`` the limits
+    gains are ignored from then on (docs/model.md §2.5). With ``cfg`` the limits
     ``env.action.low/high`` are dashed and the region outside them shaded (see ``_limits``
     for the view). Each panel's title gives the mean and range over drones and steps.
     """

@@ -27,7 +27,7 @@ class SimulationDiverged(UserError, RuntimeError):
 
 
 class FlockSim:
-    """B independent flocks of N drones under the guidance law of SPEC §2, rewarded per §3.
+    """B independent flocks of N drones under the guidance law of docs/model.md §2, rewarded per §3.
 
     State (float64): ``positions``, ``velocities``, ``destinations`` (B, N, 2), ``landed``
     (B, N), ``t`` (B,) steps taken. After ``step``: ``obs`` (B, N, D) float32, ``reward``
@@ -87,7 +87,7 @@ class FlockSim:
         """Start new episodes in flocks ``which`` (default all), one generator per flock.
 
         ``options`` may pose the scene (``positions``, ``velocities``, ``destinations``,
-        arrays N×2); what it leaves out is sampled under SPEC §2.6.
+        arrays N×2); what it leaves out is sampled under docs/model.md §2.6.
         """
         idx = list(range(self.batch)) if which is None else list(which)
         if len(rngs) != len(idx):

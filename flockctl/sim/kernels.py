@@ -101,7 +101,7 @@ def integrate(
     arrival: float,
     out_new: np.ndarray,
 ) -> int:
-    """Semi-implicit Euler step with landing, in place (SPEC §2.5); marks landings in ``out_new``.
+    """Semi-implicit Euler step with landing, in place (docs/model.md §2.5); marks landings in ``out_new``.
 
     ``v ← sat(v + u dt, v_max)``, ``p ← p + v dt``; a drone within ``arrival`` of its
     destination lands: velocity 0, position frozen. Every drone's update reads only its own
@@ -151,7 +151,7 @@ def rewards(
     done: bool,
     out_terms: np.ndarray,
 ) -> tuple[float, float]:
-    """Per-drone reward terms of preset ``paper`` or ``delivery`` (SPEC §3): (penalty, team).
+    """Per-drone reward terms of preset ``paper`` or ``delivery`` (docs/model.md §3): (penalty, team).
 
     ``out_terms[i]`` = (r_f, r_e, arrival, total). ``flock_all`` is Σ over all others,
     ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is post-step and
@@ -204,7 +204,7 @@ def observe(
     cnt: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """(N, 15) or (N, 13) float32 observation in the paper's layout (SPEC §4.1).
+    """(N, 15) or (N, 13) float32 observation in the paper's layout (docs/model.md §4.1).
 
     Paper frame: ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, (same for y), |F_i|]``; relative frame
     replaces ``p, g`` by ``g − p``. The scales come from ``SimParams.pack`` (all 1 when not
@@ -358,7 +358,7 @@ def step_batch(
             flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
         )  # fmt: skip
         terminated[b] = landed[b].all()
-        truncated[b] = t[b] >= n_max  # SPEC §2.7; may coincide with terminated
+        truncated[b] = t[b] >= n_max  # docs/model.md §2.7; may coincide with terminated
         penalty[b], team[b] = rewards(
             prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt_new[b],
             t[b], terminated[b] or truncated[b], terms[b],

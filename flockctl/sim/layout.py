@@ -1,4 +1,4 @@
-"""Layouts as data (SPEC §2.3, §4.1): gains, guidance vectors and observation columns.
+"""Layouts as data (docs/model.md §2.3, §4.1): gains, guidance vectors and observation columns.
 
 One table per layout; sizes, bounds, names in logs and checkpoints, and the observation
 table of ``FlockEnv``'s docstring are derived from them. The compiled writer

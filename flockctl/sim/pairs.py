@@ -52,7 +52,7 @@ def flock_sums_all(x32: np.ndarray, y32: np.ndarray, k_f: float, out: np.ndarray
     """(N,) ``out[i] = Σ_{j≠i} exp(−k_f·||p_i − p_j||)`` over every other drone (eq. 22).
 
     All N² pairs in float32: a branch-free loop that LLVM vectorises (sqrt and exp32 both
-    vectorise). Landed drones count too, as SPEC §3.1 says.
+    vectorise). Landed drones count too, as docs/model.md §3.1 says.
     """
     n = out.shape[0]
     kf = F32(k_f)
@@ -97,7 +97,7 @@ def guidance(
     out_cnt: np.ndarray,
     out_rfm: np.ndarray,
 ) -> None:
-    """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (SPEC §2.2-2.3).
+    """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (docs/model.md §2.2-2.3).
 
     Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
     place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than

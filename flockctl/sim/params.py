@@ -60,7 +60,7 @@ def obs_dim(frame: str) -> int:
 
 @dataclass(frozen=True)
 class SimParams:
-    """Everything the kernels need, derived from ``env`` and ``reward`` config (SPEC §2-4)."""
+    """Everything the kernels need, derived from ``env`` and ``reward`` config (docs/model.md §2-4)."""
 
     n_drones: int
     env: EnvConfig
@@ -74,7 +74,7 @@ class SimParams:
 
     @classmethod
     def from_config(cls, cfg: Config) -> SimParams:
-        """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per SPEC §3.1)."""
+        """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per docs/model.md §3.1)."""
         return cls.from_parts(cfg.env, cfg.reward)
 
     @classmethod
@@ -129,7 +129,7 @@ class SimParams:
         return p
 
     def obs_scales(self) -> tuple[float, float, float, float, float, float]:
-        """Normalising factors (velocity, cohesion, x, y, g − p, count) of SPEC §4.1.
+        """Normalising factors (velocity, cohesion, x, y, g − p, count) of docs/model.md §4.1.
 
         Velocities by v_max (10 m/s, the default limit, when it is off), the cohesion vector
         by r_p, positions by the map width and height, g − p by the diagonal h, the flockmate
