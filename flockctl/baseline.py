@@ -1,4 +1,5 @@
-"""Static controllers (docs/model.md §6): constant gains, and the search for the best constant gains.
+"""Static controllers (docs/model.md §6): constant gains, and the search for the best constant
+gains.
 
 The fair question for a learned schedule is whether it beats the *best* static gains, not an
 arbitrary vector: ``tune`` searches the 5-D gain box with the cross-entropy method — each round

@@ -109,8 +109,8 @@ def evaluate(
 ) -> EvalResult:
     """Run one episode per seed, all batched, and measure them (docs/model.md §7).
 
-    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md §8)
-    with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
+    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md
+    §8) with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
     ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
     """
     sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds), scenario=cfg.scenario)

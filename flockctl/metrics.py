@@ -111,7 +111,8 @@ def pair_stats(
 
 
 class EpisodeMetrics:
-    """Accumulates docs/model.md §7 metrics for a batch of episodes, one per flock of a ``FlockSim``.
+    """Accumulates docs/model.md §7 metrics for a batch of episodes, one per flock of a
+    ``FlockSim``.
 
     Call ``start`` after the reset, ``update`` after every step with the mask of flocks still
     running, and ``rows`` at the end. ``last_step`` holds the step metrics of the latest update.

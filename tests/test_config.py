@@ -1,4 +1,5 @@
-"""Config layer: every YAML composes, defaults match docs/model.md §9.1, overrides and one-line errors."""
+"""Config layer: every YAML composes, defaults match docs/model.md §9.1, overrides and one-line
+errors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Episode files (docs/model.md §8): round trip, determinism, Foxglove scene, crash recovery, errors."""
+"""Episode files (docs/model.md §8): round trip, determinism, Foxglove scene, crash recovery,
+errors."""
 
 from __future__ import annotations
 

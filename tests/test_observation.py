@@ -1,6 +1,7 @@
 """Tests of the observation writer, ``kernels.observe``, and of the layout table it follows.
 
-The writer against hand-computed rows on a posed scene (docs/model.md §4.1), and against the table of
+The writer against hand-computed rows on a posed scene (docs/model.md §4.1), and against the table
+of
 ``flockctl.sim.layout.observation_columns``: a numpy oracle (``reference.observation``) builds
 every column from its name and scale, and the compiled writer must agree with it column by
 column on random flocks; ``obs_dim`` is the number of columns; every column stays inside
@@ -244,5 +245,5 @@ def test_env_space_and_docstring_come_from_the_table(frame: str) -> None:
     np.testing.assert_array_equal(env.observation_space.low, np.tile(lo, (n, 1)))
     np.testing.assert_array_equal(env.observation_space.high, np.tile(hi, (n, 1)))
     doc = FlockEnv.__doc__ or ""
-    assert layout.describe(frame) in doc
+    assert layout.describe(frame, "        ") in doc
     assert "{paper}" not in doc and "{relative}" not in doc

@@ -1,4 +1,5 @@
-"""Typed config schema (docs/model.md §9.1): defaults and one-line docs live here, YAML holds presets only.
+"""Typed config schema (docs/model.md §9.1): defaults and one-line docs live here, YAML holds
+presets only.
 
 Every model is frozen and rejects unknown keys. Units are given in brackets in each field's
 docstring; pydantic reads these docstrings as the field descriptions.

@@ -20,49 +20,50 @@ from flockctl.types import Float32Array
 class FlockEnv(gym.Env[Float32Array, Float32Array]):
     """N drones flown by one centralised agent that sets every drone's five gains each step.
 
-        ## Description
-        Boids separation, alignment and cohesion, attraction to each drone's own destination and
-        damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (docs/model.md §2, paper eq. 16);
-        double-integrator dynamics with speed and acceleration limits; drones land on arrival.
+    ## Description
+    Boids separation, alignment and cohesion, attraction to each drone's own destination and
+    damping, combined by the gains ``K = [K_a, K_s, K_al, K_c, K_d]`` (docs/model.md §2,
+    paper eq. 16); double-integrator dynamics with speed and acceleration limits; drones land on
+    arrival.
 
-        ## Action Space
-        ``Box(low, high, (N, 5), float32)`` in gain units, order ``K_a K_s K_al K_c K_d``, limits
-        ``env.action.low/high`` (default 0-20). Out-of-range gains are clipped; landed drones
-        ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
+    ## Action Space
+    ``Box(low, high, (N, 5), float32)`` in gain units, order ``K_a K_s K_al K_c K_d``, limits
+    ``env.action.low/high`` (default 0-20). Out-of-range gains are clipped; landed drones
+    ignore theirs. Learners see ``[-1, 1]`` through ``flockctl.envs.LearnerView``.
 
-        ## Observation Space
-        ``Box((N, D), float32)``, per drone the columns of ``flockctl.sim.layout`` (docs/model.md §4.1),
-        normalised by default (``SimParams.obs_scales``); raw values are in ``info``. The paper's
-        frame (``env.obs.frame=paper``, D = 15)::
+    ## Observation Space
+    ``Box((N, D), float32)``, per drone the columns of ``flockctl.sim.layout``
+    (docs/model.md §4.1), normalised by default (``SimParams.obs_scales``); raw values are in
+    ``info``. The paper's frame (``env.obs.frame=paper``, D = 15)::
 
     {paper}
 
-        ``env.obs.frame=relative`` (D = 13) keeps ``g − p`` instead of ``p`` and ``g``::
+    ``env.obs.frame=relative`` (D = 13) keeps ``g − p`` instead of ``p`` and ``g``::
 
     {relative}
 
-        ## Rewards
-        Team reward = mean over drones of the preset's per-drone reward (docs/model.md §3): ``delivery``
-        (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
-        (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
-        ``info["reward_terms"]``.
+    ## Rewards
+    Team reward = mean over drones of the preset's per-drone reward (docs/model.md §3):
+    ``delivery`` (default; every airborne step costs, landing pays ``landing_bonus``) or ``paper``
+    (``r_f + r_e − r_p(t)`` plus the episodic arrival term). Terms per drone in
+    ``info["reward_terms"]``.
 
-        ## Starting State
-        Starts and destinations sampled in the map shrunk by ``env.margin`` (or the scenario's
-        regions) with minimum separation and trip length, velocities 0; or posed with
-        ``reset(options={"positions": P, "velocities": V, "destinations": G})``.
+    ## Starting State
+    Starts and destinations sampled in the map shrunk by ``env.margin`` (or the scenario's
+    regions) with minimum separation and trip length, velocities 0; or posed with
+    ``reset(options={"positions": P, "velocities": V, "destinations": G})``.
 
-        ## Episode End
-        Terminated when every drone has landed; truncated after ``env.t_max`` steps.
+    ## Episode End
+    Terminated when every drone has landed; truncated after ``env.t_max`` steps.
 
-        ## Arguments
-        ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3", "reward=paper"])``;
-        ``conf`` names an experiment file or folder, ``config`` passes a resolved ``Config``.
+    ## Arguments
+    ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_drones=3", "reward=paper"])``;
+    ``conf`` names an experiment file or folder, ``config`` passes a resolved ``Config``.
     """
 
     # The observation tables come from the layout, so the docstring cannot drift from it.
-    __doc__ = (__doc__ or "").replace("{paper}", describe("paper"))
-    __doc__ = __doc__.replace("{relative}", describe("relative"))
+    __doc__ = (__doc__ or "").replace("    {paper}", describe("paper", "        "))
+    __doc__ = __doc__.replace("    {relative}", describe("relative", "        "))
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(

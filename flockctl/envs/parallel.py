@@ -1,10 +1,11 @@
 """``FlockParallelEnv``: the shared-parameter structure as a PettingZoo ``ParallelEnv``.
 
-Agents ``drone_0 … drone_{N−1}``; each observes its own numbers (docs/model.md §4.1) and sets its own
-five gains in gain units (as ``flockctl/Flock-v0`` does), rewarded ``λ·r_i + (1 − λ)·mean_j r_j``
-(``reward.credit_lambda``, docs/model.md §3.3). Every agent stays until the flock's episode ends — a
-landed drone keeps observing, its actions are ignored and, under ``delivery``, it earns 0 — so
-terminations (all landed) and truncations (``env.t_max``) come for all agents at once.
+Agents ``drone_0 … drone_{N−1}``; each observes its own numbers (docs/model.md §4.1) and
+sets its own five gains in gain units (as ``flockctl/Flock-v0`` does), rewarded
+``λ·r_i + (1 − λ)·mean_j r_j`` (``reward.credit_lambda``, docs/model.md §3.3). Every agent
+stays until the flock's episode ends — a landed drone keeps observing, its actions are ignored
+and, under ``delivery``, it earns 0 — so terminations (all landed) and truncations
+(``env.t_max``) come for all agents at once.
 """
 
 from __future__ import annotations

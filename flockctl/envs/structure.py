@@ -1,4 +1,5 @@
-"""Control structures (docs/model.md §4.2) and multi-agent credit (docs/model.md §3.3), in one place.
+"""Control structures (docs/model.md §4.2) and multi-agent credit (docs/model.md §3.3), in one
+place.
 
 A structure says how B flocks of N drones become a learner's slots:
 

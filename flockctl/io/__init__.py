@@ -1,4 +1,5 @@
-"""Episode files (docs/model.md §8): MCAP with JSON channels, a Foxglove scene, and a tolerant reader.
+"""Episode files (docs/model.md §8): MCAP with JSON channels, a Foxglove scene, and a tolerant
+reader.
 
 ``EpisodeWriter`` / ``record_episode`` write ``flockctl.trace.StepFrame`` s; ``read_episode``
 loads a file back into an ``EpisodeTrace``, also one whose writer died mid-episode. The raw

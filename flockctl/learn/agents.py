@@ -1,4 +1,5 @@
-"""SB3 agents from config, their checkpoints (save, load, resume), and controllers (docs/model.md §5).
+"""SB3 agents from config, their checkpoints (save, load, resume), and controllers (docs/model.md
+§5).
 
 A checkpoint is SB3's own zip (``model.save``) plus a member ``flockctl.json`` that records
 what the policy was trained for: algorithm, control structure, observation layout, and N for

@@ -1,5 +1,6 @@
 """The reward landscape: the per-step reward over the map (paper figure 16) and the time
-penalty r_p(t) (figure 17), both from the configured preset and derived constants (docs/model.md §3)."""
+penalty r_p(t) (figure 17), both from the configured preset and derived constants (docs/model.md
+§3)."""
 
 from __future__ import annotations
 

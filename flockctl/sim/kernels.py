@@ -101,7 +101,8 @@ def integrate(
     arrival: float,
     out_new: np.ndarray,
 ) -> int:
-    """Semi-implicit Euler step with landing, in place (docs/model.md §2.5); marks landings in ``out_new``.
+    """Semi-implicit Euler step with landing, in place (docs/model.md §2.5); marks landings in
+    ``out_new``.
 
     ``v ← sat(v + u dt, v_max)``, ``p ← p + v dt``; a drone within ``arrival`` of its
     destination lands: velocity 0, position frozen. Every drone's update reads only its own
@@ -151,7 +152,8 @@ def rewards(
     done: bool,
     out_terms: np.ndarray,
 ) -> tuple[float, float]:
-    """Per-drone reward terms of preset ``paper`` or ``delivery`` (docs/model.md §3): (penalty, team).
+    """Per-drone reward terms of preset ``paper`` or ``delivery`` (docs/model.md §3): (penalty,
+    team).
 
     ``out_terms[i]`` = (r_f, r_e, arrival, total). ``flock_all`` is Σ over all others,
     ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is post-step and

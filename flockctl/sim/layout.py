@@ -99,8 +99,10 @@ def observation_bounds(env: EnvConfig, n_drones: int) -> tuple[Float32Array, Flo
     return lo, hi
 
 
-def describe(frame: str) -> str:
-    """The layout as a plain-text table, for docstrings and ``--help``."""
+def describe(frame: str, indent: str = "") -> str:
+    """The layout as a plain-text table (one line per column, each with ``indent``)."""
     cols = observation_columns(frame)
-    rows = [f"    {i:>2}  {c.name:<9} {c.meaning} (scale: {c.scale})" for i, c in enumerate(cols)]
+    rows = [
+        f"{indent}{i:>2}  {c.name:<9} {c.meaning} (scale: {c.scale})" for i, c in enumerate(cols)
+    ]
     return "\n".join(rows)

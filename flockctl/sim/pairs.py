@@ -97,7 +97,8 @@ def guidance(
     out_cnt: np.ndarray,
     out_rfm: np.ndarray,
 ) -> None:
-    """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (docs/model.md §2.2-2.3).
+    """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (docs/model.md
+    §2.2-2.3).
 
     Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
     place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than

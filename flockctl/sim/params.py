@@ -60,7 +60,8 @@ def obs_dim(frame: str) -> int:
 
 @dataclass(frozen=True)
 class SimParams:
-    """Everything the kernels need, derived from ``env`` and ``reward`` config (docs/model.md §2-4)."""
+    """Everything the kernels need, derived from ``env`` and ``reward`` config (docs/model.md
+    §2-4)."""
 
     n_drones: int
     env: EnvConfig
@@ -74,7 +75,8 @@ class SimParams:
 
     @classmethod
     def from_config(cls, cfg: Config) -> SimParams:
-        """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per docs/model.md §3.1)."""
+        """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per docs/model.md
+        §3.1)."""
         return cls.from_parts(cfg.env, cfg.reward)
 
     @classmethod

@@ -1,4 +1,5 @@
-"""Starting scenes: rejection sampling of starts and destinations, and posed scenes (docs/model.md §2.6)."""
+"""Starting scenes: rejection sampling of starts and destinations, and posed scenes (docs/model.md
+§2.6)."""
 
 from __future__ import annotations
 
