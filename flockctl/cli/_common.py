@@ -58,6 +58,15 @@ def load(
     return compose(*split_args(str(conf) if conf is not None else None, overrides))
 
 
+def announce_compilation() -> None:
+    """Say on stderr that the simulator compiles, when its first step will (a long start)."""
+    from flockctl.sim.core import compiled
+
+    if not compiled():
+        typer.echo("compiling the simulator (first run after an install or an update, ~10 s)…",
+                   err=True)  # fmt: skip
+
+
 def episodes_override(episodes: int | None) -> list[str]:
     """``--episodes K`` as the override it stands for."""
     return [f"eval.episodes={episodes}"] if episodes is not None else []

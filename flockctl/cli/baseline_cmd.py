@@ -12,6 +12,7 @@ from flockctl.cli._common import (
     EpisodesOpt,
     JsonFlag,
     OverridesArg,
+    announce_compilation,
     episodes_override,
     load,
 )
@@ -57,6 +58,7 @@ def constant_gains(
     run, warnings = new_run("constant-gains", cfg, source)
     for w in warnings:
         note(f"warning: {w}")
+    announce_compilation()
     with progress_bar("episodes", cfg.eval.episodes, quiet=as_json) as advance:
         result = constant_run(cfg, run, advance)
     if as_json:
@@ -91,6 +93,7 @@ def tune(
     run, warnings = new_run("tune", cfg, source)
     for w in warnings:
         note(f"warning: {w}")
+    announce_compilation()
     rounds = -(-cfg.baseline.tune_budget // cfg.baseline.tune_population)
     with progress_bar("search rounds", rounds, quiet=as_json) as advance:
         out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k))

@@ -7,7 +7,13 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import EpisodesOpt, JsonFlag, OverridesArg, episodes_override
+from flockctl.cli._common import (
+    EpisodesOpt,
+    JsonFlag,
+    OverridesArg,
+    announce_compilation,
+    episodes_override,
+)
 from flockctl.cli._report import (
     emit_json,
     metrics_table,
@@ -53,8 +59,13 @@ def command(
     if run is not None and "=" in str(run):  # `flockctl eval env.n_drones=25`: an override
         overrides, run = [str(run), *(overrides or [])], None
     items = [*(overrides or []), *episodes_override(episodes)]
+
+    def started(episodes: int) -> None:
+        announce_compilation()
+        bar.start(episodes)
+
     with progress_bar("episodes", quiet=as_json) as bar:
-        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=bar.start, on_episode=bar)
+        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=started, on_episode=bar)
     if ev.status in ("stale", "running", "failed", "interrupted"):
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
     diff = ev.reference.difference

@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from flockctl.audit import audit as run_audit
-from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, load
+from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, announce_compilation, load
 from flockctl.cli._report import emit_json, note, show
 from flockctl.sim import budget
 
@@ -33,6 +33,7 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
     warning = budget.check(cfg.env, cfg.audit.episodes, "episodes")
     if warning:
         note(f"warning: {warning}")
+    announce_compilation()
     rows = run_audit(cfg)
     ranked = sorted(rows, key=lambda r: r.mean_return, reverse=True)
     if as_json:

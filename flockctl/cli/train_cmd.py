@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import ConfArg, OverridesArg, load, split_args
+from flockctl.cli._common import ConfArg, OverridesArg, announce_compilation, load, split_args
 from flockctl.cli._report import console, metrics_table, note, show
 from flockctl.config import ConfigError
 
@@ -54,3 +54,4 @@ def _started(run: Path, steps: int | None) -> None:
     """Say where the run is, at once (flushed), before training starts."""
     where = f" (resuming at {steps:,} timesteps)" if steps is not None else ""
     typer.echo(f"run folder: {run}{where}")
+    announce_compilation()

@@ -22,6 +22,15 @@ from flockctl.sim.scene import make_scene
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 
+def compiled() -> bool:
+    """Whether the fused step's machine code is in numba's cache on disk. When it is not (a
+    fresh install, or the kernels changed), the first step compiles them, ~10 s."""
+    try:
+        return bool(K.step_batch._cache._cache_file._load_index())
+    except Exception:  # numba internals: if they change, claim nothing
+        return True
+
+
 class SimulationDiverged(UserError, RuntimeError):
     """The state became non-finite or exploded, or an action was not finite."""
 
