@@ -25,8 +25,9 @@ from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 def compiled() -> bool:
     """Whether the fused step's machine code is in numba's cache on disk. When it is not (a
     fresh install, or the kernels changed), the first step compiles them, ~10 s."""
+    dispatcher: Any = K.step_batch
     try:
-        return bool(K.step_batch._cache._cache_file._load_index())
+        return bool(dispatcher._cache._cache_file._load_index())
     except Exception:  # numba internals: if they change, claim nothing
         return True
 
