@@ -1,36 +1,47 @@
-"""Throughput of the batched simulator core: env-steps/s and drone-steps/s.
+"""Throughput of the batched simulator core on one thread and on all: env-steps/s, speed-up.
 
 Times ``FlockSim.step`` (control, dynamics, landing, reward and observation; the fused kernel
-every environment uses) for several (N, B). The map side scales with sqrt(N/9) so the density
-of the default 9-drone world is kept. Random gains, uniform in the limits, are drawn before
-the timed region; ``env.t_max`` is raised and ``env.arrival_radius`` set to 0 so no flock ends
-or lands mid-run (a landed drone is cheaper, which would flatter the numbers).
+every environment uses) for several (N, B), each on one thread and on all of numba's threads
+(``NUMBA_NUM_THREADS``, by default every core), side by side. The map side scales with
+sqrt(N/9) so the density of the default 9-drone world is kept. Random gains, uniform in the
+limits, are drawn before the timed region; ``env.t_max`` is raised and ``env.arrival_radius``
+set to 0 so no flock ends or lands mid-run (a landed drone is cheaper, which would flatter the
+numbers). Every run flies the same steps from the same state, the start of an episode: with
+random gains flocks slowly bunch up and a step of N = 200 costs half as much again after
+1,500 steps, so runs that carried on from each other measured more and more work. The last
+row times what ``baseline tune`` and ``evaluate`` run: one whole
+``flockctl.evaluation.evaluate`` of constant gains on 64 seeds of the default world,
+docs/model.md §7 metrics included, in evaluations per second.
 
     python benchmarks/sim_throughput.py            # table
     python benchmarks/sim_throughput.py --json     # JSON list of rows on stdout
 
-Run it on an idle machine; it uses one core. Figures are medians of ``--repeats`` runs.
+Run it on an idle machine. Figures are medians of ``--repeats`` runs; the thread counts take
+turns run by run, so that a machine that slows down mid-way slows both columns alike.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import gc
 import json
 import math
-import os
 import statistics
 import time
+from collections.abc import Callable
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-
+import numba
 import numpy as np
 
 from flockctl.config import Config
+from flockctl.evaluation import constant, evaluate, seeds_from
 from flockctl.sim import FlockSim, SimParams
 
 CASES = ((9, 1), (9, 64), (9, 1024), (200, 16), (1000, 1))
 TARGETS = {(9, 64): 1_000_000, (1000, 1): 1_250}  # env-steps/s on one core (issue #2)
+SPEEDUP_TARGET = 1.7  # all threads over one on 2 cores, for batches and the evaluation
+EVAL_SEEDS = 64
 
 
 def make_sim(n: int, batch: int) -> FlockSim:
@@ -45,55 +56,117 @@ def make_sim(n: int, batch: int) -> FlockSim:
     return sim
 
 
-def time_case(n: int, batch: int, repeats: int, seconds: float) -> float:
-    """Median env-steps/s of ``repeats`` timed runs of about ``seconds`` each."""
+def alternate(run: Callable[[], float], threads: tuple[int, ...], repeats: int) -> list[float]:
+    """Median of ``repeats`` calls of ``run`` (a rate) per thread count, the counts taking
+    turns."""
+    rates: dict[int, list[float]] = {t: [] for t in threads}
+    gc.disable()  # as timeit does: a collection mid-run measures the interpreter, not the step
+    try:
+        for _ in range(repeats):
+            for t in threads:
+                numba.set_num_threads(t)
+                rates[t].append(run())
+    finally:
+        gc.enable()
+    return [statistics.median(rates[t]) for t in threads]
+
+
+def time_case(
+    n: int, batch: int, threads: tuple[int, ...], repeats: int, seconds: float
+) -> list[float]:
+    """Median env-steps/s of runs of about ``seconds`` each, per thread count."""
     sim = make_sim(n, batch)
     rng = np.random.default_rng(0)
     lo, hi = sim.params.gain_low, sim.params.gain_high
     pool = lo + rng.random((16, batch, n, 5)) * (hi - lo)  # drawn outside the timed region
-    sim.step(pool[0])  # compile / warm caches
+    for t in threads:  # compile / warm caches and the threads
+        numba.set_num_threads(t)
+        sim.step(pool[0])
+    start = copy.deepcopy(sim)
     t0 = time.perf_counter()
     sim.step(pool[1])
     per_step = max(time.perf_counter() - t0, 1e-7)
     steps = max(10, int(seconds / per_step))
-    rates = []
-    gc.disable()  # as timeit does: a collection mid-run measures the interpreter, not the step
-    try:
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            for k in range(steps):
-                sim.step(pool[k & 15])
-            rates.append(steps * batch / (time.perf_counter() - t0))
-    finally:
-        gc.enable()
-    return statistics.median(rates)
+
+    def run() -> float:
+        # Every run flies the same steps from the same state: a step's cost depends on the
+        # state (a dense flock has more candidate pairs), so a run continuing where the
+        # last one stopped would time other work.
+        s = copy.deepcopy(start)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            s.step(pool[k & 15])
+        return steps * batch / (time.perf_counter() - t0)
+
+    return alternate(run, threads, repeats)
+
+
+def time_evaluation(threads: tuple[int, ...], repeats: int) -> list[float]:
+    """Median evaluations/s of ``evaluate`` (constant ``baseline.gains``, 64 seeds, metrics)."""
+    cfg = Config()
+    seeds = seeds_from(cfg.eval.seed_offset, EVAL_SEEDS)
+    controller = constant(cfg.baseline.gains)
+    for t in threads:
+        numba.set_num_threads(t)
+        evaluate(cfg, controller, seeds[:2])
+
+    def run() -> float:
+        t0 = time.perf_counter()
+        evaluate(cfg, controller, seeds)
+        return 1.0 / (time.perf_counter() - t0)
+
+    return alternate(run, threads, repeats)
 
 
 def main() -> None:
-    """Run every case and print a table (or JSON rows with ``--json``)."""
+    """Run every case on one and on all threads and print a table (or JSON rows with
+    ``--json``)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--json", action="store_true", help="print a JSON list of rows")
     ap.add_argument("--repeats", type=int, default=5, help="timed runs per case (median taken)")
     ap.add_argument("--seconds", type=float, default=0.5, help="approximate length of one run")
     args = ap.parse_args()
+    pool = int(numba.config.NUMBA_NUM_THREADS)
+    threads = (1, pool) if pool > 1 else (1,)
+    repeats = max(3, args.repeats)
     rows = []
     for n, b in CASES:
-        rate = time_case(n, b, max(3, args.repeats), args.seconds)
-        rows.append({"n_drones": n, "batch": b, "env_steps_per_s": rate,
-                     "drone_steps_per_s": rate * n})  # fmt: skip
+        rates = time_case(n, b, threads, repeats, args.seconds)
+        rows.append({"n_drones": n, "batch": b, "threads": list(threads),
+                     "env_steps_per_s": rates, "drone_steps_per_s": [r * n for r in rates],
+                     "speedup": rates[-1] / rates[0]})  # fmt: skip
+    rates = time_evaluation(threads, repeats)
+    rows.append({"evaluation": f"evaluate, constant gains, {EVAL_SEEDS} seeds, metrics",
+                 "threads": list(threads), "evaluations_per_s": rates,
+                 "speedup": rates[-1] / rates[0]})  # fmt: skip
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"{'N':>6} {'B':>6} {'env-steps/s':>14} {'drone-steps/s':>15} {'target':>12}")
-    for r in rows:
+    layer = numba.threading_layer()
+    print(f"numba threading layer {layer}, {pool} threads (NUMBA_NUM_THREADS); env-steps/s")
+    head = f"{'N':>6} {'B':>6} {'1 thread':>12}"
+    if pool > 1:
+        head += f" {f'{pool} threads':>12} {'speed-up':>9} {'drone-steps/s':>14}"
+    print(f"{head} {'1-thread target':>18}")
+    for r in rows[:-1]:
+        one, allt = r["env_steps_per_s"][0], r["env_steps_per_s"][-1]
+        line = f"{r['n_drones']:>6} {r['batch']:>6} {one:>12,.0f}"
+        if pool > 1:
+            mark = "" if r["batch"] == 1 else (" ok" if r["speedup"] >= SPEEDUP_TARGET else " MISS")
+            line += f" {allt:>12,.0f} {r['speedup']:>6.2f}x{mark:<5} {allt * r['n_drones']:>11,.0f}"
         target = TARGETS.get((r["n_drones"], r["batch"]))
-        verdict = (
-            ""
-            if target is None
-            else f"{target:>8,} {'ok' if r['env_steps_per_s'] >= target else 'MISS'}"
-        )
-        print(f"{r['n_drones']:>6} {r['batch']:>6} {r['env_steps_per_s']:>14,.0f} "
-              f"{r['drone_steps_per_s']:>15,.0f} {verdict:>12}")  # fmt: skip
+        if target is not None:
+            line += f" {target:>11,} {'ok' if one >= target else 'MISS'}"
+        print(line)
+    ev = rows[-1]
+    one, allt = ev["evaluations_per_s"][0], ev["evaluations_per_s"][-1]
+    line = f"{'evaluate':>13} {one:>12.2f}"
+    if pool > 1:
+        mark = " ok" if ev["speedup"] >= SPEEDUP_TARGET else " MISS"
+        line += f" {allt:>12.2f} {ev['speedup']:>6.2f}x{mark}"
+    print(f"{line}   evaluations/s ({ev['evaluation']})")
+    if pool > 1:
+        print(f"speed-up target {SPEEDUP_TARGET}x on 2 cores for batches (B > 1) and evaluate")
 
 
 if __name__ == "__main__":

@@ -77,6 +77,88 @@ def cohesion_radius(pos: FloatArray, airborne: BoolArray) -> FloatArray:
     return np.where(airborne, dist, 0.0).max(axis=-1)
 
 
+PAIR_STATS_MIN_PAIRS = 65536
+"""B·N² (of a flock, N² for rows) below which ``pair_stats`` runs on one thread: ~1 ns a
+pair, and a parallel call costs a few µs."""
+
+
+@nb.njit(inline="always", cache=True)
+def _pair_row(
+    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray, i: int
+) -> tuple[float, int]:
+    """Row i of one flock's pairs (i, j > i): the minimum squared distance among airborne
+    pairs and the new close pairs; updates ``close[i]``."""
+    best = np.inf
+    events = 0
+    for j in range(i + 1, pos.shape[0]):
+        if not (airborne[i] and airborne[j]):
+            close[i, j] = False
+            continue
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        d2 = dx * dx + dy * dy
+        best = min(best, d2)
+        now = d2 < r2
+        if now and not close[i, j]:
+            events += 1
+        close[i, j] = now
+    return best, events
+
+
+@nb.njit(inline="always", cache=True)
+def _pair_flock(
+    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray
+) -> tuple[float, int]:
+    """One flock's ``pair_stats``, row by row on one thread."""
+    best = np.inf
+    count = 0
+    for i in range(pos.shape[0]):
+        row_best, row_events = _pair_row(pos, airborne, r2, close, i)
+        best = min(best, row_best)
+        count += row_events
+    return math.sqrt(best), count
+
+
+@nb.njit(parallel=True, cache=True)
+def _pair_stats_flocks(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    r2: float,
+    close: np.ndarray,
+    d_min: np.ndarray,
+    events: np.ndarray,
+) -> None:
+    """``pair_stats`` with its flocks split over threads."""
+    for b in nb.prange(pos.shape[0]):
+        d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
+
+
+@nb.njit(parallel=True, cache=True)
+def _pair_stats_rows(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    r2: float,
+    close: np.ndarray,
+    row_best: np.ndarray,
+    row_events: np.ndarray,
+) -> tuple[float, int]:
+    """One flock's ``pair_stats`` with its rows split over threads, partial results per row
+    reduced afterwards. Row i has N − 1 − i pairs, so rows k and N − 1 − k go together and
+    every iteration has N − 1 (an even split of plain rows gives one thread 3/4 of the work)."""
+    n = pos.shape[0]
+    for k in nb.prange((n + 1) // 2):
+        row_best[k], row_events[k] = _pair_row(pos, airborne, r2, close, k)
+        m = n - 1 - k
+        if m != k:
+            row_best[m], row_events[m] = _pair_row(pos, airborne, r2, close, m)
+    best = np.inf
+    count = 0
+    for i in range(n):
+        best = min(best, row_best[i])
+        count += row_events[i]
+    return math.sqrt(best), count
+
+
 @nb.njit(cache=True)
 def pair_stats(
     pos: np.ndarray, airborne: np.ndarray, radius: float, close: np.ndarray
@@ -85,28 +167,28 @@ def pair_stats(
     (B,) new collisions: airborne pairs closer than ``radius`` now and not at the last call.
 
     ``close`` (B, N, N) remembers which pairs were close, so a pair that stays close counts
-    once; it is updated in place (pairs with a landed drone are cleared).
+    once; it is updated in place (pairs with a landed drone are cleared). On numba's threads,
+    over flocks, or over the rows of each flock when flocks are fewer than threads.
     """
     b_n, n = pos.shape[0], pos.shape[1]
     d_min = np.full(b_n, np.inf)
     events = np.zeros(b_n, dtype=np.int64)
     r2 = radius * radius
-    for b in range(b_n):
-        best = np.inf
-        for i in range(n):
-            for j in range(i + 1, n):
-                if not (airborne[b, i] and airborne[b, j]):
-                    close[b, i, j] = False
-                    continue
-                dx = pos[b, i, 0] - pos[b, j, 0]
-                dy = pos[b, i, 1] - pos[b, j, 1]
-                d2 = dx * dx + dy * dy
-                best = min(best, d2)
-                now = d2 < r2
-                if now and not close[b, i, j]:
-                    events[b] += 1
-                close[b, i, j] = now
-        d_min[b] = math.sqrt(best)
+    # A minimum and a count come out the same on any split, so unlike the simulator's
+    # kernels this may choose by the thread count: rows when flocks are fewer than threads.
+    threads = K.num_threads()
+    if threads > 1 and b_n * n * n >= PAIR_STATS_MIN_PAIRS and b_n >= threads:
+        _pair_stats_flocks(pos, airborne, r2, close, d_min, events)
+    elif threads > 1 and n * n >= PAIR_STATS_MIN_PAIRS:
+        row_best = np.empty(n)
+        row_events = np.empty(n, dtype=np.int64)
+        for b in range(b_n):
+            d_min[b], events[b] = _pair_stats_rows(
+                pos[b], airborne[b], r2, close[b], row_best, row_events
+            )
+    else:
+        for b in range(b_n):
+            d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
     return d_min, events
 
 

@@ -176,6 +176,49 @@ def test_coincident_drones_in_sim_stay_finite() -> None:
     assert np.isfinite(sim.terms).all()
 
 
+def test_guidance_split_equals_the_sweep_for_any_split() -> None:
+    """``guidance_split`` cuts the sweep into runs of sorted positions, one per thread; every
+    drone still gets the very additions of the whole sweep, so the numbers are equal exactly,
+    whatever the number of parts (here more parts than threads; landed, coincident drones
+    and clusters included)."""
+    rng = np.random.default_rng(5)
+    n = 301
+    p = rng.uniform(0, 60, (n, 2))
+    p[:40] = rng.normal(30, 2, (40, 2))  # a dense cluster: runs of very unequal work
+    p[50] = p[51]  # coincident pair
+    v = rng.normal(0, 3, (n, 2))
+    g = rng.uniform(0, 60, (n, 2))
+    landed = rng.random(n) < 0.1
+    for by_mates in (False, True):
+        outs = []
+        for parts in (0, 1, 2, 3, 7, 64, n):
+            out_v = np.full((n, 5, 2), np.nan)
+            cnt = np.full(n, np.nan)
+            rfm = np.full(n, np.nan)
+            order = np.arange(n, dtype=np.int64)[::-1].copy()
+            args = (p, v, g, landed, 6.0, 0.1, by_mates, order, out_v, cnt, rfm)
+            if parts:
+                pairs.guidance_split(*args, parts)
+            else:
+                pairs.guidance(*args)
+            outs.append((out_v, cnt, rfm, order))
+        for got in outs[1:]:
+            for a, b in zip(outs[0], got, strict=True):
+                np.testing.assert_array_equal(a, b)
+    assert outs[0][1].max() > 5  # the cluster has many mates
+
+
+def test_flock_sums_split_equals_the_serial_sums() -> None:
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 17, 333):
+        p = rng.uniform(0, 100, (n, 2)).astype(np.float32)
+        serial = np.full(n, np.nan)
+        split = np.full(n, np.nan)
+        pairs.flock_sums_all(p[:, 0].copy(), p[:, 1].copy(), 0.1, serial)
+        pairs.flock_sums_all_split(p[:, 0].copy(), p[:, 1].copy(), 0.1, split)
+        np.testing.assert_array_equal(serial, split)
+
+
 # --------------------------------------------------------------------------------------------
 # flocking sums and exp32 (docs/model.md §3.1)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
 from flockctl.config import ScenarioConfig
@@ -20,6 +21,26 @@ from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
+
+
+def set_threads(n: int | None = None) -> int:
+    """Run the simulator's kernels (and ``metrics.pair_stats``) on ``n`` threads, all of
+    numba's pool when None; returns the previous count.
+
+    The kernels split a batch over flocks, or one large flock over its drones, on
+    ``numba.get_num_threads()`` threads, by default every core (``NUMBA_NUM_THREADS``, read
+    once at import, caps the pool). A process that already runs one simulation per core,
+    such as a sweep worker, pins one thread with ``set_threads(1)``. Numbers do not depend
+    on the count. Like ``numba.set_num_threads``, which it calls, it applies to the calling
+    thread.
+    """
+    pool = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+    want = pool if n is None else int(n)
+    if not 1 <= want <= pool:
+        raise ValueError(f"threads must be in 1..{pool} (NUMBA_NUM_THREADS), got {n}")
+    previous = int(numba.get_num_threads())
+    numba.set_num_threads(want)
+    return previous
 
 
 def compiled() -> bool:
@@ -45,6 +66,9 @@ class FlockSim:
     (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and ``u`` (B, N, 2) as applied,
     ``guidance_prev`` (B, N, 5, 2) and ``flockmates_prev`` (B, N) that produced this step's
     control; ``guidance``/``flockmates`` are those of the current state.
+
+    ``reset`` and ``step`` run on numba's threads, every core by default (``set_threads``);
+    the numbers do not depend on how many.
     """
 
     def __init__(
@@ -80,7 +104,9 @@ class FlockSim:
         self.terminated: BoolArray = np.zeros(b, dtype=np.bool_)
         self.truncated: BoolArray = np.zeros(b, dtype=np.bool_)
         self._status: IntArray = np.zeros((b, 2), dtype=np.int64)
-        self._scratch: Float32Array = np.zeros((2, n), dtype=np.float32)  # float32 positions
+        # float32 positions for the flocking sums, one row pair per flock: flocks step on
+        # different threads, so a shared buffer would be overwritten mid-sum.
+        self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
 
     @property
@@ -134,7 +160,7 @@ class FlockSim:
             raise ValueError(
                 f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"
             )
-        K.step_batch(
+        flagged = K.step_batch(
             self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
             self.destinations, self.landed, self.t, self._order, self.guidance, self.flockmates,
             self.guidance_prev, self.flockmates_prev, self._flock_all, self._flock_mates,
@@ -144,7 +170,7 @@ class FlockSim:
         # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
         self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
         self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
-        if self._status[:, 0].any():
+        if flagged:
             self._raise_status(gains)
 
     def _raise_status(self, gains: FloatArray) -> None:

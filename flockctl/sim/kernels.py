@@ -3,9 +3,9 @@
 Every function here works on one flock's arrays shaped ``(N, ...)`` (the pairwise part,
 flockmates, guidance vectors and flocking sums, is in ``flockctl.sim.pairs``); the
 ``*_batch`` kernels at the bottom loop over the flocks of a ``(B, N, ...)`` batch and call
-them. The fused
-``step_batch`` is the only path the environments take; the other batch kernels exist so that
-each stage can be called and tested on its own, and they run the very same inner functions.
+them, on all of numba's threads (see "which axis runs in parallel" below). The fused
+``step_batch`` is the only path the environments take; ``refresh_batch`` recomputes the
+guidance after a reset, and both run the very same inner functions.
 
 Why numba: one step of 9 drones is a few hundred flops, so numpy's per-call overhead (about a
 microsecond per operation) would dominate; and at N = 1000 the flocking reward is a million
@@ -15,15 +15,38 @@ pairwise exponentials per step, which needs a vectorised loop with no temporarie
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
+from numba.np.ufunc import parallel as _parallel
 
 from flockctl.sim import params as P
 from flockctl.sim.layout import K_D, N_GAINS
-from flockctl.sim.pairs import FAST, exp32, flock_sums_all, guidance, sort_by_x
+from flockctl.sim.pairs import (
+    FAST,
+    add,
+    div,
+    exp32,
+    flock_sums_all,
+    flock_sums_all_split,
+    fma,
+    guidance,
+    guidance_split,
+    mul,
+    sort_by_x,
+    sub,
+)
 
-__all__ = ["FAST", "exp32", "flock_sums_all", "guidance", "sort_by_x"]  # re-exported
+__all__ = [  # re-exported
+    "FAST",
+    "exp32",
+    "flock_sums_all",
+    "flock_sums_all_split",
+    "guidance",
+    "guidance_split",
+    "sort_by_x",
+]
 
 
 EXPLODE = 1e9  # |p| [m] or |v| [m/s] beyond which a state counts as diverged
@@ -35,13 +58,16 @@ N_TERMS = 4
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def saturate(x: float, y: float, limit: float) -> tuple[float, float]:
-    """The 2-vector (x, y) scaled down to norm ``limit`` if longer, direction kept.
+def saturate(x: float, y: float, norm2: float, limit: float) -> tuple[float, float]:
+    """The 2-vector (x, y) of squared norm ``norm2`` scaled down to norm ``limit`` if longer,
+    direction kept.
 
     Branch-free (a select, not a jump): with random gains about half the drones saturate,
     and a mispredicted branch here cost a fifth of a 9-drone step. ``limit`` may be inf.
+    The caller computes ``norm2`` (its FMA order is part of the numbers, see
+    ``pairs.fma``).
     """
-    norm = math.sqrt(x * x + y * y)
+    norm = math.sqrt(norm2)
     scale = min(1.0, limit / max(norm, 1e-300))
     return x * scale, y * scale
 
@@ -81,9 +107,9 @@ def control(
             g = min(max(g, lo[m]), hi[m])
             out_gains[i, m] = g
             sign = -1.0 if m == K_D else 1.0
-            ux += sign * g * v[i, m, 0]
-            uy += sign * g * v[i, m, 1]
-        ux, uy = saturate(ux, uy, a_max)
+            ux = fma(sign * g, v[i, m, 0], ux)
+            uy = fma(sign * g, v[i, m, 1], uy)
+        ux, uy = saturate(ux, uy, fma(uy, uy, ux * ux), a_max)
         out_u[i, 0] = ux
         out_u[i, 1] = uy
     return bad
@@ -115,11 +141,11 @@ def integrate(
         out_new[i] = False
         if landed[i]:
             continue
-        vx = vel[i, 0] + u[i, 0] * dt
-        vy = vel[i, 1] + u[i, 1] * dt
-        vx, vy = saturate(vx, vy, v_max)
-        px = pos[i, 0] + vx * dt
-        py = pos[i, 1] + vy * dt
+        vx = fma(u[i, 0], dt, vel[i, 0])
+        vy = fma(u[i, 1], dt, vel[i, 1])
+        vx, vy = saturate(vx, vy, fma(vx, vx, vy * vy), v_max)
+        px = fma(vx, dt, pos[i, 0])
+        py = fma(vy, dt, pos[i, 1])
         if not (
             abs(px) < EXPLODE and abs(py) < EXPLODE and abs(vx) < EXPLODE and abs(vy) < EXPLODE
         ):  # also catches NaN
@@ -128,7 +154,7 @@ def integrate(
         dy = py - dest[i, 1]
         pos[i, 0] = px
         pos[i, 1] = py
-        if dx * dx + dy * dy <= arrival * arrival:
+        if fma(dy, dy, dx * dx) <= arrival * arrival:
             landed[i] = True
             out_new[i] = True
             vx = 0.0
@@ -166,34 +192,37 @@ def rewards(
     by_mates = prm[P.FLOCK_NORM] == 1.0
     w_f = prm[P.W_F]
     w_e = prm[P.W_E]
+    offset = sub(sub(-penalty, w_f), w_e)
+    n_others = float(n - 1)
     team = 0.0
     for i in range(n):
         if by_mates:
             r_f = flock_mates[i] / cnt[i] if cnt[i] > 0.0 else 0.0
         else:
-            r_f = flock_all[i] / (n - 1) if n > 1 else 0.0
+            r_f = div(flock_all[i], n_others) if n > 1 else 0.0
         dx = pos[i, 0] - dest[i, 0]
         dy = pos[i, 1] - dest[i, 1]
-        r_e = math.exp(-k_e * math.sqrt(dx * dx + dy * dy))
+        r_e = math.exp(-k_e * math.sqrt(fma(dy, dy, dx * dx)))
         arrival = 0.0
         if delivery:
             if landed[i] and not new[i]:
                 total = 0.0  # on the ground: no cost, no reward
             else:
-                total = w_f * r_f + w_e * r_e - penalty - (w_f + w_e)  # always < 0
+                # w_f r_f + w_e r_e − r_p − (w_f + w_e), always < 0
+                total = fma(w_e, r_e, fma(w_f, r_f, offset))
                 if new[i]:
                     arrival = prm[P.BONUS]
         else:
-            total = r_f + r_e - penalty
+            total = add(sub(r_f, penalty), r_e)
             if done and landed[i]:
                 arrival = prm[P.W_ARRIVAL]  # episodic term: mean over drones gives w·(1/N)Σ landed
-        total += arrival
+        total = add(total, arrival)
         out_terms[i, TERM_FLOCK] = r_f
         out_terms[i, TERM_ENDPOINT] = r_e
         out_terms[i, TERM_ARRIVAL] = arrival
         out_terms[i, TERM_TOTAL] = total
-        team += total
-    return penalty, team / n
+        team = add(team, total)  # in drone order (a vectorised sum would regroup it)
+    return penalty, mul(team, 1.0 / n)
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
@@ -248,6 +277,65 @@ def observe(
             o[14] = cnt[i] * s_n
 
 
+# --------------------------------------------------------------------------------------------
+# The batch kernels: which axis runs in parallel
+#
+# A batch of flocks splits over flocks: each flock is independent (its own state, outputs
+# and float32 scratch row), so ``prange`` over b needs no synchronisation. A single large
+# flock splits over its drones instead: the O(N²) flocking sums over i, the sweep over runs
+# of sorted positions (``pairs.flock_sums_all_split``, ``pairs.guidance_split``); its O(N)
+# stages stay serial. The two never nest (numba's nested parallelism depends on the
+# threading layer: workqueue refuses it, omp and tbb oversubscribe), so each call picks one
+# axis up front, from the shapes alone.
+#
+# Why from the shapes alone: one and many threads then run the very same compiled code, so
+# their numbers agree by construction; a rule on the thread count would make them rest on
+# the three kernels compiling the shared per-flock functions identically, which the ordered
+# arithmetic of ``pairs`` (see ``pairs.fma``) achieves but the compiler does not promise.
+# The three kernels do agree with each other (tests/test_threads.py holds them to it), so a
+# flock's numbers do not depend on the batch it is stepped in either.
+#
+# Measured on 2 cores (benchmarks/sim_throughput.py): the prange kernel is also the faster
+# one on one thread (numba compiles its body knowing the arrays do not overlap), once a
+# batch has a few flocks; a parallel call costs ~1 µs (2-3 µs to wake a second thread),
+# more than a 9-drone flock-step, hence the serial path for tiny batches; splitting one
+# flock pays from a few hundred drones, below that its extra parallel regions cost more than
+# they save.
+
+AXIS_SERIAL, AXIS_FLOCKS, AXIS_DRONES = 0, 1, 2
+PARALLEL_MIN_DRONES = 64
+"""B·N below which a call runs serially: (9, 1) … (9, 7), (63, 1)."""
+SPLIT_MIN_N = 256
+"""N from which a batch of one flock splits over its drones."""
+
+
+_get_num_threads: Any = _parallel._iget_num_threads
+
+
+@nb.njit(inline="always", cache=True)
+def num_threads() -> int:
+    """``numba.get_num_threads()`` inside a kernel, in a form numba can cache.
+
+    The public function reads the threading layer through a ctypes pointer, which makes
+    every kernel that calls it uncachable (recompiled, ~10 s, in every process); this is the
+    intrinsic numba's own parallel loops use, a call to the layer's ``get_num_threads``
+    symbol by name.
+    """
+    return max(_get_num_threads(), 1)
+
+
+@nb.njit(inline="always", cache=True)
+def parallel_axis(batch: int, n: int) -> int:
+    """Which axis a call over ``batch`` flocks of ``n`` drones runs in parallel: serial below
+    ``PARALLEL_MIN_DRONES`` drones in all, over the drones for one flock of at least
+    ``SPLIT_MIN_N``, over the flocks otherwise. Never on the thread count (see above)."""
+    if batch * n < PARALLEL_MIN_DRONES:
+        return AXIS_SERIAL
+    if batch == 1 and n >= SPLIT_MIN_N:
+        return AXIS_DRONES
+    return AXIS_FLOCKS
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _refresh_one(
     prm: np.ndarray,
@@ -275,6 +363,60 @@ def _refresh_one(
     observe(prm, pos, vel, dest, v, cnt, obs)
 
 
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _refresh_split(
+    prm: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    x32: np.ndarray,
+    y32: np.ndarray,
+    obs: np.ndarray,
+    parts: int,
+) -> None:
+    """``_refresh_one`` with the pair loops split over ``parts`` threads (one large flock)."""
+    by_mates = prm[P.FLOCK_NORM] == 1.0
+    guidance_split(pos, vel, dest, landed, prm[P.R_P], prm[P.K_F], by_mates, order, v, cnt,
+                   flock_mates, parts)  # fmt: skip
+    if not by_mates:
+        for i in range(pos.shape[0]):
+            x32[i] = pos[i, 0]
+            y32[i] = pos[i, 1]
+        flock_sums_all_split(x32, y32, prm[P.K_F], flock_all)
+    observe(prm, pos, vel, dest, v, cnt, obs)
+
+
+@nb.njit(parallel=True, fastmath=FAST, cache=True)
+def _refresh_flocks(
+    prm: np.ndarray,
+    which: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    scratch: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """``refresh_batch`` with its flocks split over threads."""
+    for b in nb.prange(pos.shape[0]):
+        if which[b]:
+            _refresh_one(
+                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
+                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
+            )  # fmt: skip
+
+
 @nb.njit(fastmath=FAST, cache=True)
 def refresh_batch(
     prm: np.ndarray,
@@ -291,13 +433,134 @@ def refresh_batch(
     scratch: np.ndarray,
     obs: np.ndarray,
 ) -> None:
-    """Recompute guidance and observation of the flocks with ``which[b]`` set (after a reset)."""
+    """Recompute guidance and observation of the flocks with ``which[b]`` set (after a reset).
+
+    ``scratch`` (B, 2, N) float32 holds each flock's positions for the flocking sums.
+    """
+    n = pos.shape[1]
+    axis = parallel_axis(which.sum(), n)
+    parts = min(num_threads(), n)
+    if axis == AXIS_FLOCKS:
+        _refresh_flocks(prm, which, pos, vel, dest, landed, order, v, cnt, flock_all,
+                        flock_mates, scratch, obs)  # fmt: skip
+        return
     for b in range(pos.shape[0]):
-        if which[b]:
+        if not which[b]:
+            continue
+        if axis == AXIS_DRONES:
+            _refresh_split(
+                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
+                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b], parts,
+            )  # fmt: skip
+        else:
             _refresh_one(
                 prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
-                flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
+                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
             )  # fmt: skip
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _advance(
+    b: int,
+    prm: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gains: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    t: np.ndarray,
+    v: np.ndarray,
+    out_gains: np.ndarray,
+    out_u: np.ndarray,
+    new: np.ndarray,
+    status: np.ndarray,
+) -> None:
+    """Control from the current guidance, dynamics and landing of flock b; sets its status."""
+    status[b, 0] = STATUS_OK
+    status[b, 1] = -1
+    bad = control(gains[b], v[b], landed[b], lo, hi, prm[P.A_MAX], out_gains[b], out_u[b])
+    if bad >= 0:
+        status[b, 0] = STATUS_BAD_ACTION
+        status[b, 1] = bad
+    bad = integrate(
+        pos[b], vel[b], dest[b], landed[b], out_u[b],
+        prm[P.DT], prm[P.V_MAX], prm[P.ARRIVAL], new[b],
+    )  # fmt: skip
+    if bad >= 0 and status[b, 0] == STATUS_OK:
+        status[b, 0] = STATUS_DIVERGED
+        status[b, 1] = bad
+    t[b] += 1
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _conclude(
+    b: int,
+    prm: np.ndarray,
+    pos: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    t: np.ndarray,
+    new: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    cnt: np.ndarray,
+    terms: np.ndarray,
+    penalty: np.ndarray,
+    team: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> None:
+    """End of flock b's step: termination, truncation and rewards of the new state."""
+    terminated[b] = landed[b].all()
+    truncated[b] = t[b] >= prm[P.T_MAX]  # docs/model.md §2.7; may coincide with terminated
+    penalty[b], team[b] = rewards(
+        prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt[b],
+        t[b], terminated[b] or truncated[b], terms[b],
+    )  # fmt: skip
+
+
+@nb.njit(parallel=True, fastmath=FAST, cache=True)
+def _step_flocks(
+    prm: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gains: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    t: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    v_new: np.ndarray,
+    cnt_new: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    out_gains: np.ndarray,
+    out_u: np.ndarray,
+    new: np.ndarray,
+    terms: np.ndarray,
+    penalty: np.ndarray,
+    team: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    status: np.ndarray,
+    scratch: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """``step_batch`` with its flocks split over threads: the serial loop's body under prange."""
+    for b in nb.prange(pos.shape[0]):
+        _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u, new,
+                 status)  # fmt: skip
+        _refresh_one(
+            prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
+            flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
+        )  # fmt: skip
+        _conclude(b, prm, pos, dest, landed, t, new, flock_all, flock_mates, cnt_new, terms,
+                  penalty, team, terminated, truncated)  # fmt: skip
 
 
 @nb.njit(fastmath=FAST, cache=True)
@@ -329,39 +592,58 @@ def step_batch(
     status: np.ndarray,
     scratch: np.ndarray,
     obs: np.ndarray,
-) -> None:
+) -> bool:
     """One step of B flocks (B, N, ...): control, dynamics, landing, reward, observation.
 
     ``v``/``cnt`` hold the guidance of the current state (it drives this step's control);
     the guidance of the new state goes to ``v_new``/``cnt_new`` (the caller swaps the two
     buffers, so nothing is copied). The pairwise pass over the new state serves the reward
     of this step and the control of the next, so it runs once per step.
-    ``status[b] = (code, drone)`` flags a non-finite action or a diverged state; the caller
-    raises.
+    ``status[b] = (code, drone)`` flags a non-finite action or a diverged state; returns
+    whether any flock is flagged (the caller raises; cheaper than a numpy ``any`` at N = 9).
+    ``scratch`` (B, 2, N) float32 holds each flock's positions for the flocking sums (one
+    per flock, so that flocks can run on different threads).
+
+    Runs on ``numba.get_num_threads()`` threads, split over flocks or over the drones of one
+    flock as ``parallel_axis`` decides; the numbers do not depend on either.
     """
-    n_max = prm[P.T_MAX]
-    for b in range(pos.shape[0]):
-        status[b, 0] = STATUS_OK
-        status[b, 1] = -1
-        bad = control(gains[b], v[b], landed[b], lo, hi, prm[P.A_MAX], out_gains[b], out_u[b])
-        if bad >= 0:
-            status[b, 0] = STATUS_BAD_ACTION
-            status[b, 1] = bad
-        bad = integrate(
-            pos[b], vel[b], dest[b], landed[b], out_u[b],
-            prm[P.DT], prm[P.V_MAX], prm[P.ARRIVAL], new[b],
+    n = pos.shape[1]
+    axis = parallel_axis(pos.shape[0], n)
+    if axis == AXIS_FLOCKS:
+        _step_flocks(
+            prm, lo, hi, gains, pos, vel, dest, landed, t, order, v, cnt, v_new, cnt_new,
+            flock_all, flock_mates, out_gains, out_u, new, terms, penalty, team, terminated,
+            truncated, status, scratch, obs,
         )  # fmt: skip
-        if bad >= 0 and status[b, 0] == STATUS_OK:
-            status[b, 0] = STATUS_DIVERGED
-            status[b, 1] = bad
-        t[b] += 1
-        _refresh_one(
-            prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
-            flock_all[b], flock_mates[b], scratch[0], scratch[1], obs[b],
-        )  # fmt: skip
-        terminated[b] = landed[b].all()
-        truncated[b] = t[b] >= n_max  # docs/model.md §2.7; may coincide with terminated
-        penalty[b], team[b] = rewards(
-            prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt_new[b],
-            t[b], terminated[b] or truncated[b], terms[b],
-        )  # fmt: skip
+    elif axis == AXIS_DRONES:
+        parts = min(num_threads(), n)
+        for b in range(pos.shape[0]):
+            _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u,
+                     new, status)  # fmt: skip
+            _refresh_split(
+                prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
+                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b], parts,
+            )  # fmt: skip
+            _conclude(b, prm, pos, dest, landed, t, new, flock_all, flock_mates, cnt_new,
+                      terms, penalty, team, terminated, truncated)  # fmt: skip
+    else:
+        # _conclude spelled out: through it this loop ran 10 % slower per flock, for no
+        # reason found in the generated code (in the prange kernel it costs nothing).
+        n_max = prm[P.T_MAX]
+        for b in range(pos.shape[0]):
+            _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u,
+                     new, status)  # fmt: skip
+            _refresh_one(
+                prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
+                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
+            )  # fmt: skip
+            terminated[b] = landed[b].all()
+            truncated[b] = t[b] >= n_max  # docs/model.md §2.7; may coincide with terminated
+            penalty[b], team[b] = rewards(
+                prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b],
+                cnt_new[b], t[b], terminated[b] or truncated[b], terms[b],
+            )  # fmt: skip
+    for b in range(pos.shape[0]):  # noqa: SIM110 (numba compiles no generator expressions)
+        if status[b, 0] != STATUS_OK:
+            return True
+    return False
