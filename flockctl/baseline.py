@@ -28,7 +28,15 @@ from flockctl.evaluation import (
     reference,
     seeds_from,
 )
-from flockctl.runs import create_run, mcap_metadata, running, save_metrics, write_json
+from flockctl.runs import (
+    RunError,
+    create_run,
+    mcap_metadata,
+    read_json,
+    running,
+    save_metrics,
+    write_json,
+)
 from flockctl.sim import GAIN_NAMES, N_GAINS, budget
 from flockctl.types import FloatArray
 
@@ -118,14 +126,27 @@ def save_tune(result: TuneResult, run: Path) -> None:
 
 def new_run(
     kind: str, cfg: Config, source: ConfigSource | None = None,
-    argv: Sequence[str] | None = None, root: Path | None = None,
+    argv: Sequence[str] | None = None, root: Path | None = None, name: str | None = None,
+    pending: bool = False,
 ) -> tuple[Path, list[str]]:  # fmt: skip
     """A run folder for a ``constant-gains`` or ``tune`` run, made after the budget check;
     returns it and any warning about the run's cost."""
     b = cfg.baseline
     batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
     warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
-    return create_run(kind, cfg, source, argv, root), [warning] if warning else []
+    run = create_run(kind, cfg, source, argv, root, name, pending)
+    return run, [warning] if warning else []
+
+
+def tuned_gains(path: Path) -> tuple[tuple[float, ...], str]:
+    """The best gains of a tune run folder (or its ``best_gains.json``), and where they came
+    from, for ``Reference``."""
+    file = path / "best_gains.json" if path.is_dir() else path
+    data = read_json(file)
+    gains = data.get("gains") if isinstance(data, dict) else None
+    if not (isinstance(gains, list) and len(gains) == N_GAINS):
+        raise RunError(f"{file} holds no gains (a tune run's best_gains.json is needed)")
+    return tuple(float(g) for g in gains), str(file)
 
 
 def _evaluate(

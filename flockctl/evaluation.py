@@ -87,10 +87,12 @@ class Reference:
     """Where the gains came from (``baseline.gains``, a tune run's ``best_gains.json``)."""
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON form, as ``metrics.json`` stores it."""
+        """JSON form, as ``metrics.json`` stores it (the per-episode rows included, so a
+        report across runs can pair episodes)."""
         return {"gains": list(self.gains), "source": self.source,
                 "aggregates": {k: v.as_dict() for k, v in self.result.aggregates.items()},
-                "return_difference": self.difference.as_dict()}  # fmt: skip
+                "return_difference": self.difference.as_dict(),
+                "episodes": self.result.rows}  # fmt: skip
 
 
 def episode_path(folder: Path, seed: int) -> Path:

@@ -36,7 +36,7 @@ from flockctl.stats import CI_METHOD
 RUNS_ENV = "FLOCKCTL_RUNS"
 PACKAGES = ("flockctl", "numpy", "numba", "gymnasium", "stable-baselines3", "torch", "mcap",
             "hydra-core", "pydantic", "foxglove-sdk")  # fmt: skip
-STATUSES = ("running", "done", "failed", "interrupted", "stale")
+STATUSES = ("pending", "running", "done", "failed", "interrupted", "stale")
 """Every status a run can report; ``stale`` is never written, only read off a dead process."""
 
 
@@ -135,10 +135,16 @@ def create_run(
     source: ConfigSource | None = None,
     argv: Sequence[str] | None = None,
     root: Path | None = None,
+    name: str | None = None,
+    pending: bool = False,
 ) -> Path:
-    """Make a new run folder and describe the run in it, before any work starts."""
+    """Make a new run folder and describe the run in it, before any work starts.
+
+    ``name`` replaces the default ``<stamp>_<experiment>_<kind>_s<seed>``; a ``pending`` run
+    (a trial of a study, made before a worker takes it) records no process yet.
+    """
     root = runs_root() if root is None else root
-    path = make_folder(root, f"{stamp()}_{cfg.experiment}_{kind}_s{cfg.seed}")
+    path = make_folder(root, name or f"{stamp()}_{cfg.experiment}_{kind}_s{cfg.seed}")
     write_config(path, cfg)
     info = {
         "kind": kind,
@@ -149,8 +155,7 @@ def create_run(
         "overrides": list(source.overrides) if source else [],
         "config_file": display_path(source.config_file) if source else None,
         "created": datetime.now().isoformat(timespec="seconds"),
-        "status": "running",
-        **process(),
+        **({"status": "pending"} if pending else {"status": "running", **process()}),
         "versions": versions(),
         "git_commit": git_commit(),
     }

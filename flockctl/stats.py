@@ -85,6 +85,22 @@ def stratified(
     return _percentiles(statistic(np.concatenate(parts, axis=1)))
 
 
+def stratified_runs(
+    matrix: FloatArray, statistic: Statistic = mean_rows, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap of ``statistic`` over a (runs × tasks) matrix, runs resampled
+    within each task: rliable's stratified bootstrap, with training seeds as runs and the
+    evaluation episodes (the same seeds for every run) as tasks. Each resample keeps every
+    episode and draws, for each, training seeds with replacement; the statistic is taken
+    over all entries, so the interval carries the spread across training seeds."""
+    m = np.asarray(matrix, dtype=np.float64)
+    runs, tasks = m.shape
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, runs, size=(RESAMPLES, runs, tasks))
+    resampled = m[idx, np.arange(tasks)[None, None, :]]  # (R, runs, tasks)
+    return _percentiles(statistic(resampled.reshape(RESAMPLES, runs * tasks)))
+
+
 @dataclass(frozen=True)
 class Summary:
     """A metric over episodes (or seeds): mean, IQM, standard deviation, bootstrap interval.
@@ -108,6 +124,19 @@ class Summary:
         low, high = bootstrap(x)
         std = float(x.std(ddof=1)) if x.size > 1 else 0.0
         return cls(float(x.mean()), float(iqm_rows(x[None])[0]), std, low, high, int(x.size))
+
+    @classmethod
+    def of_matrix(cls, matrix: FloatArray) -> Summary:
+        """The summary of a (training seeds × episodes) matrix: mean and IQM over every
+        entry, the standard deviation of the seeds' means, and the stratified interval."""
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.size == 0:
+            return cls(None, None, None, None, None, 0)
+        low, high = stratified_runs(m)
+        flat = m.reshape(1, -1)
+        seeds = m.mean(axis=1)
+        std = float(seeds.std(ddof=1)) if seeds.size > 1 else 0.0
+        return cls(float(flat.mean()), float(iqm_rows(flat)[0]), std, low, high, int(m.shape[0]))
 
     @property
     def excludes_zero(self) -> bool:

@@ -33,9 +33,10 @@ EXPERIMENTS = sorted(p.stem for p in CONF.glob("*.yaml"))
 GROUP_OPTIONS = sorted(
     (group.name, option.stem)
     for group in CONF.iterdir()
-    if group.is_dir()
+    if group.is_dir() and group.name != "study"  # studies are experiments, not a group
     for option in group.glob("*.yaml")
 )
+STUDIES = sorted(p.stem for p in (CONF / "study").glob("*.yaml"))
 
 
 def _leaves(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -68,6 +69,19 @@ def test_conf_has_the_expected_files() -> None:
     assert {"default", "paper", "shared", "smoke"} <= set(EXPERIMENTS)
     assert ("reward", "paper") in GROUP_OPTIONS
     assert ("agent", "td3") in GROUP_OPTIONS
+
+
+@pytest.mark.parametrize("name", STUDIES)
+def test_every_study_composes_with_its_sweep(name: str) -> None:
+    from flockctl.study.grid import expand
+
+    cfg, source = compose(CONF / "study" / f"{name}.yaml")
+    assert source.config_dir == CONF and source.experiment == f"study/{name}"
+    assert cfg.sweep and cfg.experiment.startswith("study")
+    points = expand(cfg.sweep)
+    assert len({p.seed for p in points}) >= 2  # replicated over training seeds
+    for p in points[:4]:
+        compose(CONF / "study" / f"{name}.yaml", p.overrides)
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)

@@ -132,3 +132,57 @@ def paired_line(what: str, diff: Summary) -> str:
 def note(message: str) -> None:
     """A one-line note on stderr (``warning: …`` and the like)."""
     typer.echo(message, err=True)
+
+
+class StudyTable:
+    """A live table of a sweep on stderr: trials done/running/pending/failed and the ETA.
+
+    On a terminal it redraws in place; otherwise it prints a line whenever the counts change.
+    """
+
+    def __init__(self, study: Any, jobs: int) -> None:
+        self.study, self.jobs = study, jobs
+        self._live: Any = None
+        self._last = ""
+
+    def _render(self) -> Table:
+        from flockctl.study.engines import eta
+        from flockctl.study.plan import summary
+
+        counts = summary(self.study)
+        left = eta(self.study, self.jobs)
+        table = Table(title=escape(f"sweep {self.study.path.name}"), show_edge=False)
+        for key in ("done", "running", "pending", "failed", "interrupted", "stale"):
+            table.add_column(key, justify="right", no_wrap=True)  # the order of `keys` below
+        table.add_column("tunes done", justify="right", no_wrap=True)
+        table.add_column("ETA", justify="right", no_wrap=True)
+        tunes = sum(c.status == "done" for c in self.study.cells)
+        when = "—" if left is None else f"{left / 60:.1f} min"
+        keys = ("done", "running", "pending", "failed", "interrupted", "stale")
+        table.add_row(*(str(counts[k]) for k in keys), f"{tunes}/{len(self.study.cells)}", when)
+        return table
+
+    def __enter__(self) -> StudyTable:
+        if notes.is_terminal:
+            from rich.live import Live
+
+            self._live = Live(self._render(), console=notes, refresh_per_second=2)
+            self._live.__enter__()
+        return self
+
+    def update(self, study: Any) -> None:
+        """Show the study's current state."""
+        self.study = study
+        if self._live is not None:
+            self._live.update(self._render())
+            return
+        from flockctl.study.plan import summary
+
+        line = ", ".join(f"{v} {k}" for k, v in summary(study).items() if v)
+        if line != self._last:
+            self._last = line
+            typer.echo(f"trials: {line}", err=True)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._live is not None:
+            self._live.__exit__(None, None, None)

@@ -44,9 +44,17 @@ def command(
     checkpoint: Annotated[
         str, typer.Option("--checkpoint", help="best, final, or a checkpoint file.")
     ] = "best",
+    against: Annotated[
+        Path | None,
+        typer.Option(
+            "--against",
+            help="A tune run (or its best_gains.json) to compare with, instead of baseline.gains.",
+        ),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
-    """Evaluate a trained policy on the evaluation seeds, beside baseline.gains.
+    """Evaluate a trained policy on the evaluation seeds, beside baseline.gains (or the best
+    gains of a tune run, --against TUNE_RUN) on the same seeds.
 
     Writes evals/<stamp>/metrics.json and episodes/*.mcap into the run folder. Overrides
     apply to the run's config, group swaps too: a shared policy runs at any N
@@ -65,7 +73,8 @@ def command(
         bar.start(episodes)
 
     with progress_bar("episodes", quiet=as_json) as bar:
-        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=started, on_episode=bar)
+        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=started,
+                          on_episode=bar, against=against)  # fmt: skip
     if ev.status in ("stale", "running", "failed", "interrupted"):
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
     diff = ev.reference.difference
@@ -75,10 +84,12 @@ def command(
                    "reference": ev.reference.as_dict(), "folder": str(ev.folder)})  # fmt: skip
         return
     seeds = [r["seed"] for r in ev.result.rows]
+    what = "baseline.gains" if against is None else "tuned"
+    gains = [round(g, 3) for g in ev.reference.gains]
     show(metrics_table(
-        f"{ev.checkpoint.name} vs baseline.gains, seeds {seeds[0]}–{seeds[-1]}",
+        f"{ev.checkpoint.name} vs {what} gains, seeds {seeds[0]}–{seeds[-1]}",
         [(f"agent ({'mean action' if ev.deterministic else 'sampled'})", ev.result.aggregates),
-         (f"baseline.gains {list(ev.reference.gains)}", ev.reference.result.aggregates)],
+         (f"{what} {gains}", ev.reference.result.aggregates)],
     ))  # fmt: skip
-    typer.echo(paired_line("return − baseline.gains", diff))
+    typer.echo(paired_line(f"return − {what}", diff))
     typer.echo(f"metrics: {ev.folder / 'metrics.json'}")

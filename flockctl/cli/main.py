@@ -26,7 +26,9 @@ from flockctl.cli import (
     eval_cmd,
     plot_cmd,
     replay_cmd,
+    report_cmd,
     reward_cmd,
+    sweep_cmd,
     train_cmd,
 )
 from flockctl.errors import UserError
@@ -65,7 +67,7 @@ def _root(
 
 for _module in (config_cmd, reward_cmd, baseline_cmd):
     app.add_typer(_module.app)
-for _verb in (train_cmd, eval_cmd, plot_cmd, replay_cmd):
+for _verb in (train_cmd, sweep_cmd, eval_cmd, report_cmd, plot_cmd, replay_cmd):
     app.command(_verb.NAME)(_verb.command)
 
 

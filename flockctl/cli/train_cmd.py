@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from flockctl.cli._common import ConfArg, OverridesArg, announce_compilation, load, split_args
-from flockctl.cli._report import console, metrics_table, note, show
+from flockctl.cli._report import console, metrics_table, note, paired_line, show
 from flockctl.config import ConfigError
 
 NAME = "train"
@@ -46,8 +46,10 @@ def command(
         _started(run, None)
         outcome = training.start(cfg, run)
     console.print(f"done at {outcome.timesteps:,} timesteps")
-    show(metrics_table(f"final policy, {len(outcome.final.rows)} evaluation episodes",
-                       [("final.zip", outcome.final.aggregates)]))  # fmt: skip
+    chosen, ref = f"{outcome.config.train.final_checkpoint}.zip", outcome.reference
+    columns = [(chosen, outcome.final.aggregates), (ref.source, ref.result.aggregates)]
+    show(metrics_table(f"{chosen}, {len(outcome.final.rows)} evaluation episodes", columns))
+    typer.echo(paired_line(f"return − {ref.source}", ref.difference))
 
 
 def _started(run: Path, steps: int | None) -> None:

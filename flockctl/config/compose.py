@@ -121,15 +121,31 @@ def _load_mapping(path: Path) -> dict[str, Any]:
     return data
 
 
+def _is_config_dir(folder: Path) -> bool:
+    """A folder with a ``default.yaml`` and group folders of YAML files beside it."""
+    return (folder / "default.yaml").is_file() and any(
+        d.is_dir() and any(d.glob("*.yaml")) for d in folder.iterdir()
+    )
+
+
 def _locate(conf: str | Path | None) -> tuple[Path, str]:
-    """(config dir, experiment name) of a YAML file, a folder (its default.yaml) or None."""
+    """(config dir, experiment name) of a YAML file, a folder (its default.yaml) or None.
+
+    The config dir is the nearest folder above the file that holds a ``default.yaml`` and
+    the group folders, so an experiment in a subfolder — ``conf/study/x.yaml``,
+    named ``study/x`` — composes with the same groups; such a file starts with
+    ``# @package _global_`` and names its parents absolutely (``- /shared``).
+    """
     path = Path(conf) if conf is not None else default_config_dir()
     if path.is_dir():
         path = path / "default.yaml"
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     path = path.resolve()
-    return path.parent, path.stem
+    root = next((d for d in path.parents if _is_config_dir(d)), path.parent)
+    if not path.is_relative_to(root) or len(path.relative_to(root).parts) > 3:
+        root = path.parent
+    return root, path.relative_to(root).with_suffix("").as_posix()
 
 
 def _parse_reason(raw: str, exc: OverrideParseException) -> str:
@@ -170,7 +186,10 @@ def _parse(raw: str, config_dir: Path) -> _Override:
         raise ConfigError(f"malformed override '{raw}': missing key before '='")
     key = ov.key_or_group
     if ov.is_sweep_override():
-        raise ConfigError(f"override '{raw}' is a sweep; write a list as {key}=[a,b]")
+        raise ConfigError(
+            f"override '{raw}' is a sweep: run it with flockctl sweep "
+            f"(a list value is written {key}=[a,b])"
+        )
     group = config_dir / key
     if group.is_dir() and not ov.is_delete() and isinstance(ov.value(), str):
         options = sorted(p.stem for p in group.glob("*.yaml"))

@@ -257,6 +257,10 @@ class TrainConfig(Strict):
     """Show a progress bar."""
     tensorboard: bool = False
     """Also write TensorBoard logs."""
+    final_checkpoint: Literal["best", "final"] = "best"
+    """Which policy the final evaluation measures: best.zip, chosen by the periodic
+    evaluations (seeds train.eval_seed_offset + k, apart from the evaluation seeds), or the
+    last weights (final.zip)."""
 
 
 class EvalConfig(Strict):
@@ -333,6 +337,9 @@ class Config(Strict):
     """Constant-gain baseline."""
     audit: AuditConfig = Field(default_factory=AuditConfig)
     """Reward audit."""
+    sweep: tuple[str, ...] = ()
+    """Sweep overrides in Hydra's multirun grammar (``seed=range(5)``, ``scenario=a,b``) that
+    ``flockctl sweep`` expands into a grid; ignored by every other command."""
 
     @model_validator(mode="after")
     def _gains_within_limits(self) -> Config:

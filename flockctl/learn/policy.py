@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from flockctl.baseline import tuned_gains
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
 from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
@@ -57,9 +58,12 @@ def evaluate_run(
     deterministic: bool | None = None,
     on_start: Callable[[int], None] | None = None,
     on_episode: Callable[[int], None] | None = None,
+    against: Path | None = None,
 ) -> RunEvaluation:
     """Evaluate a training run's policy (default the newest training run) beside
-    ``baseline.gains`` on the same seeds; ``deterministic`` None takes ``eval.deterministic``.
+    ``baseline.gains`` — or a tune run's best gains, ``against`` (its folder or
+    ``best_gains.json``) — on the same seeds; ``deterministic`` None takes
+    ``eval.deterministic``.
 
     ``on_start(episodes)`` is called once every check passed, ``on_episode(k)`` with the
     number of finished episodes.
@@ -70,6 +74,9 @@ def evaluate_run(
         raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
     cfg = run_config(run, overrides)
     mean_action = cfg.eval.deterministic if deterministic is None else deterministic
+    gains, source = (
+        tuned_gains(against) if against is not None else (cfg.baseline.gains, "baseline.gains")
+    )
     path = checkpoint_path(run, checkpoint)
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     load_weights(model, path, cfg)
@@ -80,7 +87,7 @@ def evaluate_run(
     result = evaluate(cfg, controller(model, cfg, mean_action), eval_seeds(cfg),
                       record_dir=record, metadata=mcap_metadata(run, cfg),
                       on_episode_end=on_episode)  # fmt: skip
-    ref = reference(cfg, result, cfg.baseline.gains)
+    ref = reference(cfg, result, gains, source)
     save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", result, folder=folder,
                  checkpoint=str(path), deterministic=mean_action, overrides=list(overrides),
                  reference=ref.as_dict())  # fmt: skip

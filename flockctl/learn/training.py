@@ -34,13 +34,15 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from flockctl.baseline import tuned_gains
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
-from flockctl.evaluation import EvalResult, eval_seeds, evaluate
+from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.learn.agents import (
     build_model,
     check_params,
     controller,
+    load_weights,
     model_arguments,
     restore,
     save_checkpoint,
@@ -75,11 +77,14 @@ CURVES = (("logs/progress.csv", "time/total_timesteps"), ("episodes.csv", "times
 
 @dataclass(frozen=True)
 class TrainOutcome:
-    """How training ended: its timesteps, where it resumed from, and the final evaluation."""
+    """How training ended: its timesteps, where it resumed from, the final evaluation and the
+    constant gains it was compared with on the same seeds."""
 
+    config: Config
     timesteps: int
     resumed_from: int | None
     final: EvalResult
+    reference: Reference
 
 
 def preflight(cfg: Config) -> list[str]:
@@ -96,11 +101,11 @@ def preflight(cfg: Config) -> list[str]:
 
 def new_run(
     cfg: Config, source: ConfigSource | None = None, argv: Sequence[str] | None = None,
-    root: Path | None = None,
+    root: Path | None = None, name: str | None = None, pending: bool = False,
 ) -> Path:  # fmt: skip
     """The run folder of a training run of ``cfg``, made after ``preflight`` passed."""
     preflight(cfg)
-    return create_run("train", cfg, source, argv, root)
+    return create_run("train", cfg, source, argv, root, name, pending)
 
 
 def _vec_env(cfg: Config) -> VecEnv:
@@ -115,10 +120,19 @@ def _model(cfg: Config, run: Path) -> BaseAlgorithm:
     return build_model(cfg, _vec_env(cfg), tensorboard_log=tb)
 
 
-def start(cfg: Config, run: Path) -> TrainOutcome:
-    """Train ``cfg.agent`` from scratch in ``run`` (made by ``new_run``)."""
+def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
+    """Train ``cfg.agent`` from scratch in ``run`` (made by ``new_run``); the final
+    evaluation is compared with ``baseline.gains``, or with a tune run's best gains
+    (``against``, its folder or ``best_gains.json``), on the same seeds."""
+    gains = _reference_gains(cfg, against)
     with running(run, agent_arguments=model_arguments(cfg, _slots(cfg))):
-        return _learn(cfg, run, _model(cfg, run), resumed_from=None)
+        return _learn(cfg, run, _model(cfg, run), None, gains)
+
+
+def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ...], str]:
+    if against is None:
+        return tuple(cfg.baseline.gains), "baseline.gains"
+    return tuned_gains(against)
 
 
 @dataclass(frozen=True)
@@ -157,11 +171,16 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
 
 
 def resume(
-    run: Path, overrides: Sequence[str] = (), on_ready: Callable[[ResumePlan], None] | None = None
+    run: Path,
+    overrides: Sequence[str] = (),
+    on_ready: Callable[[ResumePlan], None] | None = None,
+    against: Path | None = None,
 ) -> TrainOutcome:
     """Continue ``run`` from its newest loadable checkpoint, ``overrides`` applied to its
-    config; ``on_ready(plan)`` runs once every check passed, before anything is written."""
+    config; ``on_ready(plan)`` runs once every check passed, before anything is written;
+    ``against`` as for ``start``."""
     plan = plan_resume(run, overrides)
+    gains = _reference_gains(plan.cfg, against)
     if on_ready is not None:
         on_ready(plan)
     write_config(run, plan.cfg)
@@ -171,7 +190,7 @@ def resume(
                 "at": datetime.now().isoformat(timespec="seconds")}]  # fmt: skip
     with running(run, resumes=resumes,
                  agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))):  # fmt: skip
-        return _learn(plan.cfg, run, plan.model, resumed_from=plan.steps)
+        return _learn(plan.cfg, run, plan.model, plan.steps, gains)
 
 
 def _slots(cfg: Config) -> int:
@@ -229,8 +248,15 @@ def _logger(cfg: Config, run: Path) -> Logger:
     return Logger(str(run / "logs"), formats)
 
 
-def _learn(cfg: Config, run: Path, model: BaseAlgorithm, resumed_from: int | None) -> TrainOutcome:
-    """The learning loop with its callbacks, then ``final.zip`` and the final evaluation."""
+def _learn(
+    cfg: Config,
+    run: Path,
+    model: BaseAlgorithm,
+    resumed_from: int | None,
+    against: tuple[tuple[float, ...], str],
+) -> TrainOutcome:
+    """The learning loop with its callbacks, then ``final.zip`` and the final evaluation
+    beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
     (run / "logs").mkdir(parents=True, exist_ok=True)
     model.set_logger(_logger(cfg, run))
     meta = mcap_metadata(run, cfg)
@@ -258,10 +284,14 @@ def _learn(cfg: Config, run: Path, model: BaseAlgorithm, resumed_from: int | Non
         if not (run / "best.zip").exists():  # budget below one evaluation period
             evaluator.init_callback(model)
             evaluator.evaluate_now()
+        chosen = f"{cfg.train.final_checkpoint}.zip"
+        if chosen != "final.zip":
+            load_weights(model, run / chosen, cfg)
         record = run / "episodes" if cfg.eval.record_mcap else None
         final = evaluate(cfg, controller(model, cfg, cfg.eval.deterministic), eval_seeds(cfg),
                          record_dir=record, metadata=meta)  # fmt: skip
-        save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} final", final,
-                     checkpoint="final.zip", timesteps=model.num_timesteps,
-                     deterministic=cfg.eval.deterministic)  # fmt: skip
-    return TrainOutcome(int(model.num_timesteps), resumed_from, final)
+        ref = reference(cfg, final, against[0], against[1])
+        save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {chosen}", final,
+                     checkpoint=chosen, timesteps=model.num_timesteps,
+                     deterministic=cfg.eval.deterministic, reference=ref.as_dict())  # fmt: skip
+    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref)

@@ -207,10 +207,19 @@ def plot_comparison(runs: Sequence[RunData], out: Path, warn: Warn = warn_stderr
 def plot_runs(run_dirs: Sequence[Path], warn: Warn | None = None) -> list[Path]:
     """Plots of every run into its ``plots/``; with several runs also ``compare.png`` in the
     first one given. Returns the files written. Every folder is read before anything is
-    drawn, so a bad folder (``RunError``) stops the command before it writes a file."""
+    drawn, so a bad folder (``RunError``) stops the command before it writes a file. A study
+    folder gets its report's figures (learning curves, paired differences) in its ``plots/``."""
     say = warn or warn_stderr
-    runs = [RunData.load(Path(p)) for p in run_dirs]
+    from flockctl.study.plan import STUDY_FILE  # a study folder draws its report's figures
+
+    studies = [Path(p) for p in run_dirs if (Path(p) / STUDY_FILE).is_file()]
+    runs = [RunData.load(Path(p)) for p in run_dirs if Path(p) not in studies]
     written: list[Path] = []
+    for study in studies:
+        from flockctl.plots.study import study_figures
+        from flockctl.study.report import build
+
+        written += study_figures(build([study]), study / "plots")
     for run in runs:
         written += plot_run(run, say)
     if len(runs) > 1:

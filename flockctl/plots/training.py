@@ -3,7 +3,7 @@
 ``training_curves`` draws one run: every training episode's team return with its 5-episode
 moving average (figure 19), the periodic deterministic evaluation's mean return with its 95 %
 interval, and its arrival fraction. ``training_band`` draws several runs of one experiment
-(seeds): the mean over runs of the evaluation return with a Student-t 95 % band.
+(seeds): the mean over runs of the evaluation return with a bootstrap 95 % band.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from scipy import stats
 
 from flockctl.plots._common import new_figure
+from flockctl.stats import CI_METHOD, bootstrap
 from flockctl.types import FloatArray
 
 MOVING = 5  # episodes in the moving average (the paper's figure 19)
@@ -88,9 +88,9 @@ def training_band(runs: Sequence[tuple[str, dict[str, FloatArray]]], label: str 
     y = np.vstack(curves)
     mean = y.mean(axis=0)
     n = y.shape[0]
-    half = stats.t.ppf(0.975, n - 1) * y.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else 0 * mean
+    lo, hi = np.array([bootstrap(y[:, k]) for k in range(y.shape[1])]).T
     ax.plot(grid, mean, color="k", lw=2, label=f"mean of {n} runs")
-    ax.fill_between(grid, mean - half, mean + half, color="k", alpha=0.15, label="95 % CI")
+    ax.fill_between(grid, lo, hi, color="k", alpha=0.15, label=f"95 % interval ({CI_METHOD})")
     ax.set_xlabel("timesteps")
     ax.set_ylabel("eval return (deterministic)")
     ax.legend(fontsize=8, loc="lower right")

@@ -1,0 +1,66 @@
+"""`flockctl report`: learned vs tuned across training seeds, per cell of studies or runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from flockctl.cli._report import note
+
+NAME = "report"
+
+
+def command(
+    sources: Annotated[
+        list[Path], typer.Argument(help="Study folders and/or training run folders.")
+    ],
+    eval_n: Annotated[
+        str | None,
+        typer.Option("--eval-n", help="Fly the shared policies at these N too, e.g. 3,5,9,25,50."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Output folder (default: the first study's report/)."),
+    ] = None,
+) -> None:
+    """Per cell: learned return across seeds, tuned gains, the paired difference, winner.
+
+    Intervals are stratified bootstraps across training seeds (within each evaluation
+    episode); a cell names a winner only where the difference's interval excludes 0. Writes
+    report.md, results.csv, results.json and figures (curves, differences, generalisation).
+
+    Example: flockctl report runs/20261213-0900_study_sweep --eval-n 3,5,9,25,50
+    """
+    from flockctl.study import report as rep  # torch and SB3 load only for this command
+
+    ns = _ns(eval_n)
+    target = out if out is not None else _default_out(sources)
+    report = rep.build(sources)
+    if ns:
+        report = rep.generalise(report, ns, target / "tunes", progress=lambda m: note(m))
+    for path in rep.write(report, target):
+        typer.echo(str(path))
+    for line in report.skipped:
+        note(f"left out: {line}")
+
+
+def _ns(text: str | None) -> list[int]:
+    if not text:
+        return []
+    try:
+        ns = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"--eval-n takes drone counts like 3,5,9, got {text!r}") from None
+    if not ns or min(ns) < 1:
+        raise typer.BadParameter(f"--eval-n takes drone counts >= 1, got {text!r}")
+    return ns
+
+
+def _default_out(sources: list[Path]) -> Path:
+    from flockctl.runs import make_folder, runs_root, stamp
+    from flockctl.study.plan import STUDY_FILE
+
+    study = next((s for s in sources if (s / STUDY_FILE).is_file()), None)
+    return study / "report" if study is not None else make_folder(runs_root(), f"{stamp()}_report")

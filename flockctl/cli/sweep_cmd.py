@@ -1,0 +1,70 @@
+"""`flockctl sweep`: a grid of training runs (seeds × worlds × N), in parallel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from flockctl.cli._common import ConfArg, OverridesArg, split_args
+from flockctl.cli._report import StudyTable, note
+
+NAME = "sweep"
+
+
+def command(
+    conf: ConfArg = None,
+    overrides: OverridesArg = None,
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", min=1, help="Workers (default: the number of cores).")
+    ] = None,
+    engine: Annotated[
+        str, typer.Option("--engine", help="local (worker processes) or ray.")
+    ] = "local",
+    address: Annotated[
+        str | None, typer.Option("--address", help="Ray cluster: auto, or ray://host:port.")
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option("--resume", help="Continue this study: re-run what is not done."),
+    ] = None,
+) -> None:
+    """Train every point of a grid of overrides, with a tuned baseline per cell.
+
+    Overrides use Hydra's multirun grammar ('seed=range(5)' scenario=uniform,crossing
+    env.n_drones=9,25); an experiment file may list them under `sweep:`. `seed` is the
+    replicate axis, every other swept key makes a cell; each cell's constant gains are tuned
+    once and every trial's final evaluation is paired with them. Writes
+    runs/<stamp>_<experiment>_sweep/ (study.json, trials/, tunes/) before any trial starts.
+
+    --resume STUDY re-runs the trials that are not done (from their checkpoints) and the tunes
+    that are not done; overrides given with it apply to those trials (e.g. a larger
+    train.total_timesteps).
+
+    Example: flockctl sweep conf/smoke.yaml 'seed=range(2)' --jobs 2
+    """
+    from flockctl.study import engines, plan  # torch and SB3 load only for this command
+
+    if engine not in ("local", "ray"):
+        raise typer.BadParameter(f"--engine must be local or ray, got {engine!r}")
+    later: list[str] = []
+    if resume is not None:
+        conf_arg, later = split_args(conf, overrides)
+        if conf_arg is not None:
+            raise plan.RunError(f"--resume continues the study it names; drop CONF ({conf_arg})")
+        study = plan.Study.load(resume)
+    else:
+        study = plan.create(*split_args(conf, overrides), engine=engine)
+    typer.echo(f"study folder: {study.path}")
+    runner = engines.make_engine(engine, jobs, address)
+    table = StudyTable(study, getattr(runner, "jobs", jobs or 1))
+    with table:
+        study = engines.run(study, runner, on_update=table.update, overrides=later)
+    counts = plan.summary(study)
+    typer.echo(", ".join(f"{v} {k}" for k, v in counts.items() if v))
+    if counts["failed"]:
+        for t in study.trials:
+            if t.status == "failed":
+                note(f"trial {t.id} ({t.run}) failed: {t.error}")
+        raise typer.Exit(1)

@@ -1,0 +1,242 @@
+"""Run a study's tasks on worker processes of this machine, or as Ray tasks on a cluster.
+
+``run(study, engine)`` submits every tune whose run is not done, then each cell's trials as
+soon as its tune is done; it records each outcome in ``study.json`` as it arrives (and the
+``running`` state workers write in their run folders), and calls ``on_update(study)`` for a
+live display. Engines:
+
+- ``LocalEngine(jobs)``: ``jobs`` spawned worker processes (default: the number of cores),
+  each task with one torch and one numba thread.
+- ``RayEngine(jobs, address)``: Ray core tasks of one CPU each, on the cluster at
+  ``address`` (``auto``, ``ray://host:port``) or on a Ray started for the study (``jobs``
+  CPUs) when no address is given. Every node must see the study folder at the same path
+  (a shared filesystem), since tasks read and write their run folders.
+
+Ctrl-C (SIGINT or SIGTERM to the sweep) is passed on to every running task — each trial
+saves a checkpoint and ends ``interrupted`` — and then raises ``runs.Interrupted``. A sweep
+killed outright loses what its running trials did since their last checkpoint: a local
+worker is stopped by the kernel when its parent dies (and checkpoints on the way), a Ray
+task dies with the driver that started it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Protocol
+
+from flockctl.errors import UserError
+from flockctl.runs import Interrupted
+from flockctl.study.plan import Cell, Study, Trial
+from flockctl.study.worker import Outcome, Task, execute, init_local_worker
+
+INTERRUPT_GRACE = 300.0
+"""Seconds to wait for running tasks to checkpoint after Ctrl-C [s]."""
+
+
+class EngineError(UserError):
+    """An engine cannot start (Ray missing, a cluster not reachable)."""
+
+
+class Engine(Protocol):
+    """Somewhere to run tasks."""
+
+    name: str
+
+    def submit(self, task: Task) -> Future[Outcome]:
+        """Start ``task``; its outcome arrives in the future."""
+
+    def interrupt(self) -> None:
+        """Ask every running task to stop cleanly (checkpoint, ``interrupted``)."""
+
+    def shutdown(self) -> None:
+        """Release the workers."""
+
+
+class LocalEngine:
+    """Worker processes of this machine (spawned: no state copied from the sweep)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int | None = None) -> None:
+        self.jobs = jobs or os.cpu_count() or 1
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=init_local_worker)
+
+    def submit(self, task: Task) -> Future[Outcome]:
+        """Queue ``task`` for the next free worker."""
+        return self._pool.submit(execute, task)
+
+    def interrupt(self) -> None:
+        """SIGINT to every worker: a terminal's Ctrl-C reaches them already, a signal sent
+        to the sweep's pid alone does not."""
+        for proc in list(getattr(self._pool, "_processes", {}).values()):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGINT)
+
+    def shutdown(self) -> None:
+        """Stop the workers, dropping tasks that have not started."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayEngine:
+    """Ray core tasks, one CPU each."""
+
+    name = "ray"
+
+    def __init__(self, jobs: int | None = None, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise EngineError(
+                "--engine ray needs Ray: pip install -e '.[ray]' (the dev extra has it)"
+            ) from None
+        self._ray = ray
+        self._started = not ray.is_initialized()
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            elif self._started:
+                ray.init(num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False,
+                         log_to_driver=False)  # fmt: skip
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise EngineError(f"cannot reach the Ray cluster at {address}: {exc}") from None
+        self._remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+        self._refs: list[Any] = []
+
+    def submit(self, task: Task) -> Future[Outcome]:
+        """Submit ``task`` to the cluster."""
+        ref = self._remote.remote(task)
+        self._refs.append(ref)
+        future: Future[Outcome] = ref.future()
+        return future
+
+    def interrupt(self) -> None:
+        """``ray.cancel`` every task: Ray raises KeyboardInterrupt in a running one (our
+        handler then checkpoints), and drops one not started yet."""
+        for ref in self._refs:
+            self._ray.cancel(ref, force=False)
+
+    def shutdown(self) -> None:
+        """Disconnect; stop the Ray this engine started."""
+        if self._started:
+            self._ray.shutdown()
+
+
+def make_engine(name: str, jobs: int | None = None, address: str | None = None) -> Engine:
+    """The engine called ``name`` (``local`` or ``ray``)."""
+    if name == "ray":
+        return RayEngine(jobs, address)
+    if address:
+        raise EngineError("--address needs --engine ray")
+    return LocalEngine(jobs)
+
+
+Update = Callable[[Study], None]
+
+
+def run(
+    study: Study, engine: Engine, on_update: Update | None = None, overrides: Sequence[str] = ()
+) -> Study:
+    """Run every task of ``study`` that is not done; returns the study as it ended.
+
+    ``overrides`` change the config of every trial that runs (again), as ``train --resume``
+    does (a larger ``train.total_timesteps``, say). Raises ``runs.Interrupted`` after Ctrl-C
+    once the running tasks have stopped.
+    """
+    study.refresh()
+    pending: dict[Future[Outcome], Cell | Trial] = {}
+    submitted: set[str] = set()
+
+    def submit_ready() -> None:
+        for cell in study.cells:
+            if cell.status != "done" and cell.tune not in submitted:
+                submitted.add(cell.tune)
+                cell.status = "pending"
+                pending[engine.submit({"kind": "tune", "run": str(study.path / cell.tune)})] = cell
+        for trial in study.trials:
+            cell = study.cell(trial.cell)
+            if trial.status == "done" or trial.run in submitted or cell.status != "done":
+                if cell.status == "failed" and trial.status != "done":
+                    trial.status, trial.error = "failed", f"its cell's tune failed: {cell.error}"
+                continue
+            submitted.add(trial.run)
+            task = {"kind": "train", "run": str(study.path / trial.run),
+                    "against": str(study.path / cell.tune),
+                    "overrides": list(overrides)}  # fmt: skip
+            trial.status, trial.error = "pending", None
+            pending[engine.submit(task)] = trial
+
+    def record(futures: set[Future[Outcome]]) -> None:
+        for fut in futures:
+            item = pending.pop(fut)
+            try:
+                out = fut.result()
+            except Exception as exc:  # the worker itself died (not the task)
+                out = {"status": "failed", "seconds": None, "error": f"worker lost: {exc}"}
+            item.status, item.seconds, item.error = out["status"], out["seconds"], out["error"]
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    stopping = False
+
+    def on_signal(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    for s in old:
+        signal.signal(s, on_signal)
+    try:
+        submit_ready()
+        study.save()
+        while pending:
+            done, _ = wait(list(pending), timeout=1.0, return_when=FIRST_COMPLETED)
+            record(done)
+            _mark_running(study, pending.values())
+            submit_ready()
+            study.save()
+            if on_update is not None:
+                on_update(study)
+    except KeyboardInterrupt:
+        stopping = True
+        for s in old:  # a second Ctrl-C while we wait is not an error
+            signal.signal(s, signal.SIG_IGN)
+        engine.interrupt()
+        done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
+        record(done)
+        for item in pending.values():
+            item.status = "interrupted"
+        study.refresh()
+        study.save()
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        engine.shutdown()
+    if stopping:
+        raise Interrupted(
+            f"sweep interrupted; running trials saved a checkpoint. Continue with: "
+            f"flockctl sweep --resume {study.path}"
+        )
+    return study
+
+
+def _mark_running(study: Study, items: Any) -> None:
+    """Show as ``running`` the submitted items whose run folders a worker has claimed."""
+    from flockctl.runs import status
+
+    for item in items:
+        folder = item.tune if isinstance(item, Cell) else item.run
+        now = status(study.path / folder)
+        if now == "running":
+            item.status = "running"
+
+
+def eta(study: Study, jobs: int) -> float | None:
+    """Seconds until the trials still to run are done, from the mean of those done."""
+    took = [t.seconds for t in study.trials if t.status == "done" and t.seconds]
+    left = sum(t.status != "done" for t in study.trials)
+    if not took:
+        return None
+    return left * (sum(took) / len(took)) / max(jobs, 1)

@@ -1,0 +1,179 @@
+"""A study folder: the grid written down before any trial starts, and its state as it runs.
+
+``runs/<stamp>_<experiment>_sweep/``:
+
+- ``study.json`` — command, experiment file, base overrides, the grid (axes and values),
+  engine, and ``cells`` (each with its ``tune`` run) and ``trials`` (``id``, ``overrides``,
+  ``cell``, ``run`` relative to the study, ``status`` ∈ pending|running|done|failed|
+  interrupted|stale, ``seconds``, ``error``), rewritten atomically as trials change state;
+- ``trials/NNN_<cell>_s<seed>/`` — ordinary training run folders (``training.new_run``);
+- ``tunes/cNN_<cell>/`` — one ``baseline tune`` run per cell: the best constant gains of the
+  cell's world, tuned on ``baseline.tune_seed_offset + k`` (30000…), apart from the
+  evaluation seeds (10000…) and the seeds that select checkpoints (40000…).
+
+Every trial's config is composed and checked (``training.preflight``) before the folder is
+made, so a bad grid fails with one line and leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+from flockctl.baseline import new_run as new_baseline_run
+from flockctl.config import ConfigSource, compose, display_path
+from flockctl.runs import RunError, make_folder, read_json, runs_root, stamp, status, write_json
+from flockctl.study.grid import Point, axes, cell_name, expand
+
+STUDY_FILE = "study.json"
+TRIAL_STATUSES = ("pending", "running", "done", "failed", "interrupted", "stale")
+
+
+@dataclass
+class Trial:
+    """One training run of the grid."""
+
+    id: int
+    overrides: list[str]
+    """Every override of the trial: the base ones, then its grid point."""
+    cell: str
+    run: str
+    """Its run folder, relative to the study."""
+    status: str = "pending"
+    seconds: float | None = None
+    error: str | None = None
+
+
+@dataclass
+class Cell:
+    """The trials that differ only by seed, and the tune run of their world."""
+
+    name: str
+    overrides: list[str]
+    tune: str
+    """Its tune run folder, relative to the study."""
+    status: str = "pending"
+    seconds: float | None = None
+    error: str | None = None
+
+
+@dataclass
+class Study:
+    """A study folder and what ``study.json`` holds."""
+
+    path: Path
+    experiment: str
+    conf: str
+    base: list[str]
+    grid: dict[str, list[str]]
+    engine: str
+    command: list[str]
+    cells: list[Cell] = field(default_factory=list)
+    trials: list[Trial] = field(default_factory=list)
+    created: str = ""
+
+    def save(self) -> None:
+        """Rewrite ``study.json`` atomically."""
+        data = {k: v for k, v in asdict(self).items() if k != "path"}
+        write_json(self.path / STUDY_FILE, {"kind": "sweep", **data})
+
+    @classmethod
+    def load(cls, path: Path) -> Study:
+        """Read a study folder; ``RunError`` if it is not one."""
+        if not (path / STUDY_FILE).is_file():
+            raise RunError(f"{path} is not a study folder (no {STUDY_FILE})")
+        data = read_json(path / STUDY_FILE)
+        try:
+            cells = [Cell(**c) for c in data["cells"]]
+            trials = [Trial(**t) for t in data["trials"]]
+            return cls(path, data["experiment"], data["conf"], list(data["base"]),
+                       dict(data["grid"]), data["engine"], list(data["command"]), cells,
+                       trials, data.get("created", ""))  # fmt: skip
+        except (KeyError, TypeError) as exc:
+            raise RunError(f"{path / STUDY_FILE} is malformed ({exc})") from None
+
+    def cell(self, name: str) -> Cell:
+        """The cell called ``name``."""
+        return next(c for c in self.cells if c.name == name)
+
+    def refresh(self) -> None:
+        """Read every trial's and tune's status from its run folder (a worker that died
+        leaves its run ``stale``; one that finished after the sweep died, ``done``)."""
+        items: list[Cell | Trial] = [*self.cells, *self.trials]
+        for item in items:
+            item.status = status(self.path / (item.tune if isinstance(item, Cell) else item.run))
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")[:60] or "all"
+
+
+def create(
+    conf: str | None,
+    overrides: Sequence[str],
+    engine: str = "local",
+    argv: Sequence[str] | None = None,
+    root: Path | None = None,
+) -> Study:
+    """Compose and check every trial of the grid, then write the study folder.
+
+    The experiment file's ``sweep:`` strings come first, the command line's after them (a
+    key given on both takes the command line's values).
+    """
+    from flockctl.learn.training import new_run as new_train_run  # torch: only to create
+    from flockctl.learn.training import preflight
+
+    base_cfg, source = compose(conf, [o for o in overrides if not _is_sweep(o)])
+    raw = [*base_cfg.sweep, *overrides]
+    grid = axes(raw)
+    points = expand(raw)
+    if len(points) < 1:
+        raise RunError("the sweep has no trials")
+    configs = [compose(conf, p.overrides)[0] for p in points]
+    for cfg in configs:
+        preflight(cfg)
+    cells: dict[tuple[str, ...], Point] = {}
+    for p in points:
+        cells.setdefault(p.cell, p)
+    root = runs_root() if root is None else root
+    path = make_folder(root, f"{stamp()}_{base_cfg.experiment}_sweep")
+    study = Study(
+        path=path,
+        experiment=base_cfg.experiment,
+        conf=display_path(source.config_file),
+        base=[o for o in raw if not any(o.startswith(f"{a.key}=") for a in grid if a.swept)],
+        grid={a.key: list(a.values) for a in grid if a.swept},
+        engine=engine,
+        command=list(sys.argv if argv is None else argv),
+        created=datetime.now().isoformat(timespec="seconds"),
+    )
+    for k, (key, p) in enumerate(cells.items()):
+        cfg, src = compose(conf, [*p.overrides])
+        name = cell_name(key)
+        tune_run, _ = new_baseline_run("tune", cfg, src, root=path / "tunes",
+                                       name=f"c{k:02d}_{_slug(name)}", pending=True)  # fmt: skip
+        study.cells.append(Cell(name, list(key), str(tune_run.relative_to(path))))
+    for i, (p, cfg) in enumerate(zip(points, configs, strict=True)):
+        name = cell_name(p.cell)
+        folder = f"{i:03d}_{_slug(name)}_s{cfg.seed}"
+        src = ConfigSource(source.config_dir, source.experiment, p.overrides)
+        run = new_train_run(cfg, src, root=path / "trials", name=folder, pending=True)
+        study.trials.append(Trial(i, list(p.overrides), name, str(run.relative_to(path))))
+    study.save()
+    return study
+
+
+def _is_sweep(raw: str) -> bool:
+    return any(a.swept for a in axes([raw]))
+
+
+def summary(study: Study) -> dict[str, int]:
+    """How many trials are in each status."""
+    counts = dict.fromkeys(TRIAL_STATUSES, 0)
+    for t in study.trials:
+        counts[t.status] = counts.get(t.status, 0) + 1
+    return counts

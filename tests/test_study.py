@@ -1,0 +1,272 @@
+"""flockctl/study: the sweep grammar, study folders, both engines, faults, resume, reports.
+
+Ray runs for real: the ray engine starts a local Ray instance (2 CPUs) for its test.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import CONF, SMOKE, run_json, spawn, wait_for
+
+from flockctl.config import ConfigError
+from flockctl.learn.agents import checkpoints
+from flockctl.stats import stratified_runs
+from flockctl.study import engines, plan
+from flockctl.study.grid import axes, cell_name, expand
+from flockctl.study.report import build, markdown, rows, write
+
+STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
+
+# --- the grammar --------------------------------------------------------------------------
+
+
+def test_the_grid_is_the_cartesian_product_in_hydra_order() -> None:
+    points = expand(["seed=range(2)", "env.n_drones=9,25", "scenario=uniform,crossing",
+                     "reward=paper"])  # fmt: skip
+    assert len(points) == 8
+    assert points[0].overrides == ("seed=0", "env.n_drones=9", "scenario=uniform", "reward=paper")
+    assert points[1].overrides[2] == "scenario=crossing"  # the last swept key varies fastest
+    cells = {p.cell for p in points}
+    assert len(cells) == 4 and ("env.n_drones=25", "scenario=crossing") in cells
+    assert {p.seed for p in points} == {"0", "1"}
+    assert all("reward=paper" not in p.cell for p in points)  # not swept: not a cell key
+
+
+@pytest.mark.parametrize(
+    ("raw", "values"),
+    [
+        ("seed=range(3)", ("0", "1", "2")),
+        ("seed=range(1,7,3)", ("1", "4")),
+        ("x=choice(a,b)", ("a", "b")),
+        ("x=1,2,3", ("1", "2", "3")),
+        ("x=[1,2]", ("[1,2]",)),  # a list value, not a sweep
+        ("env.v_max=null", ("null",)),
+    ],
+)
+def test_sweep_forms(raw: str, values: tuple[str, ...]) -> None:
+    (axis,) = axes([raw])
+    assert axis.values == values
+
+
+def test_a_later_override_of_a_key_replaces_an_earlier_one() -> None:
+    (axis,) = axes(["seed=range(5)", "seed=0,1"])
+    assert axis.values == ("0", "1")
+    assert cell_name(()) == "all"
+
+
+@pytest.mark.parametrize(
+    ("raw", "fragment"),
+    [
+        ("x=interval(0,1)", "cannot sweep"),
+        ("x=range(3", "malformed sweep override"),
+        ("x=glob(*)", "cannot sweep"),
+    ],
+)
+def test_bad_sweeps_are_one_line(raw: str, fragment: str) -> None:
+    with pytest.raises(ConfigError, match=fragment) as info:
+        axes([raw])
+    assert "\n" not in str(info.value)
+
+
+def test_train_refuses_a_sweep_with_a_hint(cli: Any, runs: Path) -> None:
+    res = cli("train", SMOKE, "seed=0,1,2")
+    assert res.code == 2 and "run it with flockctl sweep" in res.err
+
+
+# --- study folders ----------------------------------------------------------------------------
+
+
+def test_a_study_is_written_before_any_trial_and_a_bad_grid_leaves_nothing(runs: Path) -> None:
+    study = plan.create(STUDY_SMOKE, ["scenario=uniform,crossing"], root=runs)
+    data = json.loads((study.path / "study.json").read_text())
+    assert data["grid"] == {"seed": ["0", "1"], "scenario": ["uniform", "crossing"]}
+    assert [t["status"] for t in data["trials"]] == ["pending"] * 4
+    assert {c["name"] for c in data["cells"]} == {"scenario=uniform", "scenario=crossing"}
+    for t in data["trials"]:
+        assert set(t) == {"id", "overrides", "cell", "run", "status", "seconds", "error"}
+        assert run_json(study.path / t["run"])["kind"] == "train"
+    with pytest.raises(ConfigError, match=r"env\.n_drones"):
+        plan.create(STUDY_SMOKE, ["env.n_drones=3,-1"], root=runs / "bad")
+    assert not (runs / "bad").exists()
+
+
+@pytest.mark.e2e
+def test_local_and_ray_give_the_same_numbers(cli: Any, runs: Path) -> None:
+    """The issue's done-means: two done trials on each engine, identical metrics."""
+    finals = {}
+    for engine in ("local", "ray"):
+        res = cli("sweep", SMOKE, "seed=range(2)", "--jobs", "2", "--engine", engine)
+        assert res.code == 0, res.output
+        folder = Path(res.out.splitlines()[0].removeprefix("study folder: "))
+        study = plan.Study.load(folder)
+        assert [t.status for t in study.trials] == ["done", "done"] and study.engine == engine
+        finals[engine] = [json.loads((folder / t.run / "metrics.json").read_text())
+                          for t in study.trials]  # fmt: skip
+        for m in finals[engine]:  # paired with the cell's tuned gains, on the same seeds
+            assert m["reference"]["source"].endswith("best_gains.json")
+            assert [r["seed"] for r in m["reference"]["episodes"]] == [
+                r["seed"] for r in m["episodes"]]  # fmt: skip
+        res = cli("report", str(folder))
+        assert res.code == 0, res.output
+        with (folder / "report" / "results.csv").open() as f:
+            assert len(list(csv.DictReader(f))) == 1  # one cell row
+        assert (folder / "report" / "report.md").is_file()
+    assert [m["episodes"] for m in finals["local"]] == [m["episodes"] for m in finals["ray"]]
+
+
+def test_a_failing_trial_is_marked_and_the_others_go_on(runs: Path) -> None:
+    study = plan.create(STUDY_SMOKE, [], root=runs)
+    broken = study.path / study.trials[1].run / "config.yaml"
+    broken.write_text("env:\n  n_drones: -4\n")  # the worker cannot even compose it
+    study = engines.run(study, engines.LocalEngine(2))
+    first, second = study.trials
+    assert first.status == "done" and second.status == "failed"
+    assert second.error is not None and "env.n_drones" in second.error
+    saved = json.loads((study.path / "study.json").read_text())
+    assert [t["status"] for t in saved["trials"]] == ["done", "failed"]
+
+
+LONG = ["train.total_timesteps=400000", "train.checkpoint_every=512", "train.eval_every=100000",
+        "train.keep_checkpoints=50"]  # fmt: skip
+
+
+def _first_checkpoints(folder: Path, proc: Any, n: int) -> None:
+    def ready() -> bool:
+        trials = sorted((folder / "trials").iterdir()) if (folder / "trials").is_dir() else []
+        return len(trials) == n and all(checkpoints(t / "checkpoints") for t in trials)
+
+    wait_for(ready, proc, timeout=180)
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
+def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) -> None:
+    proc = spawn(["sweep", STUDY_SMOKE, *LONG, "--jobs", "2"], tmp_path, start_new_session=True)
+    folder = wait_for(lambda: next(iter(tmp_path.glob("*_sweep/study.json")), None), proc).parent
+    _first_checkpoints(folder, proc, 2)
+    os.kill(proc.pid, signal.SIGKILL if how == "SIGKILL" else signal.SIGINT)
+    out, _ = proc.communicate(timeout=180)
+    study = plan.Study.load(folder)
+    study.refresh()
+    trials = [study.path / t.run for t in study.trials]
+    if how == "SIGINT":
+        assert proc.returncode == 130, out
+        assert "flockctl sweep --resume" in out
+    # A killed sweep's workers are stopped by the kernel (SIGTERM): they checkpoint too.
+    wait_for(lambda: all(run_json(t)["status"] in ("interrupted", "stale") for t in trials),
+             timeout=120)  # fmt: skip
+    saved = {t: max(s for s, _ in checkpoints(t / "checkpoints")) for t in trials}
+    resumed = spawn(["sweep", "--resume", str(folder), "--jobs", "2",
+                     f"train.total_timesteps={max(saved.values()) + 1024}"], tmp_path)  # fmt: skip
+    out, _ = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, out
+    study = plan.Study.load(folder)
+    assert [t.status for t in study.trials] == ["done", "done"]
+    for t in trials:
+        info = run_json(t)
+        assert info["resumes"][0]["from"] == saved[t]  # nothing lost before the checkpoint
+        with (t / "logs" / "progress.csv").open() as f:
+            steps = [float(r["time/total_timesteps"]) for r in csv.DictReader(f)]
+        assert steps == sorted(steps) and len(steps) == len(set(steps))
+
+
+# --- the report, checked by hand -----------------------------------------------------------
+
+LEARNED = [[-90.0, -100.0, -80.0], [-95.0, -99.0, -85.0], [-70.0, -120.0, -88.0]]
+TUNED = [-92.0, -101.0, -90.0]
+
+
+def _fixture_study(root: Path) -> Path:
+    """A finished study of one cell, three seeds, three evaluation episodes: known numbers."""
+    folder = root / "20260101-000000_fix_sweep"
+    trials = []
+    for s, returns in enumerate(LEARNED):
+        run = folder / "trials" / f"{s:03d}_all_s{s}"
+        run.mkdir(parents=True)
+        info = {"kind": "train", "experiment": "fix", "seed": s, "status": "done",
+                "overrides": [f"seed={s}"]}  # fmt: skip
+        (run / "run.json").write_text(json.dumps(info))
+
+        def ep(seed: int, ret: float, arrived: float) -> dict[str, Any]:
+            return {"seed": seed, "return": ret, "arrival_fraction": arrived, "steps": 100,
+                    "collisions": 0}  # fmt: skip
+
+        metrics = {"episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
+                   "reference": {"gains": [1, 2, 3, 4, 5], "source": str(root / "best.json"),
+                                 "episodes": [ep(10000 + k, r, 0.5) for k, r in
+                                              enumerate(TUNED)]}}  # fmt: skip
+        (run / "metrics.json").write_text(json.dumps(metrics))
+        (run / "evals.csv").write_text(f"timesteps,return\n100,-150\n200,{returns[0]}\n")
+        trials.append({"id": s, "overrides": [f"seed={s}"], "cell": "all",
+                       "run": str(run.relative_to(folder)), "status": "done", "seconds": 1.0,
+                       "error": None})  # fmt: skip
+    tune = folder / "tunes" / "c00_all"
+    tune.mkdir(parents=True)
+    (tune / "run.json").write_text(json.dumps({"kind": "tune", "status": "done"}))
+    study = {"kind": "sweep", "experiment": "fix", "conf": "x", "base": [],
+             "grid": {"seed": ["0", "1", "2"]}, "engine": "local", "command": [],
+             "cells": [{"name": "all", "overrides": [], "tune": "tunes/c00_all",
+                        "status": "done", "seconds": 1.0, "error": None}],
+             "trials": trials}  # fmt: skip
+    (folder / "study.json").write_text(json.dumps(study))
+    return folder
+
+
+def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
+    folder = _fixture_study(tmp_path)
+    report = build([folder])
+    (cell,) = report.cells
+    learned, tuned = np.array(LEARNED), np.array(TUNED)
+    assert cell.learned["return"].mean == pytest.approx(learned.mean())  # −91.888…
+    middle = np.sort(learned.ravel())[2:7]  # IQM of 9 values: drop 2 each side
+    assert cell.learned["return"].iqm == pytest.approx(middle.mean())
+    assert cell.tuned["return"].mean == pytest.approx(tuned.mean())  # −94.333…
+    diff = learned - tuned
+    assert cell.difference is not None and cell.difference.mean == pytest.approx(diff.mean())
+    assert (cell.difference.low, cell.difference.high) == pytest.approx(stratified_runs(diff))
+    wins = (learned > tuned).mean()  # 6 of 9 paired episodes: 0.667
+    assert cell.improvement is not None and cell.improvement.mean == pytest.approx(wins)
+    assert 0.0 <= cell.improvement.low <= cell.improvement.high <= 1.0  # type: ignore[operator]
+    assert (
+        cell.learned["arrival_fraction"].mean == 1.0 and cell.tuned["arrival_fraction"].mean == 0.5
+    )
+    # +2.44 on average, but seed 2 loses on episode 1 by 19: the interval includes 0.
+    assert cell.difference.low < 0 < cell.difference.high  # type: ignore[operator]
+    assert cell.winner == "tie"
+    (row,) = rows(report)
+    assert row["cell"] == "all" and row["seeds"] == 3 and row["winner"] == "tie"
+    text = markdown(report)
+    assert "| all | 3 |" in text and "tie" in text
+    written = write(report, tmp_path / "out")
+    assert {p.name for p in written} >= {"report.md", "results.csv", "results.json",
+                                         "curves.png", "differences.png"}  # fmt: skip
+
+
+def test_a_clear_winner_is_named(tmp_path: Path) -> None:
+    folder = _fixture_study(tmp_path)
+    for t in (folder / "trials").iterdir():  # every learned episode 10 better than tuned
+        m = json.loads((t / "metrics.json").read_text())
+        for e, r in zip(m["episodes"], m["reference"]["episodes"], strict=True):
+            e["return"] = r["return"] + 10.0
+        (t / "metrics.json").write_text(json.dumps(m))
+    (cell,) = build([folder]).cells
+    assert cell.winner == "learned" and cell.difference is not None
+    assert cell.difference.low == pytest.approx(10.0) and cell.improvement.mean == 1.0  # type: ignore[union-attr]
+
+
+def test_report_of_run_folders_groups_them_by_cell(
+    cli: Any, trained: dict[str, Path], tmp_path: Path
+) -> None:
+    res = cli("report", str(trained["central"]), str(trained["shared"]), "--out",
+              str(tmp_path / "rep"))  # fmt: skip
+    assert res.code == 0, res.output
+    data = json.loads((tmp_path / "rep" / "results.json").read_text())
+    assert len(data["cells"]) == 2  # env.control differs: two cells of one seed each
