@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -63,11 +64,19 @@ def per_flock(gains: FloatArray) -> Controller:
 
 @dataclass
 class EvalResult:
-    """Per-episode metric rows, their summaries by metric name, and the MCAP files written."""
+    """Per-episode metric rows, their summaries by metric name, and the MCAP files written.
+
+    ``aggregates`` are computed when first read: the tuner evaluates thousands of episodes
+    and reads only their rows, and 30 bootstrap intervals cost more than the episodes.
+    """
 
     rows: list[dict[str, Any]]
-    aggregates: dict[str, Summary]
     files: list[Path] = field(default_factory=list)
+
+    @cached_property
+    def aggregates(self) -> dict[str, Summary]:
+        """``Summary`` of every scalar metric over the episodes."""
+        return aggregate(self.rows)
 
     def mean(self, metric: str) -> float:
         """The mean of ``metric`` over the episodes (NaN when it has no value)."""
@@ -146,8 +155,7 @@ def evaluate(
                 if on_episode_end is not None:
                     on_episode_end(done)
             live &= ~ended
-    rows = acc.rows(seeds)
-    return EvalResult(rows=rows, aggregates=aggregate(rows), files=files)
+    return EvalResult(rows=acc.rows(seeds), files=files)
 
 
 def _step_metrics(acc: EpisodeMetrics, b: int) -> dict[str, float]:

@@ -31,20 +31,19 @@ Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
-import numba as nb
 import numpy as np
 
+from flockctl import measure as M
 from flockctl.config import Config
 from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
-from flockctl.sim import kernels as K
 from flockctl.stats import CI_METHOD, Summary
 from flockctl.types import BoolArray, FloatArray
 
-__all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "paired_difference"]
+__all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "pair_stats", "paired_difference"]
+pair_stats = M.pair_stats
 
 STEP_METRICS = ("polarisation", "mean_flockmates", "cohesion_radius", "min_distance", "collisions")
 
@@ -77,124 +76,9 @@ def cohesion_radius(pos: FloatArray, airborne: BoolArray) -> FloatArray:
     return np.where(airborne, dist, 0.0).max(axis=-1)
 
 
-PAIR_STATS_MIN_PAIRS = 65536
-"""B·N² (of a flock, N² for rows) below which ``pair_stats`` runs on one thread: ~1 ns a
-pair, and a parallel call costs a few µs."""
-
-
-@nb.njit(inline="always", cache=True)
-def _pair_row(
-    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray, i: int
-) -> tuple[float, int]:
-    """Row i of one flock's pairs (i, j > i): the minimum squared distance among airborne
-    pairs and the new close pairs; updates ``close[i]``."""
-    best = np.inf
-    events = 0
-    for j in range(i + 1, pos.shape[0]):
-        if not (airborne[i] and airborne[j]):
-            close[i, j] = False
-            continue
-        dx = pos[i, 0] - pos[j, 0]
-        dy = pos[i, 1] - pos[j, 1]
-        d2 = dx * dx + dy * dy
-        best = min(best, d2)
-        now = d2 < r2
-        if now and not close[i, j]:
-            events += 1
-        close[i, j] = now
-    return best, events
-
-
-@nb.njit(inline="always", cache=True)
-def _pair_flock(
-    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray
-) -> tuple[float, int]:
-    """One flock's ``pair_stats``, row by row on one thread."""
-    best = np.inf
-    count = 0
-    for i in range(pos.shape[0]):
-        row_best, row_events = _pair_row(pos, airborne, r2, close, i)
-        best = min(best, row_best)
-        count += row_events
-    return math.sqrt(best), count
-
-
-@nb.njit(parallel=True, cache=True)
-def _pair_stats_flocks(
-    pos: np.ndarray,
-    airborne: np.ndarray,
-    r2: float,
-    close: np.ndarray,
-    d_min: np.ndarray,
-    events: np.ndarray,
-) -> None:
-    """``pair_stats`` with its flocks split over threads."""
-    for b in nb.prange(pos.shape[0]):
-        d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
-
-
-@nb.njit(parallel=True, cache=True)
-def _pair_stats_rows(
-    pos: np.ndarray,
-    airborne: np.ndarray,
-    r2: float,
-    close: np.ndarray,
-    row_best: np.ndarray,
-    row_events: np.ndarray,
-) -> tuple[float, int]:
-    """One flock's ``pair_stats`` with its rows split over threads, partial results per row
-    reduced afterwards. Row i has N − 1 − i pairs, so rows k and N − 1 − k go together and
-    every iteration has N − 1 (an even split of plain rows gives one thread 3/4 of the work)."""
-    n = pos.shape[0]
-    for k in nb.prange((n + 1) // 2):
-        row_best[k], row_events[k] = _pair_row(pos, airborne, r2, close, k)
-        m = n - 1 - k
-        if m != k:
-            row_best[m], row_events[m] = _pair_row(pos, airborne, r2, close, m)
-    best = np.inf
-    count = 0
-    for i in range(n):
-        best = min(best, row_best[i])
-        count += row_events[i]
-    return math.sqrt(best), count
-
-
-@nb.njit(cache=True)
-def pair_stats(
-    pos: np.ndarray, airborne: np.ndarray, radius: float, close: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(B,) minimum pairwise distance among airborne drones (inf with fewer than two) and
-    (B,) new collisions: airborne pairs closer than ``radius`` now and not at the last call.
-
-    ``close`` (B, N, N) remembers which pairs were close, so a pair that stays close counts
-    once; it is updated in place (pairs with a landed drone are cleared). On numba's threads,
-    over flocks, or over the rows of each flock when flocks are fewer than threads.
-    """
-    b_n, n = pos.shape[0], pos.shape[1]
-    d_min = np.full(b_n, np.inf)
-    events = np.zeros(b_n, dtype=np.int64)
-    r2 = radius * radius
-    # A minimum and a count come out the same on any split, so unlike the simulator's
-    # kernels this may choose by the thread count: rows when flocks are fewer than threads.
-    threads = K.num_threads()
-    if threads > 1 and b_n * n * n >= PAIR_STATS_MIN_PAIRS and b_n >= threads:
-        _pair_stats_flocks(pos, airborne, r2, close, d_min, events)
-    elif threads > 1 and n * n >= PAIR_STATS_MIN_PAIRS:
-        row_best = np.empty(n)
-        row_events = np.empty(n, dtype=np.int64)
-        for b in range(b_n):
-            d_min[b], events[b] = _pair_stats_rows(
-                pos[b], airborne[b], r2, close[b], row_best, row_events
-            )
-    else:
-        for b in range(b_n):
-            d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
-    return d_min, events
-
-
 class EpisodeMetrics:
     """Accumulates docs/model.md §7 metrics for a batch of episodes, one per flock of a
-    ``FlockSim``.
+    ``FlockSim``, in compiled kernels over the flocks (``flockctl.measure``).
 
     Call ``start`` after the reset, ``update`` after every step with the mask of flocks still
     running, and ``rows`` at the end. ``last_step`` holds the step metrics of the latest update.
@@ -206,14 +90,15 @@ class EpisodeMetrics:
         self.cfg = cfg
         self._close = np.zeros((b, n, n), dtype=np.bool_)
         self.ret = np.zeros(b)
-        self.terms = {k: np.zeros(b) for k in ("flock", "endpoint", "penalty", "arrival")}
+        self.term_sums = np.zeros((b, 4))  # flock, endpoint, arrival, penalty (measure.T_*)
         self.steps = np.zeros(b, dtype=np.int64)
         self.land_step = np.full((b, n), -1, dtype=np.int64)
         self.path = np.zeros((b, n))
         self.effort = np.zeros(b)
         self.min_distance = np.full(b, np.inf)
         self.collisions = np.zeros(b, dtype=np.int64)
-        self.sums = {k: np.zeros(b) for k in ("polarisation", "mean_flockmates", "cohesion_radius")}
+        self.sums = np.zeros((b, 3))  # polarisation, flockmates, cohesion (measure.S_*)
+        self._last = np.zeros((b, 3))
         self.n_air_steps = np.zeros(b)
         self.n_flock_steps = np.zeros(b)  # steps with >= 2 airborne drones (polarisation)
         self.gain_sum = np.zeros((b, N_GAINS))
@@ -221,63 +106,46 @@ class EpisodeMetrics:
         self.gain_limit = np.zeros((b, N_GAINS))
         self.gain_count = np.zeros(b)
         self.start_pos = np.zeros((b, n, 2))
+        self._prev_pos = np.zeros((b, n, 2))
         self.last_step: dict[str, FloatArray] = {}
 
     def start(self) -> None:
         """Record the reset state (start positions, step-0 metrics)."""
-        self.start_pos = self.sim.positions.copy()
-        self._prev_pos = self.sim.positions.copy()
-        self._step_metrics(np.ones(self.sim.batch, dtype=np.bool_), self.sim.flockmates)
-
-    def _step_metrics(self, live: BoolArray, counts: FloatArray) -> dict[str, FloatArray]:
         s = self.sim
-        air = ~s.landed
-        d_min, events = pair_stats(s.positions, air, self.cfg.env.collision_radius, self._close)
+        self.start_pos = s.positions.copy()
+        self._prev_pos = s.positions.copy()
+        live = np.ones(s.batch, dtype=np.bool_)
+        for b in range(s.batch):  # step 0: the step metrics only, no sums
+            M._step_metrics(s.positions[b], s.velocities[b], s.landed[b], s.flockmates[b],
+                            self._last[b])  # fmt: skip
+        self._pairs(live)
+
+    def _pairs(self, live: BoolArray) -> None:
+        s = self.sim
+        d_min, events = M.pair_stats(s.positions, ~s.landed, self.cfg.env.collision_radius,
+                                     self._close)  # fmt: skip
         self.last_step = {
-            "polarisation": polarisation(s.velocities, air),
-            "mean_flockmates": mean_flockmates(counts, air),
-            "cohesion_radius": cohesion_radius(s.positions, air),
+            "polarisation": self._last[:, M.S_POLARISATION].copy(),
+            "mean_flockmates": self._last[:, M.S_FLOCKMATES].copy(),
+            "cohesion_radius": self._last[:, M.S_COHESION].copy(),
             "min_distance": d_min,
             "collisions": events.astype(np.float64),
         }
         self.min_distance[live] = np.minimum(self.min_distance[live], d_min[live])
         self.collisions[live] += events[live]
-        return self.last_step
 
     def update(self, live: BoolArray) -> None:
         """Add the step just taken for the flocks in ``live`` (B,)."""
         s = self.sim
-        dt = self.cfg.env.dt
-        was_air = ~s.landed | s.new_landed  # airborne during the step
-        step = self._step_metrics(live, s.flockmates)
-        self.ret[live] += s.reward[live]
-        t = s.terms
-        self.terms["flock"][live] += t[live, :, K.TERM_FLOCK].mean(axis=-1)
-        self.terms["endpoint"][live] += t[live, :, K.TERM_ENDPOINT].mean(axis=-1)
-        self.terms["arrival"][live] += t[live, :, K.TERM_ARRIVAL].mean(axis=-1)
-        self.terms["penalty"][live] += s.penalty[live]
-        self.steps[live] = s.t[live]
-        newly = s.new_landed & live[:, None]
-        self.land_step[newly] = np.broadcast_to(s.t[:, None], newly.shape)[newly]
-        moved = np.linalg.norm(s.positions - self._prev_pos, axis=-1)
-        self.path[live] += moved[live]
-        self._prev_pos = s.positions.copy()
-        self.effort[live] += (s.u[live] ** 2).sum(axis=(-1, -2)) * dt / s.n
-        for k in ("mean_flockmates", "cohesion_radius"):
-            self.sums[k][live] += step[k][live]
-        phi = step["polarisation"]
-        defined = live & np.isfinite(phi)
-        self.sums["polarisation"][defined] += phi[defined]
-        self.n_flock_steps[defined] += 1
-        self.n_air_steps[live] += 1
-        w = (was_air & live[:, None])[..., None]
-        g = s.gains
-        lo, hi = s.params.gain_low, s.params.gain_high
-        self.gain_sum += (g * w).sum(axis=1)
-        self.gain_sq += (g**2 * w).sum(axis=1)
-        at_limit = (np.isclose(g, lo) | np.isclose(g, hi)) & w
-        self.gain_limit += at_limit.sum(axis=1)
-        self.gain_count += w[..., 0].sum(axis=1)
+        M.accumulate(
+            live, s.positions, s.velocities, s.landed, s.new_landed, s.t, s.reward, s.terms,
+            s.penalty, s.u, s.gains, s.flockmates, s.params.gain_low, s.params.gain_high,
+            self.cfg.env.dt, self._prev_pos, self.ret, self.term_sums, self.steps,
+            self.land_step, self.path, self.effort, self.sums, self.n_air_steps,
+            self.n_flock_steps, self.gain_sum, self.gain_sq, self.gain_limit, self.gain_count,
+            self._last,
+        )  # fmt: skip
+        self._pairs(live)
 
     def rows(self, seeds: Sequence[int]) -> list[dict[str, Any]]:
         """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""
@@ -299,7 +167,10 @@ class EpisodeMetrics:
             row: dict[str, Any] = {
                 "seed": int(seed),
                 "return": float(self.ret[b]),
-                **{f"return_{name}": float(v[b]) for name, v in self.terms.items()},
+                "return_flock": float(self.term_sums[b, M.T_FLOCK]),
+                "return_endpoint": float(self.term_sums[b, M.T_ENDPOINT]),
+                "return_penalty": float(self.term_sums[b, M.T_PENALTY]),
+                "return_arrival": float(self.term_sums[b, M.T_ARRIVAL]),
                 "arrival_fraction": float(landed.mean()),
                 "steps": int(self.steps[b]),
                 "stragglers": int((~landed).sum()),
@@ -310,11 +181,11 @@ class EpisodeMetrics:
                 if np.isfinite(self.min_distance[b])
                 else None,
                 "collisions": int(self.collisions[b]),
-                "polarisation": float(self.sums["polarisation"][b] / self.n_flock_steps[b])
+                "polarisation": float(self.sums[b, M.S_POLARISATION] / self.n_flock_steps[b])
                 if self.n_flock_steps[b] > 0
                 else None,
-                "mean_flockmates": float(self.sums["mean_flockmates"][b] / k),
-                "cohesion_radius": float(self.sums["cohesion_radius"][b] / k),
+                "mean_flockmates": float(self.sums[b, M.S_FLOCKMATES] / k),
+                "cohesion_radius": float(self.sums[b, M.S_COHESION] / k),
                 "path_length_ratio": float(ratio.mean()) if ratio.size else None,
                 "control_effort": float(self.effort[b]),
                 "time_to_arrival": tta,

@@ -131,3 +131,23 @@ def test_path_length_ratio_of_a_straight_flight_is_one() -> None:
     flown = 60.0 - 10.0 - np.linalg.norm(sim.positions[0, 0] - g[0])
     assert row["path_length_ratio"] == pytest.approx(flown / (50.0 - cfg.env.arrival_radius))
     assert 1.0 <= row["path_length_ratio"] < 1.0 + cfg.env.arrival_radius / 48
+
+
+def test_the_compiled_step_metrics_follow_the_numpy_definitions() -> None:
+    """flockctl/measure.py's kernel against polarisation, mean_flockmates and cohesion_radius
+    here (the definitions), on random flocks with random landed drones."""
+    from flockctl import measure
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 9, 40):
+        pos = rng.uniform(0, 100, (16, n, 2))
+        vel = rng.normal(0, 3, (16, n, 2))
+        landed = rng.random((16, n)) < 0.4
+        counts = rng.integers(0, n, (16, n)).astype(np.float64)
+        out = np.zeros((16, 3))
+        for b in range(16):
+            measure._step_metrics(pos[b], vel[b], landed[b], counts[b], out[b])
+        air = ~landed
+        np.testing.assert_allclose(out[:, 0], polarisation(vel, air), rtol=1e-12, equal_nan=True)
+        np.testing.assert_allclose(out[:, 1], mean_flockmates(counts, air), rtol=1e-12)
+        np.testing.assert_allclose(out[:, 2], cohesion_radius(pos, air), rtol=1e-12, atol=1e-12)

@@ -1,0 +1,260 @@
+"""Compiled accumulation of the episode metrics (``flockctl.metrics``), over flocks in parallel.
+
+An evaluation steps B flocks and measures each after every step; done in numpy, the
+measuring took half an evaluation's time, all on one thread, more than the simulator. These
+kernels do the same work per flock, ``prange`` over the flocks. ``accumulate`` follows the
+definitions of ``flockctl.metrics`` (``polarisation``, ``mean_flockmates``,
+``cohesion_radius`` there are the reference, and tests/test_metrics.py holds the two
+together); ``pair_stats`` finds the closest pair and the new collisions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flockctl.sim import kernels as K
+
+__all__ = ["accumulate", "pair_stats"]
+
+# Columns of the per-flock term sums and of the step metrics written by ``accumulate``.
+T_FLOCK, T_ENDPOINT, T_ARRIVAL, T_PENALTY = range(4)
+S_POLARISATION, S_FLOCKMATES, S_COHESION = range(3)
+# np.isclose's tolerances, for "a gain at its limit".
+_RTOL, _ATOL = 1e-5, 1e-8
+
+
+@nb.njit(inline="always", cache=True)
+def _close_to(a: float, b: float) -> bool:
+    return abs(a - b) <= _ATOL + _RTOL * abs(b)
+
+
+@nb.njit(inline="always", cache=True)
+def _step_metrics(
+    pos: np.ndarray, vel: np.ndarray, landed: np.ndarray, counts: np.ndarray, out: np.ndarray
+) -> None:
+    """One flock's polarisation (NaN below two airborne drones), mean flockmates and cohesion
+    radius over its airborne drones, into ``out`` (3,)."""
+    n = pos.shape[0]
+    n_air = 0
+    sx = sy = speed = mates = cx = cy = 0.0
+    for i in range(n):
+        if landed[i]:
+            continue
+        n_air += 1
+        sx += vel[i, 0]
+        sy += vel[i, 1]
+        speed += math.sqrt(vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1])
+        mates += counts[i]
+        cx += pos[i, 0]
+        cy += pos[i, 1]
+    if n_air < 2:
+        out[S_POLARISATION] = np.nan
+    else:
+        out[S_POLARISATION] = math.sqrt(sx * sx + sy * sy) / speed if speed > 0.0 else 0.0
+    out[S_FLOCKMATES] = mates / n_air if n_air > 0 else 0.0
+    cx /= max(n_air, 1)
+    cy /= max(n_air, 1)
+    radius = 0.0
+    for i in range(n):
+        if not landed[i]:
+            radius = max(radius, math.sqrt((pos[i, 0] - cx) ** 2 + (pos[i, 1] - cy) ** 2))
+    out[S_COHESION] = radius
+
+
+@nb.njit(parallel=True, cache=True)
+def accumulate(
+    live: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    landed: np.ndarray,
+    new_landed: np.ndarray,
+    t: np.ndarray,
+    reward: np.ndarray,
+    terms: np.ndarray,
+    penalty: np.ndarray,
+    u: np.ndarray,
+    gains: np.ndarray,
+    counts: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    dt: float,
+    prev_pos: np.ndarray,
+    ret: np.ndarray,
+    term_sums: np.ndarray,
+    steps: np.ndarray,
+    land_step: np.ndarray,
+    path: np.ndarray,
+    effort: np.ndarray,
+    sums: np.ndarray,
+    n_air_steps: np.ndarray,
+    n_flock_steps: np.ndarray,
+    gain_sum: np.ndarray,
+    gain_sq: np.ndarray,
+    gain_limit: np.ndarray,
+    gain_count: np.ndarray,
+    last: np.ndarray,
+) -> None:
+    """Add the step just taken of every flock in ``live`` (B,) to its episode's sums; the
+    step metrics of every flock go to ``last`` (B, 3); ``prev_pos`` becomes the positions."""
+    b_n, n = pos.shape[0], pos.shape[1]
+    for b in nb.prange(b_n):
+        _step_metrics(pos[b], vel[b], landed[b], counts[b], last[b])
+        if not live[b]:
+            for i in range(n):
+                prev_pos[b, i, 0] = pos[b, i, 0]
+                prev_pos[b, i, 1] = pos[b, i, 1]
+            continue
+        ret[b] += reward[b]
+        f = e = a = uu = 0.0
+        for i in range(n):
+            f += terms[b, i, K.TERM_FLOCK]
+            e += terms[b, i, K.TERM_ENDPOINT]
+            a += terms[b, i, K.TERM_ARRIVAL]
+            uu += u[b, i, 0] * u[b, i, 0] + u[b, i, 1] * u[b, i, 1]
+            dx = pos[b, i, 0] - prev_pos[b, i, 0]
+            dy = pos[b, i, 1] - prev_pos[b, i, 1]
+            path[b, i] += math.sqrt(dx * dx + dy * dy)
+            prev_pos[b, i, 0] = pos[b, i, 0]
+            prev_pos[b, i, 1] = pos[b, i, 1]
+            if new_landed[b, i]:
+                land_step[b, i] = t[b]
+            if landed[b, i] and not new_landed[b, i]:
+                continue  # on the ground during the whole step: no gains applied
+            gain_count[b] += 1.0
+            for k in range(gains.shape[2]):
+                g = gains[b, i, k]
+                gain_sum[b, k] += g
+                gain_sq[b, k] += g * g
+                if _close_to(g, lo[k]) or _close_to(g, hi[k]):
+                    gain_limit[b, k] += 1.0
+        term_sums[b, T_FLOCK] += f / n
+        term_sums[b, T_ENDPOINT] += e / n
+        term_sums[b, T_ARRIVAL] += a / n
+        term_sums[b, T_PENALTY] += penalty[b]
+        effort[b] += uu * dt / n
+        steps[b] = t[b]
+        sums[b, S_FLOCKMATES] += last[b, S_FLOCKMATES]
+        sums[b, S_COHESION] += last[b, S_COHESION]
+        phi = last[b, S_POLARISATION]
+        if not math.isnan(phi):
+            sums[b, S_POLARISATION] += phi
+            n_flock_steps[b] += 1.0
+        n_air_steps[b] += 1.0
+
+
+PAIR_STATS_MIN_PAIRS = 8192
+"""B·N² (of a flock, N² for rows) below which ``pair_stats`` runs on one thread: ~1 ns a
+pair, and a parallel call costs a few µs (the tuner's 512 flocks of 9 are 41,472 pairs)."""
+
+
+@nb.njit(inline="always", cache=True)
+def _pair_row(
+    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray, i: int
+) -> tuple[float, int]:
+    """Row i of one flock's pairs (i, j > i): the minimum squared distance among airborne
+    pairs and the new close pairs; updates ``close[i]``."""
+    best = np.inf
+    events = 0
+    for j in range(i + 1, pos.shape[0]):
+        if not (airborne[i] and airborne[j]):
+            close[i, j] = False
+            continue
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        d2 = dx * dx + dy * dy
+        best = min(best, d2)
+        now = d2 < r2
+        if now and not close[i, j]:
+            events += 1
+        close[i, j] = now
+    return best, events
+
+
+@nb.njit(inline="always", cache=True)
+def _pair_flock(
+    pos: np.ndarray, airborne: np.ndarray, r2: float, close: np.ndarray
+) -> tuple[float, int]:
+    """One flock's ``pair_stats``, row by row on one thread."""
+    best = np.inf
+    count = 0
+    for i in range(pos.shape[0]):
+        row_best, row_events = _pair_row(pos, airborne, r2, close, i)
+        best = min(best, row_best)
+        count += row_events
+    return math.sqrt(best), count
+
+
+@nb.njit(parallel=True, cache=True)
+def _pair_stats_flocks(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    r2: float,
+    close: np.ndarray,
+    d_min: np.ndarray,
+    events: np.ndarray,
+) -> None:
+    """``pair_stats`` with its flocks split over threads."""
+    for b in nb.prange(pos.shape[0]):
+        d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
+
+
+@nb.njit(parallel=True, cache=True)
+def _pair_stats_rows(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    r2: float,
+    close: np.ndarray,
+    row_best: np.ndarray,
+    row_events: np.ndarray,
+) -> tuple[float, int]:
+    """One flock's ``pair_stats`` with its rows split over threads, partial results per row
+    reduced afterwards. Row i has N − 1 − i pairs, so rows k and N − 1 − k go together and
+    every iteration has N − 1 (an even split of plain rows gives one thread 3/4 of the work)."""
+    n = pos.shape[0]
+    for k in nb.prange((n + 1) // 2):
+        row_best[k], row_events[k] = _pair_row(pos, airborne, r2, close, k)
+        m = n - 1 - k
+        if m != k:
+            row_best[m], row_events[m] = _pair_row(pos, airborne, r2, close, m)
+    best = np.inf
+    count = 0
+    for i in range(n):
+        best = min(best, row_best[i])
+        count += row_events[i]
+    return math.sqrt(best), count
+
+
+@nb.njit(cache=True)
+def pair_stats(
+    pos: np.ndarray, airborne: np.ndarray, radius: float, close: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) minimum pairwise distance among airborne drones (inf with fewer than two) and
+    (B,) new collisions: airborne pairs closer than ``radius`` now and not at the last call.
+
+    ``close`` (B, N, N) remembers which pairs were close, so a pair that stays close counts
+    once; it is updated in place (pairs with a landed drone are cleared). On numba's threads,
+    over flocks, or over the rows of each flock when flocks are fewer than threads.
+    """
+    b_n, n = pos.shape[0], pos.shape[1]
+    d_min = np.full(b_n, np.inf)
+    events = np.zeros(b_n, dtype=np.int64)
+    r2 = radius * radius
+    # A minimum and a count come out the same on any split, so unlike the simulator's
+    # kernels this may choose by the thread count: rows when flocks are fewer than threads.
+    threads = K.num_threads()
+    if threads > 1 and b_n * n * n >= PAIR_STATS_MIN_PAIRS and b_n >= threads:
+        _pair_stats_flocks(pos, airborne, r2, close, d_min, events)
+    elif threads > 1 and n * n >= PAIR_STATS_MIN_PAIRS:
+        row_best = np.empty(n)
+        row_events = np.empty(n, dtype=np.int64)
+        for b in range(b_n):
+            d_min[b], events[b] = _pair_stats_rows(
+                pos[b], airborne[b], r2, close[b], row_best, row_events
+            )
+    else:
+        for b in range(b_n):
+            d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
+    return d_min, events
