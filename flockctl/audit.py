@@ -8,6 +8,9 @@ same seeded scenes:
   destination brakes (pure damping) and hovers there, airborne, until step
   ``audit.loiter_until``; then it flies in with the baseline gains and lands late.
 - ``never``: pure damping from the start; the drones hover at their starts and never arrive.
+- ``through`` (worlds with obstacles only): ``baseline.gains`` with K_s = 0, so neither
+  flockmates nor the obstacles' field push a drone aside: it flies straight through no-fly
+  zones and blocks, and the incursion penalty can be seen to make going round them pay.
 
 Under ``reward=paper`` loitering out-scores straight arrival (the paper's drone 3, which
 "chooses to flock rather than arrive"); under ``reward=delivery`` straight arrival wins.
@@ -22,10 +25,11 @@ import numpy as np
 from flockctl.config import Config
 from flockctl.evaluation import Controller, EvalResult, constant, evaluate, seeds_from
 from flockctl.sim import FlockSim
-from flockctl.sim.layout import K_D, N_GAINS
+from flockctl.sim.layout import K_D, K_S, N_GAINS
+from flockctl.sim.params import has_obstacles
 from flockctl.types import FloatArray
 
-STRATEGIES = ("straight", "loiter", "never")
+STRATEGIES = ("straight", "loiter", "never", "through")
 
 
 def _brake(sim: FlockSim) -> FloatArray:
@@ -59,9 +63,14 @@ def never(sim: FlockSim) -> FloatArray:
 
 
 def controllers(cfg: Config) -> dict[str, Controller]:
-    """The scripted strategies of the audit, by name."""
-    return {"straight": constant(np.asarray(cfg.baseline.gains)), "loiter": loiter(cfg),
-            "never": never}  # fmt: skip
+    """The scripted strategies of the audit, by name (``through`` in worlds with obstacles)."""
+    out = {"straight": constant(np.asarray(cfg.baseline.gains)), "loiter": loiter(cfg),
+           "never": never}  # fmt: skip
+    if has_obstacles(cfg.scenario):
+        through = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
+        through[K_S] = cfg.env.action.low[K_S]
+        out["through"] = constant(through)
+    return out
 
 
 @dataclass(frozen=True)

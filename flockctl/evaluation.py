@@ -12,6 +12,7 @@ Seeds are documented lists: evaluation uses ``eval.seed_offset + k`` for
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -133,11 +134,15 @@ def evaluate(
         writers = []
         if files:
             from flockctl.io import EpisodeWriter  # mcap is only needed when recording
+            from flockctl.io.scene import obstacle_entities
 
-            for path, seed in zip(files, seeds, strict=True):
+            for b, (path, seed) in enumerate(zip(files, seeds, strict=True)):
                 path.parent.mkdir(parents=True, exist_ok=True)
-                meta = {**(metadata or {}), "seed": str(seed)}
-                writers.append(stack.enter_context(EpisodeWriter(path, meta)))
+                rows = sim.obstacles[b, : sim.n_obstacles[b]]
+                meta = {**(metadata or {}), "seed": str(seed),
+                        "obstacles": json.dumps(rows.tolist())}  # fmt: skip
+                writer = EpisodeWriter(path, meta, scene_static=obstacle_entities(rows))
+                writers.append(stack.enter_context(writer))
         for b, w in enumerate(writers):
             w.write(StepFrame.from_sim(sim, b, _step_metrics(acc, b)))
         live = np.ones(len(seeds), dtype=np.bool_)

@@ -96,9 +96,15 @@ def accumulate(
     gain_limit: np.ndarray,
     gain_count: np.ndarray,
     last: np.ndarray,
+    avo: np.ndarray,
+    incursions: np.ndarray,
+    ever_inside: np.ndarray,
+    clearance: np.ndarray,
 ) -> None:
     """Add the step just taken of every flock in ``live`` (B,) to its episode's sums; the
-    step metrics of every flock go to ``last`` (B, 3); ``prev_pos`` becomes the positions."""
+    step metrics of every flock go to ``last`` (B, 3); ``prev_pos`` becomes the positions.
+    ``avo`` (B, N, 4) is the new state's obstacle field (``flockctl.sim.world``): a drone
+    airborne during the step and inside an obstacle after it is an incursion."""
     b_n, n = pos.shape[0], pos.shape[1]
     for b in nb.prange(b_n):
         _step_metrics(pos[b], vel[b], landed[b], counts[b], last[b])
@@ -123,6 +129,10 @@ def accumulate(
                 land_step[b, i] = t[b]
             if landed[b, i] and not new_landed[b, i]:
                 continue  # on the ground during the whole step: no gains applied
+            clearance[b] = min(clearance[b], avo[b, i, 2])
+            if avo[b, i, 3] > 0.0:
+                incursions[b] += 1
+                ever_inside[b, i] = True
             gain_count[b] += 1.0
             for k in range(gains.shape[2]):
                 g = gains[b, i, k]

@@ -24,6 +24,10 @@ Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
   disc, so it is ≥ 1 (a drone lands as soon as it is within ``env.arrival_radius`` of its
   destination, so dividing by the full trip gave ratios below 1). Null if no drone landed or
   no landed drone started outside its landing disc.
+- ``incursions`` = airborne drone-steps spent inside an obstacle (docs/model.md §11.1),
+  ``incursion_drones`` = drones ever inside one, ``min_clearance`` = min over steps and
+  airborne drones of the distance to the nearest obstacle (0 inside; null without
+  obstacles).
 - ``control_effort`` = (1/N) Σ_t Σ_i ||u_i||² dt, the mean per drone.
 - ``gain_mean_K``, ``gain_std_K``, ``gain_at_limit_K``: mean, std and share at a limit of the
   applied gain K over airborne drone-steps.
@@ -107,6 +111,9 @@ class EpisodeMetrics:
         self.gain_count = np.zeros(b)
         self.start_pos = np.zeros((b, n, 2))
         self._prev_pos = np.zeros((b, n, 2))
+        self.incursions = np.zeros(b, dtype=np.int64)
+        self.ever_inside = np.zeros((b, n), dtype=np.bool_)
+        self.clearance = np.full(b, np.inf)
         self.last_step: dict[str, FloatArray] = {}
 
     def start(self) -> None:
@@ -143,7 +150,7 @@ class EpisodeMetrics:
             self.cfg.env.dt, self._prev_pos, self.ret, self.term_sums, self.steps,
             self.land_step, self.path, self.effort, self.sums, self.n_air_steps,
             self.n_flock_steps, self.gain_sum, self.gain_sq, self.gain_limit, self.gain_count,
-            self._last,
+            self._last, s.avoidance, self.incursions, self.ever_inside, self.clearance,
         )  # fmt: skip
         self._pairs(live)
 
@@ -187,6 +194,11 @@ class EpisodeMetrics:
                 "mean_flockmates": float(self.sums[b, M.S_FLOCKMATES] / k),
                 "cohesion_radius": float(self.sums[b, M.S_COHESION] / k),
                 "path_length_ratio": float(ratio.mean()) if ratio.size else None,
+                "incursions": int(self.incursions[b]),
+                "incursion_drones": int(self.ever_inside[b].sum()),
+                "min_clearance": float(self.clearance[b])
+                if np.isfinite(self.clearance[b])
+                else None,
                 "control_effort": float(self.effort[b]),
                 "time_to_arrival": tta,
             }

@@ -30,7 +30,14 @@ ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
     "endpoint": (),
     "arrival": (),
     "total": (),
+    "obstacle_vector": (2,),
+    "inside": (),
+    "incursion": (),
 }
+STEP_VECTORS: dict[str, tuple[int, ...]] = {"wind": (2,)}
+"""Per-step (not per-drone) array fields of a frame, with their shapes."""
+OPTIONAL_FIELDS = ("obstacle_vector", "inside", "incursion", "wind")
+"""Fields of docs/model.md §11, absent from files written before them: read back as zeros."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +60,10 @@ class StepFrame:
     total: FloatArray  # (N,) per-drone reward
     penalty: float  # r_p(t)
     reward: float  # team reward of the step
+    obstacle_vector: FloatArray  # (N, 2) V_O of the pre-step state [1/m] (docs/model.md §11.1)
+    inside: BoolArray  # (N,) airborne during the step and inside an obstacle after it
+    incursion: FloatArray  # (N,) incursion penalty paid
+    wind: FloatArray  # (2,) wind acceleration w(t) of the step [m/s²] (§11.2)
     metrics: dict[str, float] = field(default_factory=dict)  # step metrics (flockctl.metrics)
 
     @classmethod
@@ -80,6 +91,14 @@ class StepFrame:
             total=zeros if first else terms[:, K.TERM_TOTAL].copy(),
             penalty=0.0 if first else float(sim.penalty[b]),
             reward=0.0 if first else float(sim.reward[b]),
+            obstacle_vector=(sim.avoidance if first else sim.avoidance_prev)[b, :, :2].copy(),
+            inside=np.zeros(n, dtype=np.bool_)
+            if first
+            else ((sim.avoidance[b, :, 3] > 0) & (~sim.landed[b] | sim.new_landed[b])),
+            incursion=zeros if first else terms[:, K.TERM_INCURSION].copy(),
+            wind=sim.wind[b, K.WIND_USED_X : K.WIND_USED_Y + 1].copy()
+            if not first
+            else np.zeros(2),
             metrics=dict(metrics),
         )
 
@@ -88,7 +107,8 @@ class StepFrame:
 class EpisodeTrace:
     """A recorded episode: every ``StepFrame`` field stacked over T steps.
 
-    Array fields are ``(T, N, ...)``; ``step``, ``time``, ``penalty``, ``reward`` are ``(T,)``;
+    Array fields are ``(T, N, ...)`` (``wind`` ``(T, 2)``); ``step``, ``time``, ``penalty``,
+    ``reward`` are ``(T,)``;
     ``metrics`` maps each step metric to ``(T,)``. ``metadata`` holds the MCAP metadata
     (config, seed, versions). ``complete`` is False when the file was cut short and only
     its complete chunks were read; ``messages`` counts the messages read.

@@ -133,10 +133,10 @@ _AXIS_INDEX = {"x": 0, "y": 1}
 
 
 def scale_factors(params: SimParams) -> dict[str, float]:
-    """Factor of each scale name of ``layout.SCALES`` under ``params`` (all 1 when raw)."""
-    if not params.env.obs.normalize:
-        return dict.fromkeys(SCALES, 1.0)
-    return dict(zip(SCALES, (1.0, *params.obs_scales()), strict=True))
+    """Factor of each scale name of ``layout.SCALES`` under ``params`` (the base columns all 1
+    when raw; the §11 features keep theirs)."""
+    base = params.obs_scales() if params.env.obs.normalize else (1.0,) * 6
+    return dict(zip(SCALES, (1.0, *base, *params.feature_scales()), strict=True))
 
 
 def raw_quantity(
@@ -146,14 +146,23 @@ def raw_quantity(
     destinations: np.ndarray,
     guidance: np.ndarray,
     flockmates: np.ndarray,
+    avoidance: np.ndarray | None = None,
+    wind: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N,) unscaled value of the observation column called ``name`` (``V_C.y``, ``|F|``, …)."""
+    """(N,) unscaled value of the observation column called ``name`` (``V_C.y``, ``|F|``, …);
+    ``avoidance`` (N, 4) and ``wind`` (6,) as ``FlockSim`` holds them, for the §11 features."""
     if name == "|F|":
         return np.asarray(flockmates, dtype=float)
+    if name == "d_near":
+        return np.asarray(avoidance, dtype=float)[:, 2]
     quantity, axis_name = name.rsplit(".", 1)
     axis = _AXIS_INDEX[axis_name]
     if quantity in _GUIDANCE_INDEX:
         return guidance[:, _GUIDANCE_INDEX[quantity], axis]
+    if quantity == "V_O":
+        return np.asarray(avoidance, dtype=float)[:, axis]
+    if quantity == "w":
+        return np.full(positions.shape[0], float(np.asarray(wind)[2 + axis]))
     state = {
         "v": velocities,
         "p": positions,
@@ -171,13 +180,18 @@ def observation(
     destinations: np.ndarray,
     guidance: np.ndarray,
     flockmates: np.ndarray,
+    avoidance: np.ndarray | None = None,
+    wind: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(N, D) float64 observation built column by column from the table ``columns``."""
+    """(N, D) float64 observation built column by column from the table ``columns``; a
+    ``fraction`` column is capped at 1."""
     p, v, g = (np.asarray(a, dtype=float) for a in (positions, velocities, destinations))
     gv = np.asarray(guidance, dtype=float)
-    cols = [
-        raw_quantity(c.name, p, v, g, gv, np.asarray(flockmates)) * scales[c.scale] for c in columns
-    ]
+    cols = []
+    for c in columns:
+        x = raw_quantity(c.name, p, v, g, gv, np.asarray(flockmates), avoidance, wind)
+        x = x * scales[c.scale]
+        cols.append(np.minimum(x, 1.0) if c.bound == "fraction" else x)
     return np.stack(cols, axis=1)
 
 

@@ -17,8 +17,16 @@ import flockctl
 from flockctl.envs import FlockEnv, LearnerView
 
 STATE_KEYS = {"positions", "velocities", "destinations", "landed", "flockmates"}
-STEP_KEYS = STATE_KEYS | {"gains", "u", "guidance", "reward_terms"}
-TERM_KEYS = {"flock", "endpoint", "penalty", "arrival", "total"}
+STEP_KEYS = STATE_KEYS | {
+    "gains",
+    "u",
+    "guidance",
+    "reward_terms",
+    "obstacle_vector",
+    "inside",
+    "wind",
+}
+TERM_KEYS = {"flock", "endpoint", "penalty", "arrival", "incursion", "total"}
 
 
 def flat_info(info: dict[str, Any]) -> dict[str, Any]:
@@ -121,6 +129,8 @@ def test_info_keys_and_shapes() -> None:
     assert info["gains"].shape == (n, 5)
     assert info["guidance"].shape == (n, 5, 2)
     assert info["flockmates"].shape == (n,)
+    assert info["obstacle_vector"].shape == (n, 2) and info["inside"].shape == (n,)
+    assert info["wind"].shape == (2,)
     terms = info["reward_terms"]
     assert set(terms) == TERM_KEYS
     for key in TERM_KEYS - {"penalty"}:

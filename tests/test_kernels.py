@@ -44,6 +44,9 @@ def run_control(
         a_max,
         out_g,
         out_u,
+        np.zeros((n, 4)),  # no obstacles: no avoidance field
+        4.0,
+        False,
     )
     return out_g, out_u, bad
 
@@ -124,7 +127,18 @@ def run_integrate(
     landed = np.zeros(n, np.bool_) if landed is None else np.array(landed, np.bool_)
     new = np.ones(n, dtype=np.bool_)
     bad = K.integrate(
-        pos, vel, np.array(dest, float), landed, np.array(u, float), 0.1, v_max, 2.0, new
+        pos,
+        vel,
+        np.array(dest, float),
+        landed,
+        np.array(u, float),
+        0.1,
+        v_max,
+        2.0,
+        new,
+        0.0,
+        0.0,
+        False,
     )
     return pos, vel, landed, new, bad
 

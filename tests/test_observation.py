@@ -110,7 +110,17 @@ def test_observe_kernel_matches_sim() -> None:
     prm = sim.params.pack()
     assert prm[P.NORMALIZE] == 0.0
     out = np.zeros((3, 15), dtype=np.float32)
-    K.observe(prm, OBS_P, OBS_V, OBS_G, hand_obs_rows(), np.array([1.0, 1.0, 0.0]), out)
+    K.observe(
+        prm,
+        OBS_P,
+        OBS_V,
+        OBS_G,
+        hand_obs_rows(),
+        np.array([1.0, 1.0, 0.0]),
+        out,
+        np.zeros((3, 4)),
+        np.zeros(6),
+    )
     np.testing.assert_allclose(out, sim.obs[0], rtol=1e-6, atol=1e-7)
 
 
@@ -140,7 +150,7 @@ def assert_writer_follows_table(
     for b in range(sim.batch):
         expect = observation(
             columns, scales, sim.positions[b], sim.velocities[b], sim.destinations[b],
-            sim.guidance[b], sim.flockmates[b],
+            sim.guidance[b], sim.flockmates[b], sim.avoidance[b], sim.wind[b],
         )  # fmt: skip
         ok = np.isclose(sim.obs[b], expect, rtol=1e-6, atol=1e-7).all(axis=0)
         bad = [c.name for c, good in zip(columns, ok, strict=True) if not good]
@@ -159,7 +169,7 @@ def test_obs_dim_is_the_number_of_columns(frame: str) -> None:
     sim = make_sim(4, env={"obs": {"frame": frame}})
     assert sim.params.obs_dim == len(cols)
     assert sim.obs.shape == (1, 4, len(cols))
-    assert len(sim.params.obs_scales()) == len(layout.SCALES) - 1  # every scale but "one"
+    assert set(scale_factors(sim.params)) == set(layout.SCALES)  # every scale has its factor
     lo, hi = layout.observation_bounds(sim.params.env, 4)
     assert lo.shape == hi.shape == (len(cols),)
     assert lo.dtype == hi.dtype == np.float32

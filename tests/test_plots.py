@@ -25,10 +25,11 @@ from flockctl.config import Config, reward_constants, to_yaml
 from flockctl.io import EpisodeWriter
 from flockctl.runs import RunError
 from flockctl.sim import FlockSim, SimParams
-from flockctl.trace import ARRAY_FIELDS, EpisodeTrace, StepFrame
+from flockctl.trace import ARRAY_FIELDS, STEP_VECTORS, EpisodeTrace, StepFrame
 
 GAINS = (5.0, 20.0, 1.0, 0.1, 0.25)  # baseline.gains: lands all drones on the default world
 MIN_PNG_BYTES = 10_000
+FIELDS = (*ARRAY_FIELDS, *STEP_VECTORS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -59,7 +60,7 @@ def stack(frames: list[StepFrame], metadata: dict[str, str] | None = None) -> Ep
     return EpisodeTrace(
         step=np.array([f.step for f in frames], dtype=np.int64),
         time=np.array([f.time for f in frames]),
-        arrays={k: np.stack([getattr(f, k) for f in frames]) for k in ARRAY_FIELDS},
+        arrays={k: np.stack([getattr(f, k) for f in frames]) for k in FIELDS},
         penalty=np.array([f.penalty for f in frames]),
         reward=np.array([f.reward for f in frames]),
         metrics={k: np.array([f.metrics[k] for f in frames]) for k in frames[0].metrics},

@@ -187,6 +187,9 @@ _TYPE_WORDS = {
 def _describe(err: ErrorDetails, field: FieldInfo | None, tagged: bool) -> str:
     kind, value = err["type"], err["input"]
     if tagged:
+        words = allowed(field).removeprefix("one of: ")
+        if words and field is not None and bool in get_args(field.annotation):
+            return f"expected {words}, true or false; got {show(value)}"
         return f"expected a number, string, true/false or null, got {show(value)}"
     if kind == "literal_error":
         return f"expected {allowed(field)}; got {show(value)}"

@@ -16,6 +16,7 @@ from pydantic import (
     Discriminator,
     Field,
     Tag,
+    field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -79,6 +80,27 @@ class ObsConfig(Strict):
     """Scale observations to roughly unit range [-]."""
     frame: Literal["paper", "relative"] = "paper"
     """Observation frame: the paper's layout or positions relative to each drone."""
+    obstacles: Literal["auto"] | bool = "auto"
+    """Append the obstacle features V_O and the nearest obstacle's distance (docs/model.md
+    §11.1): auto = when the world has obstacles, or when a policy being flown expects them."""
+    wind: bool = False
+    """Append the wind w(t) / a_max (docs/model.md §11.2)."""
+
+
+class WindConfig(Strict):
+    """Prevailing wind and gusts, a disturbance after the control's saturation (§11.2)."""
+
+    mean: tuple[float, float] = (0.0, 0.0)
+    """Mean wind acceleration w̄ [m/s²]."""
+    gust_std: float = Field(default=0.0, ge=0)
+    """Stationary standard deviation σ of each gust component (Ornstein–Uhlenbeck) [m/s²]."""
+    tau: float = Field(default=5.0, gt=0)
+    """Correlation time τ of the gusts [s]."""
+
+    @property
+    def on(self) -> bool:
+        """Whether any wind blows."""
+        return self.gust_std > 0 or self.mean != (0.0, 0.0)
 
 
 class EnvConfig(Strict):
@@ -116,6 +138,15 @@ class EnvConfig(Strict):
     """Gain limits of the action."""
     obs: ObsConfig = Field(default_factory=ObsConfig)
     """Observation options."""
+    obstacle_range: float = Field(default=15.0, gt=0)
+    """Range r_o of the obstacles' avoidance field [m] (docs/model.md §11.1)."""
+    obstacle_circulation: float = Field(default=1.0, ge=0)
+    """Weight c of the tangential part of the avoidance field, turning a drone round an
+    obstacle on the side of its destination [-]."""
+    obstacle_weight: float = Field(default=4.0, ge=0)
+    """Weight w_o of the avoidance field next to separation, under K_s [-]."""
+    wind: WindConfig = Field(default_factory=WindConfig)
+    """Prevailing wind and gusts."""
 
     @model_validator(mode="after")
     def _margin_fits(self) -> EnvConfig:
@@ -130,10 +161,41 @@ class EnvConfig(Strict):
 class ScenarioConfig(Strict):
     """How starts and destinations are sampled (docs/model.md §2.6)."""
 
-    name: Literal["uniform", "crossing", "corridor"] = "uniform"
+    name: Literal["uniform", "crossing", "corridor", "nofly", "city"] = "uniform"
     """Sampling scenario."""
     spread: float = Field(default=0.15, gt=0, le=1)
     """Size of the start/destination regions of crossing and corridor [fraction of map side]."""
+    circles: list[tuple[float, float, Annotated[float, Field(gt=0)]]] = Field(default_factory=list)
+    """Fixed no-fly zones [x, y, r], in any scenario [m]."""
+    boxes: list[tuple[float, float, float, float]] = Field(default_factory=list)
+    """Fixed axis-aligned blocks [x0, y0, x1, y1] with x0 < x1, y0 < y1, in any scenario [m]."""
+    count: Int = Field(default=4, ge=0, le=64)
+    """nofly: random no-fly circles per episode [-]."""
+    radius: tuple[PositiveFloat, PositiveFloat] = (5.0, 12.0)
+    """nofly: radius range of the circles [m]."""
+    clearance: float = Field(default=3.0, ge=0)
+    """Distance every start and destination keeps from every obstacle [m]."""
+    blocks: tuple[Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)]] = (3, 3)
+    """city: blocks along x and y [-]."""
+    street: float = Field(default=12.0, gt=0)
+    """city: street width between blocks [m]."""
+
+    @field_validator("boxes")
+    @classmethod
+    def _boxes_well_formed(
+        cls, boxes: list[tuple[float, float, float, float]]
+    ) -> list[tuple[float, float, float, float]]:
+        for x0, y0, x1, y1 in boxes:
+            if not (x0 < x1 and y0 < y1):
+                raise ValueError(f"need x0 < x1 and y0 < y1, got [{x0:g}, {y0:g}, {x1:g}, {y1:g}]")
+        return boxes
+
+    @field_validator("radius")
+    @classmethod
+    def _radius_ordered(cls, radius: tuple[float, float]) -> tuple[float, float]:
+        if radius[0] > radius[1]:
+            raise ValueError(f"low > high ({radius[0]:g} > {radius[1]:g})")
+        return radius
 
 
 class _RewardBase(Strict):
@@ -156,6 +218,9 @@ class _RewardBase(Strict):
     """Normaliser of the flocking term: N−1 others, or the drone's flockmates."""
     credit_lambda: float = Field(default=1.0, ge=0, le=1)
     """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (docs/model.md §3.3)."""
+    incursion_penalty: float = Field(default=50.0, ge=0)
+    """Subtracted from a drone's reward on every step it spends inside an obstacle
+    (docs/model.md §11.1) [-]."""
 
 
 class PaperReward(_RewardBase):
@@ -287,7 +352,7 @@ class BaselineConfig(Strict):
     """Tuning: candidates per round of the cross-entropy search, batched together [-]."""
     tune_elite_frac: float = Field(default=0.25, gt=0, lt=1)
     """Tuning: share of a round's best candidates that shapes the next round [-]."""
-    tune_seeds: Int = Field(default=4, ge=1)
+    tune_seeds: Int = Field(default=32, ge=1)
     """Tuning: episodes per candidate (seeds tune_seed_offset + k) [-]."""
     tune_seed_offset: Int = Field(default=30_000, ge=0)
     """Tuning: first seed of the tuning episodes, apart from the evaluation seeds [-]."""

@@ -82,7 +82,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
             high=np.tile(hi, (n, 1)).astype(np.float32),
             dtype=np.float32,
         )
-        o_lo, o_hi = observation_bounds(self.config.env, n)
+        o_lo, o_hi = observation_bounds(self.config.env, n, self.params.obstacle_features)
         self.observation_space = spaces.Box(
             low=np.tile(o_lo, (n, 1)), high=np.tile(o_hi, (n, 1)), dtype=np.float32
         )
@@ -118,11 +118,15 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
             "u": f.u,
             "guidance": f.guidance,
             "flockmates": f.flockmates,
+            "obstacle_vector": f.obstacle_vector,
+            "inside": f.inside,
+            "wind": f.wind,
             "reward_terms": {
                 "flock": f.flock,
                 "endpoint": f.endpoint,
                 "penalty": f.penalty,
                 "arrival": f.arrival,
+                "incursion": f.incursion,
                 "total": f.total,
             },
         }

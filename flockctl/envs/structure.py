@@ -20,9 +20,8 @@ from typing import Literal
 import numpy as np
 from gymnasium import spaces
 
-from flockctl.config import EnvConfig
 from flockctl.envs.wrappers import GainScale
-from flockctl.sim import FlockSim
+from flockctl.sim import FlockSim, SimParams
 from flockctl.sim.layout import N_GAINS, observation_bounds
 from flockctl.types import Float32Array, FloatArray
 
@@ -34,9 +33,10 @@ def slots_per_flock(control: Control, n_drones: int) -> int:
     return n_drones if control == "shared" else 1
 
 
-def slot_spaces(env: EnvConfig, n_drones: int, control: Control) -> tuple[spaces.Box, spaces.Box]:
+def slot_spaces(params: SimParams, control: Control) -> tuple[spaces.Box, spaces.Box]:
     """A slot's observation space and its action space in ``[-1, 1]``."""
-    lo, hi = observation_bounds(env, n_drones)
+    n_drones = params.n_drones
+    lo, hi = observation_bounds(params.env, n_drones, params.obstacle_features)
     if control == "shared":
         return spaces.Box(lo, hi, dtype=np.float32), spaces.Box(-1.0, 1.0, (N_GAINS,), np.float32)
     obs = spaces.Box(np.tile(lo, n_drones), np.tile(hi, n_drones), dtype=np.float32)

@@ -55,7 +55,7 @@ class FlockVecEnv(VecEnv):
         self._ep_length = np.zeros(n_flocks, dtype=np.int64)
         self._actions: np.ndarray | None = None
         self._seed_flocks(seed)
-        obs_space, act_space = slot_spaces(cfg.env, cfg.env.n_drones, self.control)
+        obs_space, act_space = slot_spaces(self.params, self.control)
         self.render_mode = None  # nothing renders; declared so SB3 does not warn
         super().__init__(n_flocks * self.per_flock, obs_space, act_space)
 

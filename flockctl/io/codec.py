@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 
 from flockctl.io.schemas import DATA_CHANNELS, METRICS_TOPIC
-from flockctl.trace import ARRAY_FIELDS, EpisodeTrace, StepFrame
+from flockctl.trace import ARRAY_FIELDS, OPTIONAL_FIELDS, STEP_VECTORS, EpisodeTrace, StepFrame
 
 Payload = dict[str, Any]
 
-_DTYPES: dict[str, type] = {"landed": np.bool_, "flockmates": np.int64}
+_DTYPES: dict[str, type] = {"landed": np.bool_, "inside": np.bool_, "flockmates": np.int64}
 
 
 def dumps(payload: Mapping[str, Any]) -> bytes:
@@ -44,7 +44,7 @@ def _nested(a: np.ndarray) -> list[Any]:
 def _value(frame: StepFrame, name: str) -> Any:
     if name == "step":
         return int(frame.step)
-    if name in ARRAY_FIELDS:
+    if name in ARRAY_FIELDS or name in STEP_VECTORS:
         return _nested(np.asarray(getattr(frame, name)))
     return _scalar(getattr(frame, name))
 
@@ -67,7 +67,8 @@ def frame_payloads(frame: StepFrame) -> dict[str, Payload]:
 def _stack(name: str, values: Sequence[Any]) -> np.ndarray:
     dtype = _DTYPES.get(name, np.float64)
     if not values:
-        return np.zeros((0, 0, *ARRAY_FIELDS[name]), dtype=dtype)
+        shape = STEP_VECTORS.get(name) or (0, *ARRAY_FIELDS[name])
+        return np.zeros((0, *shape), dtype=dtype)
     # float(None) is NaN in numpy's float conversion: the inverse of ``_nested``.
     return np.array(values, dtype=dtype)
 
@@ -93,13 +94,18 @@ def build_trace(
             continue
         for name in spec.fields:
             if name not in fields:  # ``step`` is in every payload: take the first
-                fields[name] = [step[spec.topic][name] for step in steps]
+                fields[name] = [step[spec.topic].get(name) for step in steps]
+    n = len(fields["positions"][0]) if steps else 0
+    for name in OPTIONAL_FIELDS:  # a file written before §11: zeros of the right shape
+        if steps and all(v is None for v in fields[name]):
+            shape = STEP_VECTORS.get(name) or (n, *ARRAY_FIELDS[name])
+            fields[name] = [np.zeros(shape).tolist()] * len(steps)
     names = sorted({k for step in steps for k in step[METRICS_TOPIC] if k != "step"})
     metrics = {k: _floats([step[METRICS_TOPIC].get(k) for step in steps]) for k in names}
     return EpisodeTrace(
         step=np.array(fields["step"], dtype=np.int64),
         time=_floats(fields["time"]),
-        arrays={name: _stack(name, fields[name]) for name in ARRAY_FIELDS},
+        arrays={name: _stack(name, fields[name]) for name in (*ARRAY_FIELDS, *STEP_VECTORS)},
         penalty=_floats(fields["penalty"]),
         reward=_floats(fields["reward"]),
         metrics=metrics,

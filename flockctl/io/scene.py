@@ -30,6 +30,7 @@ from foxglove.messages import (
     ArrowPrimitive,
     Color,
     CubePrimitive,
+    CylinderPrimitive,
     LinePrimitive,
     LinePrimitiveLineType,
     Point3,
@@ -290,3 +291,29 @@ class SceneBuilder:
             )
             for i, trail in enumerate(self._trails)
         ]
+
+
+OBSTACLE = (0.35, 0.35, 0.4, 0.55)
+"""RGBA of obstacles: translucent slate, so drones inside one stay visible."""
+OBSTACLE_HEIGHT = 2.0
+"""Height of the obstacles' cylinders and cubes in the 3D panel [m] (the world is 2-D)."""
+
+
+def obstacle_entities(rows: np.ndarray) -> list[SceneEntity]:
+    """The episode's obstacles (rows of ``flockctl.sim.world``: circles ``[0, x, y, r, 0]``,
+    boxes ``[1, x0, y0, x1, y1]``) as one static entity: cylinders and cubes."""
+    if len(rows) == 0:
+        return []
+    color = _color(OBSTACLE)
+    cylinders, cubes = [], []
+    for kind, a, b, c, d in np.asarray(rows, dtype=np.float64).tolist():
+        if kind == 0.0:
+            size = Vector3(x=2 * c, y=2 * c, z=OBSTACLE_HEIGHT)
+            cylinders.append(CylinderPrimitive(pose=_at(a, b), size=size, color=color,
+                                               bottom_scale=1.0, top_scale=1.0))  # fmt: skip
+        else:
+            size = Vector3(x=c - a, y=d - b, z=OBSTACLE_HEIGHT)
+            cubes.append(CubePrimitive(pose=_at((a + c) / 2, (b + d) / 2), size=size,
+                                       color=color))  # fmt: skip
+    return [SceneEntity(timestamp=Timestamp(sec=0, nsec=0), frame_id=FRAME_ID, id="obstacles",
+                        cylinders=cylinders, cubes=cubes)]  # fmt: skip

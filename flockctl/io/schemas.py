@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from flockctl.trace import ARRAY_FIELDS
+from flockctl.trace import ARRAY_FIELDS, OPTIONAL_FIELDS, STEP_VECTORS
 
 JsonSchema = dict[str, Any]
 
@@ -53,6 +53,10 @@ _UNITS = {
     "arrival": "per drone arrival (episodic or landing) term",
     "total": "per drone reward",
     "penalty": "time penalty r_p(t)",
+    "obstacle_vector": "per drone V_O (x, y) of the pre-step state [1/m]",
+    "inside": "per drone: airborne and inside an obstacle after the step",
+    "incursion": "per drone incursion penalty paid",
+    "wind": "wind acceleration w(t) of the step (x, y) [m/s²]",
     "reward": "team reward of the step",
 }
 
@@ -78,7 +82,7 @@ def _number() -> JsonSchema:
 
 def _per_drone(name: str) -> JsonSchema:
     """Schema of array field ``name``: a list over drones of nested lists of its shape."""
-    if name == "landed":
+    if name in ("landed", "inside"):
         leaf: JsonSchema = {"type": "boolean"}
     elif name == "flockmates":
         leaf = {"type": "integer", "minimum": 0}
@@ -97,6 +101,10 @@ def _raw_schema(title: str, description: str, fields: tuple[str, ...]) -> JsonSc
             props[name] = {"type": "integer", "minimum": 0, "description": _UNITS[name]}
         elif name in ARRAY_FIELDS:
             props[name] = _per_drone(name)
+        elif name in STEP_VECTORS:
+            (k,) = STEP_VECTORS[name]
+            props[name] = {"type": "array", "items": _number(), "minItems": k, "maxItems": k,
+                           "description": _UNITS[name]}  # fmt: skip
         else:
             props[name] = {**_number(), "description": _UNITS[name]}
     return {
@@ -105,7 +113,7 @@ def _raw_schema(title: str, description: str, fields: tuple[str, ...]) -> JsonSc
         "description": description,
         "type": "object",
         "properties": props,
-        "required": list(fields),
+        "required": [f for f in fields if f not in OPTIONAL_FIELDS],
         "additionalProperties": False,
     }
 
@@ -123,9 +131,11 @@ _METRICS = {
 # --------------------------------------------------------------------------------------------
 # the channel list, in the order each step's messages are written
 
-_STATE_FIELDS = ("step", "time", "positions", "velocities", "destinations", "landed")
-_CONTROL_FIELDS = ("step", "gains", "u", "guidance", "flockmates")
-_REWARD_FIELDS = ("step", "flock", "endpoint", "arrival", "total", "penalty", "reward")
+_STATE_FIELDS = ("step", "time", "positions", "velocities", "destinations", "landed", "inside",
+                 "wind")  # fmt: skip
+_CONTROL_FIELDS = ("step", "gains", "u", "guidance", "flockmates", "obstacle_vector")
+_REWARD_FIELDS = ("step", "flock", "endpoint", "arrival", "total", "incursion", "penalty",
+                  "reward")  # fmt: skip
 
 DATA_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(

@@ -40,6 +40,7 @@ from flockctl.errors import UserError
 from flockctl.evaluation import Controller
 from flockctl.sim import FlockSim
 from flockctl.sim.layout import layout_name
+from flockctl.sim.params import obstacle_features
 from flockctl.types import FloatArray
 
 # Typed as Any: the four constructors differ, and agent.params is checked against each one.
@@ -74,7 +75,9 @@ class PolicyLayout:
     def of(cls, cfg: Config) -> PolicyLayout:
         """The layout a policy built from ``cfg`` has."""
         central = cfg.env.control == "central"
-        return cls(cfg.agent.algo, cfg.env.control, layout_name(cfg.env.obs.frame),
+        observation = layout_name(cfg.env.obs.frame, obstacle_features(cfg.env, cfg.scenario),
+                                  cfg.env.obs.wind)  # fmt: skip
+        return cls(cfg.agent.algo, cfg.env.control, observation,
                    cfg.env.n_drones if central else None)  # fmt: skip
 
     def describe(self) -> str:
@@ -195,6 +198,21 @@ def read_layout(path: Path) -> PolicyLayout | None:
                             str(record["observation"]), record.get("n_drones"))  # fmt: skip
     except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None
+
+
+def fit_observation(cfg: Config, path: Path) -> Config:
+    """``cfg`` with ``env.obs.obstacles: auto`` resolved to what the checkpoint at ``path``
+    expects, so a policy trained with obstacle features flies an open world (its features
+    then read "none in range"). An explicit true/false is left alone: a mismatch is then
+    the one-sentence error of ``load_weights``."""
+    trained = read_layout(path) if path.is_file() else None
+    if trained is None or cfg.env.obs.obstacles != "auto":
+        return cfg
+    wants = "+obstacles" in trained.observation
+    if wants == obstacle_features(cfg.env, cfg.scenario):
+        return cfg
+    obs = cfg.env.obs.model_copy(update={"obstacles": wants})
+    return cfg.model_copy(update={"env": cfg.env.model_copy(update={"obs": obs})})
 
 
 # What torch.load(weights_only=True) and zipfile raise on a file that is not a clean checkpoint

@@ -16,7 +16,7 @@ from flockctl.baseline import tuned_gains
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
 from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
-from flockctl.learn.agents import build_model, controller, load_weights
+from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
 from flockctl.runs import (
     RunError,
     latest_run,
@@ -78,6 +78,7 @@ def evaluate_run(
         tuned_gains(against) if against is not None else (cfg.baseline.gains, "baseline.gains")
     )
     path = checkpoint_path(run, checkpoint)
+    cfg = fit_observation(cfg, path)
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     load_weights(model, path, cfg)
     folder = make_folder(run / "evals", stamp())

@@ -7,17 +7,20 @@ no GUI backend, safe in tests, CI and worker processes. ``savefig`` renders them
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import yaml
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
+from matplotlib.patches import Circle, Rectangle
 from pydantic import ValidationError
 
 from flockctl.config import Config, EnvConfig
+from flockctl.errors import UserError
 from flockctl.palette import drone_colors as drone_colors  # shared with the Foxglove scene
+from flockctl.sim.scene import fixed_obstacles
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -63,6 +66,28 @@ def draw_map(ax: Axes, env: EnvConfig) -> None:
             zorder=0.5,
         )
     )
+
+
+def obstacles_of(trace: EpisodeTrace | None, cfg: Config) -> FloatArray:
+    """(K, 5) obstacles of an episode (its MCAP metadata), else the config's fixed ones."""
+    if trace is not None and "obstacles" in trace.metadata:
+        rows = np.asarray(json.loads(trace.metadata["obstacles"]), dtype=np.float64)
+        return rows.reshape(-1, 5)
+    try:
+        return fixed_obstacles(cfg.env, cfg.scenario)
+    except UserError:
+        return np.zeros((0, 5))
+
+
+def draw_obstacles(ax: Axes, rows: FloatArray) -> None:
+    """Obstacles as hatched grey shapes: circles (no-fly zones) and boxes (blocks)."""
+    face, edge = (0.45, 0.45, 0.5, 0.35), (0.3, 0.3, 0.35, 0.9)
+    for k, (kind, a, b, c, d) in enumerate(np.asarray(rows, dtype=np.float64).tolist()):
+        label = "obstacles" if k == 0 else None
+        patch = Circle((a, b), c) if kind == 0.0 else Rectangle((a, b), c - a, d - b)
+        patch.set(facecolor=face, edgecolor=edge, hatch="//", linewidth=1.0, zorder=1,
+                  label=label)  # fmt: skip
+        ax.add_patch(patch)
 
 
 def fit_view(ax: Axes, env: EnvConfig, positions: FloatArray, pad: float = 0.04) -> None:

@@ -17,9 +17,11 @@ from flockctl.errors import UserError
 from flockctl.plots._common import (
     LANDED_GREY,
     draw_map,
+    draw_obstacles,
     drone_colors,
     fit_view,
     new_figure,
+    obstacles_of,
     rgba,
     trace_config,
 )
@@ -77,6 +79,7 @@ class _Scene:
         self.trail = max(1, round(TRAIL_S / max(dt, 1e-9)))
         ax = fig.subplots()
         draw_map(ax, cfg.env)
+        draw_obstacles(ax, obstacles_of(trace, cfg))
         dest = np.asarray(trace.destinations[0])
         ax.scatter(dest[:, 0], dest[:, 1], s=60, marker="x", c=self.colors, linewidths=2, zorder=2)
         self.trails = LineCollection([], linewidths=1.5, zorder=2)
@@ -99,6 +102,13 @@ class _Scene:
             zorder=3,
         )
         self.text = ax.set_title("", fontsize=10, family="monospace")  # step, time, landed
+        self.wind = np.asarray(trace.wind, dtype=np.float64)  # (T, 2), zeros when calm
+        self.windy = bool(np.abs(self.wind).max() > 0)
+        # The wind (uniform over the map) as one arrow in the corner, 5 m per m/s².
+        self.wind_arrow = ax.quiver([0.08 * cfg.env.width], [0.92 * cfg.env.height],
+                                    [0.0], [0.0], angles="xy", scale_units="xy", scale=0.2,
+                                    color="tab:cyan", width=0.008, zorder=5,
+                                    visible=self.windy)  # fmt: skip
         fit_view(ax, cfg.env, self.pos)
         fig.suptitle(f"Episode replay, N = {n} (arrows: velocity × {ARROW_S:g} s)", fontsize=10)
 
@@ -115,11 +125,14 @@ class _Scene:
         self.trails.set_segments(list(segs))
         self.trails.set_colors(rgba(cols))
         n_landed = int(landed.sum())
+        w = self.wind[k]
+        wind = f"   wind ({w[0]:+.1f}, {w[1]:+.1f}) m/s²" if self.windy else ""
         self.text.set_text(
             f"step {int(self.step[k]):4d}   t = {self.time[k]:6.1f} s   "
-            f"landed {n_landed}/{landed.size}"
+            f"landed {n_landed}/{landed.size}{wind}"
         )
-        return [self.dots, self.arrows, self.trails, self.text]
+        self.wind_arrow.set_UVC([w[0]], [w[1]])
+        return [self.dots, self.arrows, self.trails, self.text, self.wind_arrow]
 
     def _trail_segments(self, k: int) -> tuple[FloatArray, FloatArray]:
         """Segments of the last ``trail`` steps of every drone, older ones more transparent."""

@@ -9,7 +9,7 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from flockctl.config import Config, reward_constants
-from flockctl.plots._common import draw_map, fit_view, new_figure
+from flockctl.plots._common import draw_map, draw_obstacles, fit_view, new_figure, obstacles_of
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -87,6 +87,7 @@ def reward_field(
     destination: FloatArray | None = None,
     grid: int = GRID,
     label: str | None = None,
+    obstacles: FloatArray | None = None,
 ) -> Figure:
     """Figure 16: the reward a drone would earn at each map point, the others posed at
     ``positions`` (N−1, 2), its destination ``destination`` (2,); default ``default_scene``.
@@ -120,6 +121,8 @@ def reward_field(
     fig.colorbar(mesh, ax=ax, label="step reward of the drone at (x, y) [-]")
     if (lo < 0).any() or (hi > [e.width, e.height]).any():  # else the map is the plot's frame
         draw_map(ax, e)
+    # Obstacles outlined: inside one a drone pays reward.incursion_penalty per step on top.
+    draw_obstacles(ax, obstacles_of(None, cfg) if obstacles is None else obstacles)
     ax.scatter(
         others[:, 0],
         others[:, 1],

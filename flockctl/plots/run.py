@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 
 from flockctl.config import Config, ConfigError
 from flockctl.io import EpisodeFileError, read_episode
-from flockctl.plots._common import save
+from flockctl.plots._common import obstacles_of, save
 from flockctl.plots.compare import compare_runs
 from flockctl.plots.reward import penalty_curve, reward_field, scene_from_trace
 from flockctl.plots.series import gains_over_time, metric_series
@@ -144,7 +144,8 @@ def _reward_field(run: RunData) -> Figure:
         return reward_field(run.config, label=f"{run.label}, default scene (no episode)")
     others, dest = scene_from_trace(trace)
     label = f"{run.label}: drone 0 at the start of seed {_seed(run, trace)}"
-    return reward_field(run.config, others, dest, label=label)
+    return reward_field(run.config, others, dest, label=label,
+                        obstacles=obstacles_of(trace, run.config))  # fmt: skip
 
 
 def _is_training(run: RunData) -> bool:

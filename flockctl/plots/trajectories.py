@@ -11,10 +11,12 @@ from matplotlib.lines import Line2D
 from flockctl.config import Config
 from flockctl.plots._common import (
     draw_map,
+    draw_obstacles,
     drone_colors,
     fit_view,
     landing_steps,
     new_figure,
+    obstacles_of,
     outcome,
     rgba,
 )
@@ -41,6 +43,7 @@ def trajectories(
     fig = new_figure(8.0, 6.5, square=True)
     ax = fig.subplots()
     draw_map(ax, cfg.env)
+    draw_obstacles(ax, obstacles_of(trace, cfg))
     paths = LineCollection(list(pos.transpose(1, 0, 2)), colors=rgba(colors), linewidths=1.4)
     ax.add_collection(paths)
     start, dest = pos[0], np.asarray(trace.destinations[0], dtype=np.float64)

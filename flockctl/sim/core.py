@@ -19,7 +19,8 @@ from flockctl.errors import UserError
 from flockctl.sim import kernels as K
 from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
-from flockctl.sim.scene import make_scene
+from flockctl.sim.scene import make_scene, max_obstacles
+from flockctl.sim.world import AVO_NEAR, N_AVO
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 
@@ -58,14 +59,18 @@ class SimulationDiverged(UserError, RuntimeError):
 
 
 class FlockSim:
-    """B independent flocks of N drones under the guidance law of docs/model.md §2, rewarded per §3.
+    """B independent flocks of N drones under the guidance law of docs/model.md §2, rewarded
+    per §3, among the obstacles and in the wind of §11.
 
     State (float64): ``positions``, ``velocities``, ``destinations`` (B, N, 2), ``landed``
-    (B, N), ``t`` (B,) steps taken. After ``step``: ``obs`` (B, N, D) float32, ``reward``
-    (B,) team reward, ``terms`` (B, N, 4) per-drone (r_f, r_e, arrival, total), ``penalty``
-    (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and ``u`` (B, N, 2) as applied,
-    ``guidance_prev`` (B, N, 5, 2) and ``flockmates_prev`` (B, N) that produced this step's
-    control; ``guidance``/``flockmates`` are those of the current state.
+    (B, N), ``t`` (B,) steps taken, ``obstacles`` (B, M, 5) with ``n_obstacles`` (B,) rows
+    used, ``wind`` (B, 6) (``kernels.WIND_*``). After ``step``: ``obs`` (B, N, D) float32,
+    ``reward`` (B,) team reward, ``terms`` (B, N, 5) per-drone (r_f, r_e, arrival, total,
+    incursion), ``penalty`` (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and
+    ``u`` (B, N, 2) as applied, ``guidance_prev`` (B, N, 5, 2), ``flockmates_prev`` (B, N)
+    and ``avoidance_prev`` (B, N, 4) that produced this step's control;
+    ``guidance``/``flockmates``/``avoidance`` are those of the current state (``avoidance``
+    columns: V_O x, y, nearest obstacle distance, inside; ``flockctl.sim.world``).
 
     ``reset`` and ``step`` run on numba's threads, every core by default (``set_threads``);
     the numbers do not depend on how many.
@@ -77,7 +82,7 @@ class FlockSim:
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.params = params
-        self.scenario = scenario or ScenarioConfig()
+        self.scenario = scenario or params.scenario
         self.batch = b = batch
         self.n = n = params.n_drones
         self._prm = params.pack()
@@ -108,6 +113,20 @@ class FlockSim:
         # different threads, so a shared buffer would be overwritten mid-sum.
         self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
+        # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
+        # at least one row, so the kernels' arrays are never empty), the avoidance field of
+        # the current state and of the pre-step state (swapped like the guidance), the wind
+        # state and the gusts' draws. All zero without obstacles or wind.
+        m = max(max_obstacles(self.scenario), 1)
+        self.obstacles: FloatArray = np.zeros((b, m, 5))
+        self.n_obstacles: IntArray = np.zeros(b, dtype=np.int64)
+        self.avoidance: FloatArray = np.zeros((b, n, N_AVO))
+        self.avoidance_prev: FloatArray = np.zeros((b, n, N_AVO))
+        self.avoidance[:, :, AVO_NEAR] = np.inf
+        self.avoidance_prev[:, :, AVO_NEAR] = np.inf
+        self.wind: FloatArray = np.zeros((b, K.N_WIND))
+        gusty = params.env.wind.gust_std > 0
+        self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
 
     @property
     def drone_rewards(self) -> FloatArray:
@@ -130,9 +149,18 @@ class FlockSim:
             raise ValueError(f"reset needs one generator per flock: {len(idx)} != {len(rngs)}")
         mask = np.zeros(self.batch, dtype=np.bool_)
         env = self.params.env
+        wind = env.wind
         for b, rng in zip(idx, rngs, strict=True):
-            pos, vel, dest = make_scene(rng, env, self.scenario, self.params.h, options)
+            pos, vel, dest, obst = make_scene(rng, env, self.scenario, self.params.h, options)
             self.positions[b], self.velocities[b], self.destinations[b] = pos, vel, dest
+            self.n_obstacles[b] = len(obst)
+            self.obstacles[b, : len(obst)] = obst
+            self.wind[b] = 0.0
+            if wind.gust_std > 0:  # g_0 ~ N(0, σ² I), then every step's draw (§11.2)
+                self.wind[b, K.WIND_GX : K.WIND_GY + 1] = rng.normal(0.0, wind.gust_std, 2)
+                self._noise[b] = rng.standard_normal(self._noise[b].shape)
+            self.wind[b, K.WIND_X] = wind.mean[0] + self.wind[b, K.WIND_GX]
+            self.wind[b, K.WIND_Y] = wind.mean[1] + self.wind[b, K.WIND_GY]
             self.landed[b] = False
             self.t[b] = 0
             self._order[b] = np.arange(self.n)
@@ -146,7 +174,8 @@ class FlockSim:
         K.refresh_batch(
             self._prm, mask, self.positions, self.velocities, self.destinations, self.landed,
             self._order, self.guidance, self.flockmates, self._flock_all, self._flock_mates,
-            self._scratch, self.obs,
+            self._scratch, self.obs, self.obstacles, self.n_obstacles, self.avoidance,
+            self.wind,
         )  # fmt: skip
 
     def step(self, gains: FloatArray | Float32Array) -> None:
@@ -166,10 +195,13 @@ class FlockSim:
             self.guidance_prev, self.flockmates_prev, self._flock_all, self._flock_mates,
             self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward,
             self.terminated, self.truncated, self._status, self._scratch, self.obs,
+            self.obstacles, self.n_obstacles, self.avoidance, self.avoidance_prev, self.wind,
+            self._noise,
         )  # fmt: skip
         # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
         self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
         self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
+        self.avoidance, self.avoidance_prev = self.avoidance_prev, self.avoidance
         if flagged:
             self._raise_status(gains)
 

@@ -25,10 +25,10 @@ GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
 assert len(GUIDANCE_NAMES) == N_GAINS
 
 # Normalising scales of a column (the factors of ``SimParams.obs_scales``; 1 when raw).
-SCALES = ("one", "velocity", "cohesion", "x", "y", "diagonal", "count")
+SCALES = ("one", "velocity", "cohesion", "x", "y", "diagonal", "count", "range", "wind")
 # Bounds of a column: a unit vector, unbounded (1/d, positions), the velocity difference of
 # alignment (|v_j − v_i| ≤ 2 v_max), the cohesion vector (inside r_p), a speed, a count.
-BOUNDS = ("unit", "free", "alignment", "cohesion", "speed", "count")
+BOUNDS = ("unit", "free", "alignment", "cohesion", "speed", "count", "fraction")
 
 
 @dataclass(frozen=True)
@@ -64,19 +64,41 @@ def _axis(axis: str, frame: str) -> list[ObsColumn]:
     return cols
 
 
-def observation_columns(frame: str) -> tuple[ObsColumn, ...]:
-    """The per-drone observation of ``frame`` (``paper``: 15 numbers, ``relative``: 13)."""
+OBSTACLE_COLUMNS = (
+    ObsColumn("V_O.x", "one", "free", "obstacle avoidance field, §11.1 [1/m]"),
+    ObsColumn("V_O.y", "one", "free", "obstacle avoidance field, §11.1 [1/m]"),
+    ObsColumn("d_near", "range", "fraction", "nearest obstacle distance / r_o, 1 if none"),
+)
+"""Appended with ``env.obs.obstacles`` (docs/model.md §11.1)."""
+WIND_COLUMNS = (
+    ObsColumn("w.x", "wind", "free", "wind acceleration w(t) / a_max"),
+    ObsColumn("w.y", "wind", "free", "wind acceleration w(t) / a_max"),
+)
+"""Appended with ``env.obs.wind`` (docs/model.md §11.2)."""
+
+
+def observation_columns(
+    frame: str, obstacles: bool = False, wind: bool = False
+) -> tuple[ObsColumn, ...]:
+    """The per-drone observation of ``frame`` (``paper``: 15 numbers, ``relative``: 13),
+    then the obstacle features (3) and the wind (2) when they are on."""
     count = ObsColumn("|F|", "count", "count", "number of flockmates")
-    return (*_axis("x", frame), *_axis("y", frame), count)
+    return (*_axis("x", frame), *_axis("y", frame), count,
+            *(OBSTACLE_COLUMNS if obstacles else ()), *(WIND_COLUMNS if wind else ()))  # fmt: skip
 
 
-def layout_name(frame: str) -> str:
-    """A short name of the layout, as checkpoints record it: ``paper-15``, ``relative-13``."""
-    return f"{frame}-{len(observation_columns(frame))}"
+def layout_name(frame: str, obstacles: bool = False, wind: bool = False) -> str:
+    """A short name of the layout, as checkpoints record it: ``paper-15``, ``relative-13``,
+    ``paper-15+obstacles``, ``paper-15+obstacles+wind``."""
+    base = f"{frame}-{len(observation_columns(frame))}"
+    return base + ("+obstacles" if obstacles else "") + ("+wind" if wind else "")
 
 
-def observation_bounds(env: EnvConfig, n_drones: int) -> tuple[Float32Array, Float32Array]:
-    """(D,) per-column bounds of one drone's observation under ``env``.
+def observation_bounds(
+    env: EnvConfig, n_drones: int, obstacles: bool = False
+) -> tuple[Float32Array, Float32Array]:
+    """(D,) per-column bounds of one drone's observation under ``env`` (``obstacles``: the
+    obstacle features are on, ``env.obs.obstacles`` resolved).
 
     Unbounded columns (1/d separation, positions that may leave the map) get the largest
     float32: an infinite bound makes gymnasium's checker warn.
@@ -92,16 +114,17 @@ def observation_bounds(env: EnvConfig, n_drones: int) -> tuple[Float32Array, Flo
         "cohesion": c_lim,
         "speed": v_lim,
         "count": 1.0 if norm else float(n_drones - 1),
+        "fraction": 1.0,
     }
-    cols = observation_columns(env.obs.frame)
+    cols = observation_columns(env.obs.frame, obstacles, env.obs.wind)
     hi = np.array([limit[c.bound] for c in cols], dtype=np.float32)
-    lo = np.where([c.bound == "count" for c in cols], 0.0, -hi).astype(np.float32)
+    lo = np.where([c.bound in ("count", "fraction") for c in cols], 0.0, -hi).astype(np.float32)
     return lo, hi
 
 
-def describe(frame: str, indent: str = "") -> str:
+def describe(frame: str, indent: str = "", obstacles: bool = False, wind: bool = False) -> str:
     """The layout as a plain-text table (one line per column, each with ``indent``)."""
-    cols = observation_columns(frame)
+    cols = observation_columns(frame, obstacles, wind)
     rows = [
         f"{indent}{i:>2}  {c.name:<9} {c.meaning} (scale: {c.scale})" for i, c in enumerate(cols)
     ]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flockctl.config import Config, EnvConfig, PaperReward, RewardConfig
+from flockctl.config import Config, EnvConfig, PaperReward, RewardConfig, ScenarioConfig
 from flockctl.config.derived import reward_constants
 from flockctl.sim.layout import observation_columns
 from flockctl.types import FloatArray
@@ -46,16 +46,45 @@ OBS_X = 23  # of x positions [1/m]
 OBS_Y = 24  # of y positions [1/m]
 OBS_H = 25  # of g − p in the relative frame [1/m]
 OBS_N = 26  # of the flockmate count [-]
-N_SLOTS = 27
+OBST_RANGE = 27  # range r_o of the avoidance field [m]
+OBST_CIRC = 28  # circulation weight c [-]
+OBST_WEIGHT = 29  # weight w_o of V_O under K_s [-]
+OBST_DMIN = 30  # d_min of the field's 1/d [m]
+INCURSION = 31  # penalty per step inside an obstacle [-]
+WINDY = 32  # 1 = wind blows (mean or gusts)
+WIND_MX = 33  # mean wind x [m/s^2]
+WIND_MY = 34  # mean wind y [m/s^2]
+GUST_STD = 35  # gust sigma [m/s^2]
+GUST_TAU = 36  # gust correlation time [s]
+OBS_OBST = 37  # 1 = obstacle features in the observation
+OBS_WIND = 38  # 1 = wind features in the observation
+OBS_W = 39  # observation scale of the wind [s^2/m] (1/a_max)
+N_SLOTS = 40
+
+D_MIN = 0.1
+"""d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
 
 PRESETS = ("paper", "delivery")
 FLOCK_NORMS = ("others", "flockmates")
 FRAMES = ("paper", "relative")
 
 
-def obs_dim(frame: str) -> int:
-    """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one."""
-    return len(observation_columns(frame))
+def obs_dim(frame: str, obstacles: bool = False, wind: bool = False) -> int:
+    """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one,
+    plus 3 obstacle and 2 wind features when on."""
+    return len(observation_columns(frame, obstacles, wind))
+
+
+def has_obstacles(scenario: ScenarioConfig) -> bool:
+    """Whether a scenario's world holds obstacles (fixed ones, or drawn per episode)."""
+    drawn = (scenario.name == "nofly" and scenario.count > 0) or scenario.name == "city"
+    return bool(scenario.circles or scenario.boxes or drawn)
+
+
+def obstacle_features(env: EnvConfig, scenario: ScenarioConfig) -> bool:
+    """``env.obs.obstacles`` resolved: ``auto`` means on when the world has obstacles."""
+    wanted = env.obs.obstacles
+    return has_obstacles(scenario) if wanted == "auto" else bool(wanted)
 
 
 @dataclass(frozen=True)
@@ -66,6 +95,7 @@ class SimParams:
     n_drones: int
     env: EnvConfig
     reward: RewardConfig
+    scenario: ScenarioConfig
     h: float
     k_f: float
     k_e: float
@@ -77,16 +107,19 @@ class SimParams:
     def from_config(cls, cfg: Config) -> SimParams:
         """Derive the numeric parameters of ``cfg`` (``k_f``, ``k_e``, ``k_p`` per docs/model.md
         §3.1)."""
-        return cls.from_parts(cfg.env, cfg.reward)
+        return cls.from_parts(cfg.env, cfg.reward, cfg.scenario)
 
     @classmethod
-    def from_parts(cls, env: EnvConfig, reward: RewardConfig) -> SimParams:
-        """Derive the numeric parameters from the two config groups the simulator reads."""
+    def from_parts(
+        cls, env: EnvConfig, reward: RewardConfig, scenario: ScenarioConfig | None = None
+    ) -> SimParams:
+        """Derive the numeric parameters from the config groups the simulator reads."""
         k = reward_constants(env, reward)
         return cls(
             n_drones=env.n_drones,
             env=env,
             reward=reward,
+            scenario=scenario or ScenarioConfig(),
             h=k.h,
             k_f=k.k_f,
             k_e=k.k_e,
@@ -96,9 +129,14 @@ class SimParams:
         )
 
     @property
+    def obstacle_features(self) -> bool:
+        """Whether the observation carries the obstacle features."""
+        return obstacle_features(self.env, self.scenario)
+
+    @property
     def obs_dim(self) -> int:
         """Per-drone observation length."""
-        return obs_dim(self.env.obs.frame)
+        return obs_dim(self.env.obs.frame, self.obstacle_features, self.env.obs.wind)
 
     def pack(self) -> FloatArray:
         """The flat parameter vector the kernels read, slots named by this module's constants."""
@@ -128,6 +166,18 @@ class SimParams:
         p[HEIGHT] = e.height
         p[H] = self.h
         p[OBS_V : OBS_N + 1] = self.obs_scales() if e.obs.normalize else 1.0
+        p[OBST_RANGE] = e.obstacle_range
+        p[OBST_CIRC] = e.obstacle_circulation
+        p[OBST_WEIGHT] = e.obstacle_weight
+        p[OBST_DMIN] = D_MIN
+        p[INCURSION] = r.incursion_penalty
+        p[WINDY] = float(e.wind.on)
+        p[WIND_MX], p[WIND_MY] = e.wind.mean
+        p[GUST_STD] = e.wind.gust_std
+        p[GUST_TAU] = e.wind.tau
+        p[OBS_OBST] = float(self.obstacle_features)
+        p[OBS_WIND] = float(e.obs.wind)
+        p[OBS_W] = self.feature_scales()[1]
         return p
 
     def obs_scales(self) -> tuple[float, float, float, float, float, float]:
@@ -142,3 +192,10 @@ class SimParams:
         r_p = e.perception_radius if e.perception_radius > 0 else 1.0
         per_mate = 1.0 / (self.n_drones - 1) if self.n_drones > 1 else 0.0
         return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
+
+    def feature_scales(self) -> tuple[float, float]:
+        """Factors (range, wind) of the obstacle and wind features of docs/model.md §11,
+        applied whether or not the rest is normalised: the nearest obstacle's distance by
+        r_o (then capped at 1), the wind by a_max (10 m/s² when it is off)."""
+        e = self.env
+        return 1.0 / e.obstacle_range, 1.0 / (10.0 if e.a_max is None else e.a_max)

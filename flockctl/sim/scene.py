@@ -1,5 +1,13 @@
-"""Starting scenes: rejection sampling of starts and destinations, and posed scenes (docs/model.md
-§2.6)."""
+"""Starting scenes: rejection sampling of starts, destinations and obstacles, and posed scenes
+(docs/model.md §2.6, §11.1).
+
+A scene is the drones' starts, velocities and destinations and the world's obstacles, rows
+``[kind, a, b, c, d]`` of ``flockctl.sim.world`` (circles ``[0, x, y, r, 0]``, boxes
+``[1, x0, y0, x1, y1]``): the fixed ``scenario.circles`` and ``scenario.boxes`` of any
+scenario, the city's blocks, and the no-fly circles drawn per episode after the starts and
+destinations. Starts and destinations keep ``scenario.clearance`` from every obstacle (the
+no-fly circles are drawn to keep it). Without obstacles no draw changes: the world of §2.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +19,7 @@ import numpy as np
 
 from flockctl.config import EnvConfig, ScenarioConfig
 from flockctl.errors import UserError
+from flockctl.sim.world import BOX, CIRCLE, distances
 from flockctl.types import BoolArray, FloatArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
@@ -39,6 +48,41 @@ def _conflicts(pts: np.ndarray, min_sep: float) -> np.ndarray:
             if dx * dx + dy * dy < s2:
                 out[max(i, j)] = True
     return out
+
+
+def city_blocks(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
+    """(nx·ny, 5) the city's equal blocks, filling the map inside ``env.margin`` with streets
+    ``scenario.street`` wide between them."""
+    nx, ny = scenario.blocks
+    m, st = env.margin, scenario.street
+    bw = (env.width - 2 * m - (nx - 1) * st) / nx
+    bh = (env.height - 2 * m - (ny - 1) * st) / ny
+    if bw <= 0 or bh <= 0:
+        raise SceneError(
+            f"scenario.blocks={list(scenario.blocks)} with scenario.street={st:g} m do not fit "
+            f"the map inside env.margin ({env.width:g} × {env.height:g} m, margin {m:g} m)"
+        )
+    rows = [[BOX, m + k * (bw + st), m + j * (bh + st), m + k * (bw + st) + bw,
+             m + j * (bh + st) + bh] for j in range(ny) for k in range(nx)]  # fmt: skip
+    return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
+
+def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
+    """(K, 5) the obstacles every episode of ``scenario`` has: its fixed circles and boxes,
+    and the city's blocks."""
+    rows = [[CIRCLE, x, y, r, 0.0] for x, y, r in scenario.circles]
+    rows += [[BOX, x0, y0, x1, y1] for x0, y0, x1, y1 in scenario.boxes]
+    out = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    if scenario.name == "city":
+        out = np.vstack([out, city_blocks(env, scenario)])
+    return out
+
+
+def max_obstacles(scenario: ScenarioConfig) -> int:
+    """The most obstacles an episode of ``scenario`` can have."""
+    drawn = scenario.count if scenario.name == "nofly" else 0
+    city = scenario.blocks[0] * scenario.blocks[1] if scenario.name == "city" else 0
+    return len(scenario.circles) + len(scenario.boxes) + drawn + city
 
 
 def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, FloatArray]:
@@ -80,8 +124,11 @@ def _place(
     what: str,
     anchor: FloatArray | None = None,
     min_trip: float = 0.0,
+    obstacles: FloatArray | None = None,
+    clearance: float = 0.0,
 ) -> FloatArray:
-    """Points in ``box`` pairwise ≥ ``min_sep`` apart and ≥ ``min_trip`` from ``anchor``."""
+    """Points in ``box`` pairwise ≥ ``min_sep`` apart, ≥ ``min_trip`` from ``anchor`` and ≥
+    ``clearance`` from every obstacle."""
     n = box.shape[0]
     pts = np.empty((n, 2))
     bad = np.ones(n, dtype=np.bool_)
@@ -90,13 +137,42 @@ def _place(
         bad = _conflicts(pts, min_sep)
         if anchor is not None:
             bad |= np.hypot(*(pts - anchor).T) < min_trip
+        if obstacles is not None and len(obstacles):
+            bad |= distances(pts, obstacles) < clearance
         if not bad.any():
             return pts
     raise SceneError(
         f"could not place {n} {what} after {MAX_ROUNDS} rounds of rejection sampling "
-        f"(env.min_separation={min_sep:g}, min trip {min_trip:g} m): lower env.n_drones, "
-        "env.min_separation or env.min_trip, or enlarge the map"
+        f"(env.min_separation={min_sep:g}, min trip {min_trip:g} m, obstacle clearance "
+        f"{clearance:g} m): lower env.n_drones, env.min_separation, env.min_trip or "
+        "scenario.clearance, or enlarge the map"
     )
+
+
+def nofly_circles(
+    rng: np.random.Generator, env: EnvConfig, scenario: ScenarioConfig, points: FloatArray
+) -> FloatArray:
+    """(count, 5) random no-fly circles: centres uniform in the map inside ``env.margin``,
+    radii uniform in ``scenario.radius``, each ``scenario.clearance`` from every point."""
+    m = env.margin
+    out = np.zeros((scenario.count, 5))
+    lo, hi = scenario.radius
+    span = np.array([env.width, env.height]) - 2 * m
+    for k in range(scenario.count):
+        for _ in range(MAX_ROUNDS):
+            x, y = m + rng.random(2) * span
+            r = lo + rng.random() * (hi - lo)
+            if np.hypot(points[:, 0] - x, points[:, 1] - y).min() >= r + scenario.clearance:
+                out[k] = (CIRCLE, x, y, r, 0.0)
+                break
+        else:
+            raise SceneError(
+                f"could not place no-fly circle {k + 1} of {scenario.count} after "
+                f"{MAX_ROUNDS} tries (radius {lo:g}–{hi:g} m, clearance "
+                f"{scenario.clearance:g} m): lower scenario.count, scenario.radius or "
+                "scenario.clearance"
+            )
+    return out
 
 
 def _posed(options: Mapping[str, Any], key: str, n: int) -> FloatArray | None:
@@ -120,13 +196,30 @@ def make_scene(
     scenario: ScenarioConfig,
     h: float,
     options: Mapping[str, Any] | None = None,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(N, 2) positions, velocities, destinations: posed by ``options`` where given, else sampled.
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(N, 2) positions, velocities, destinations — posed by ``options`` where given, else
+    sampled — and the episode's (K, 5) obstacles.
 
-    A posed scene is taken as it is (no constraint is enforced on what the caller chose);
-    whatever it leaves out is sampled, destinations still respecting the trip length.
+    A posed scene is taken as it is (no constraint is enforced on what the caller chose, a
+    drone may start inside an obstacle); whatever it leaves out is sampled, destinations
+    still respecting the trip length and the clearance.
     """
-    options = options or {}
+    fixed = fixed_obstacles(env, scenario)
+    pos, vel, dest = _drones(rng, env, scenario, h, options or {}, fixed)
+    if scenario.name == "nofly" and scenario.count:
+        fixed = np.vstack([fixed, nofly_circles(rng, env, scenario, np.vstack([pos, dest]))])
+    return pos, vel, dest, fixed
+
+
+def _drones(
+    rng: np.random.Generator,
+    env: EnvConfig,
+    scenario: ScenarioConfig,
+    h: float,
+    options: Mapping[str, Any],
+    obstacles: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Starts, velocities and destinations of ``make_scene``."""
     unknown = set(options) - set(POSE_KEYS)
     if unknown:
         raise SceneError(
@@ -139,11 +232,13 @@ def make_scene(
     for attempt in range(1 if posed_pos is not None else SCENE_ATTEMPTS):
         pos = posed_pos
         if pos is None:
-            pos = _place(rng, start_box, env.min_separation, "starts")
+            pos = _place(rng, start_box, env.min_separation, "starts", obstacles=obstacles,
+                         clearance=scenario.clearance)  # fmt: skip
         if posed_dest is not None:
             return pos, np.zeros((n, 2)) if vel is None else vel, posed_dest
         try:
-            dest = _place(rng, dest_box, env.min_separation, "destinations", pos, env.min_trip * h)
+            dest = _place(rng, dest_box, env.min_separation, "destinations", pos,
+                          env.min_trip * h, obstacles, scenario.clearance)  # fmt: skip
         except SceneError:
             if attempt == SCENE_ATTEMPTS - 1 or posed_pos is not None:
                 raise

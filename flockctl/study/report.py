@@ -258,8 +258,9 @@ def generalise(
             learned = []
             for seed_run_ in cell.runs:
                 cfg = run_config(seed_run_.run, [f"env.n_drones={n}"])
+                weights = seed_run_.run / f"{cfg.train.final_checkpoint}.zip"
                 model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-                load_weights(model, seed_run_.run / f"{cfg.train.final_checkpoint}.zip", cfg)
+                load_weights(model, weights, cfg)
                 rows = evaluate(cfg, controller(model, cfg), seeds).rows
                 learned.append([r["return"] for r in rows])
             m, t = np.array(learned), np.array(tuned)

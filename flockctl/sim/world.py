@@ -1,0 +1,123 @@
+"""Obstacles and wind of one flock (N, …): the avoidance field and the gusts (docs/model.md §11).
+
+Obstacles are rows ``[kind, a, b, c, d]`` of a flock's ``(M, 5)`` array, the first
+``n_obst`` of them used: a circle (kind 0) ``[0, x, y, r, 0]``, a box (kind 1)
+``[1, x0, y0, x1, y1]``. ``avoidance`` writes, per drone, ``[V_O,x, V_O,y, d_near, inside]``
+into an ``(N, 4)`` array: the avoidance vector of §11.1, the distance to the nearest
+obstacle (inf without one) and 1.0 where the drone is inside (or on) some obstacle. With no
+obstacle nothing here runs, so the obstacle-free world is §2 exactly.
+
+The gusts are an Ornstein–Uhlenbeck process per flock (§11.2) whose standard normal draws
+are taken from the episode's generator at reset; ``gust_step`` advances it one step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flockctl.sim.pairs import FAST
+
+CIRCLE, BOX = 0.0, 1.0
+"""Obstacle kinds (column 0 of an obstacle row)."""
+AVO_X, AVO_Y, AVO_NEAR, AVO_INSIDE = range(4)
+"""Columns of the per-drone avoidance array."""
+N_AVO = 4
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def nearest(row: np.ndarray, px: float, py: float) -> tuple[float, float, float]:
+    """(d, n_x, n_y) of a point and one obstacle: the distance to its nearest point q and
+    the unit vector from q to the point; inside or on the obstacle d = 0 and n is the
+    outward normal of the nearest boundary (circle: from the centre, (1, 0) at the centre;
+    box: the nearest face, the first of −x, +x, −y, +y on ties)."""
+    if row[0] == CIRCLE:
+        dx = px - row[1]
+        dy = py - row[2]
+        rr = math.sqrt(dx * dx + dy * dy)
+        if rr == 0.0:
+            return 0.0, 1.0, 0.0
+        d = rr - row[3]
+        return (d if d > 0.0 else 0.0), dx / rr, dy / rr
+    qx = min(max(px, row[1]), row[3])
+    qy = min(max(py, row[2]), row[4])
+    dx = px - qx
+    dy = py - qy
+    dd = math.sqrt(dx * dx + dy * dy)
+    if dd > 0.0:
+        return dd, dx / dd, dy / dd
+    # Inside or on the boundary: the face with the least depth, in the order −x, +x, −y, +y.
+    best, nx, ny = px - row[1], -1.0, 0.0
+    if row[3] - px < best:
+        best, nx, ny = row[3] - px, 1.0, 0.0
+    if py - row[2] < best:
+        best, nx, ny = py - row[2], 0.0, -1.0
+    if row[4] - py < best:
+        nx, ny = 0.0, 1.0
+    return 0.0, nx, ny
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def avoidance(
+    pos: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    obst: np.ndarray,
+    n_obst: int,
+    r_o: float,
+    circulation: float,
+    d_min: float,
+    out: np.ndarray,
+) -> None:
+    """(N, 4) ``V_O = Σ_{o: d < r_o} (1/max(d, d_min) − 1/r_o)(n + c·t)``, the nearest
+    distance and the inside flag of every drone (docs/model.md §11.1).
+
+    ``t = (−n_y, n_x)``, negated when it points away from the destination (``t·(g − p) <
+    0``), so the field turns a drone round an obstacle on its destination's side. Landed
+    drones get no field (their distance and inside flag are still written).
+    """
+    inv_r = 1.0 / r_o
+    for i in range(pos.shape[0]):
+        px, py = pos[i, 0], pos[i, 1]
+        gx, gy = dest[i, 0] - px, dest[i, 1] - py
+        vx = vy = 0.0
+        near = np.inf
+        inside = 0.0
+        for k in range(n_obst):
+            d, nx, ny = nearest(obst[k], px, py)
+            near = min(near, d)
+            if d == 0.0:
+                inside = 1.0
+            if d < r_o and not landed[i]:
+                m = 1.0 / max(d, d_min) - inv_r
+                tx, ty = -ny, nx
+                if tx * gx + ty * gy < 0.0:
+                    tx, ty = -tx, -ty
+                vx += m * (nx + circulation * tx)
+                vy += m * (ny + circulation * ty)
+        out[i, AVO_X] = vx
+        out[i, AVO_Y] = vy
+        out[i, AVO_NEAR] = near
+        out[i, AVO_INSIDE] = inside
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def gust_step(gust: np.ndarray, xi: np.ndarray, dt: float, tau: float, sigma: float) -> None:
+    """``g ← g (1 − dt/τ) + σ sqrt(2 dt/τ) ξ`` in place (an Ornstein–Uhlenbeck step)."""
+    keep = 1.0 - dt / tau
+    kick = sigma * math.sqrt(2.0 * dt / tau)
+    gust[0] = gust[0] * keep + kick * xi[0]
+    gust[1] = gust[1] * keep + kick * xi[1]
+
+
+@nb.njit(cache=True)
+def distances(points: np.ndarray, obst: np.ndarray) -> np.ndarray:
+    """(K,) each point's distance to the nearest of the obstacles ``obst`` (M, 5); 0 inside."""
+    out = np.full(points.shape[0], np.inf)
+    for i in range(points.shape[0]):
+        for k in range(obst.shape[0]):
+            d, _, _ = nearest(obst[k], points[i, 0], points[i, 1])
+            out[i] = min(out[i], d)
+    return out

@@ -1,0 +1,313 @@
+"""Obstacles and wind (docs/model.md §11): the avoidance field by hand, incursions, scenes,
+the gusts' statistics, the checkers in every new world, policies across worlds, MCAP."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import SMOKE
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from reference import make_sim
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from flockctl.audit import audit
+from flockctl.config import load_config
+from flockctl.envs import FlockEnv, LearnerView
+from flockctl.evaluation import constant, evaluate
+from flockctl.sim import FlockSim, SceneError, SimParams
+from flockctl.sim import kernels as K
+from flockctl.sim.scene import city_blocks, make_scene
+from flockctl.sim.world import BOX, CIRCLE, avoidance, nearest
+
+R_O, C, D_MIN = 15.0, 1.0, 0.1
+WORLDS = {
+    "nofly": ["scenario=nofly"],
+    "city": ["scenario=city"],
+    "windy": ["env=windy"],
+    "windy, sensed": ["env=windy", "env.obs.wind=true"],
+}
+
+
+def field(p: tuple[float, float], g: tuple[float, float], rows: list[list[float]],
+          landed: bool = False) -> np.ndarray:  # fmt: skip
+    """[V_O,x, V_O,y, d_near, inside] of one drone at p flying to g."""
+    out = np.zeros((1, 4))
+    obst = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    avoidance(np.array([p], float), np.array([g], float), np.array([landed]), obst, len(obst),
+              R_O, C, D_MIN, out)  # fmt: skip
+    return out[0]
+
+
+def m(d: float) -> float:
+    return 1.0 / max(d, D_MIN) - 1.0 / R_O
+
+
+# --- the avoidance field by hand --------------------------------------------------------------
+
+
+def test_beside_a_circle() -> None:
+    """5 m east of a circle of radius 5 centred at the origin, flying north: n = (1, 0),
+    t = (0, 1) points to the destination."""
+    vo = field((10.0, 0.0), (10.0, 50.0), [[CIRCLE, 0, 0, 5, 0]])
+    assert vo[2] == pytest.approx(5.0) and vo[3] == 0.0
+    np.testing.assert_allclose(vo[:2], [m(5.0) * 1.0, m(5.0) * C * 1.0])
+    south = field((10.0, 0.0), (10.0, -50.0), [[CIRCLE, 0, 0, 5, 0]])
+    np.testing.assert_allclose(south[:2], [m(5.0), -m(5.0)])  # t flipped toward the goal
+
+
+def test_beside_a_box_face_and_at_a_corner() -> None:
+    box = [BOX, 0, 0, 10, 10]
+    vo = field((10.0, 5.0 + 0.0), (30.0, 5.0), [box])  # on the +x face: inside (on it)
+    assert vo[3] == 1.0 and vo[2] == 0.0
+    vo = field((13.0, 5.0), (13.0, 40.0), [box])  # 3 m off the +x face
+    np.testing.assert_allclose(vo[:3], [m(3.0), m(3.0) * C, 3.0])
+    vo = field((13.0, 14.0), (40.0, 40.0), [box])  # off the corner (10, 10): n = (3, 4)/5
+    n = np.array([0.6, 0.8])
+    t = np.array([-0.8, 0.6])
+    if t @ np.array([27.0, 26.0]) < 0:
+        t = -t
+    np.testing.assert_allclose(vo[:2], m(5.0) * (n + C * t))
+    assert vo[2] == pytest.approx(5.0)
+
+
+def test_inside_each_and_at_the_exact_centre() -> None:
+    circle = [CIRCLE, 0, 0, 5, 0]
+    vo = field((0.0, 0.0), (0.0, 50.0), [circle])  # the exact centre: n = (1, 0)
+    assert vo[3] == 1.0 and vo[2] == 0.0
+    np.testing.assert_allclose(vo[:2], [m(0.0), m(0.0)])  # t = (0, 1) toward the goal
+    inside = field((2.0, 0.0), (2.0, 50.0), [circle])
+    np.testing.assert_allclose(inside[:2], [m(0.0), m(0.0)])
+    box = [BOX, 0, 0, 10, 10]
+    d, nx, ny = nearest(np.array(box, float), 2.0, 5.0)  # nearest face −x
+    assert (d, nx, ny) == (0.0, -1.0, 0.0)
+    d, nx, ny = nearest(np.array(box, float), 5.0, 5.0)  # all faces tie: −x first
+    assert (d, nx, ny) == (0.0, -1.0, 0.0)
+    d, nx, ny = nearest(np.array(box, float), 5.0, 9.0)  # nearest +y
+    assert (nx, ny) == (0.0, 1.0)
+
+
+def test_the_field_is_zero_at_its_range_and_for_landed_drones() -> None:
+    circle = [CIRCLE, 0, 0, 5, 0]
+    at_range = field((5.0 + R_O, 0.0), (40.0, 40.0), [circle])
+    np.testing.assert_array_equal(at_range[:2], [0.0, 0.0])
+    just_inside = field((5.0 + R_O - 1e-6, 0.0), (40.0, 40.0), [circle])
+    assert 0 < np.hypot(*just_inside[:2]) < 1e-6  # m → 0 continuously at the edge
+    landed = field((8.0, 0.0), (40.0, 40.0), [circle], landed=True)
+    np.testing.assert_array_equal(landed[:2], [0.0, 0.0])
+    assert landed[2] == pytest.approx(3.0)
+
+
+# --- the step: control, incursion, the obstacle-free world ---------------------------------------
+
+
+@pytest.mark.parametrize("preset", ["delivery", "paper"])
+def test_a_drone_inside_pays_the_incursion_penalty(preset: str) -> None:
+    circle = {"circles": [[50.0, 50.0, 8.0]], "clearance": 0.0}
+    sim = make_sim(2, reward={"preset": preset}, scenario=circle)
+    plain = make_sim(2, reward={"preset": preset})
+    p = np.array([[50.0, 50.0], [10.0, 10.0]])
+    g = np.array([[90.0, 90.0], [90.0, 10.0]])
+    for s in (sim, plain):
+        s.reset([np.random.default_rng(0)], options={"positions": p, "destinations": g})
+        s.step(np.zeros((1, 2, 5)))
+    penalty = sim.params.reward.incursion_penalty
+    assert penalty == 50.0
+    np.testing.assert_allclose(sim.terms[0, :, K.TERM_INCURSION], [penalty, 0.0])
+    np.testing.assert_allclose(sim.drone_rewards[0], plain.drone_rewards[0] - [penalty, 0.0])
+
+
+def test_k_s_carries_the_avoidance_field() -> None:
+    """u = K_s (V_S + w_o V_O) with everything else zero: the drone is pushed off the circle."""
+    sim = make_sim(1, env={"a_max": None}, scenario={"circles": [[0.0, 0.0, 5.0]],
+                                                     "clearance": 0.0})  # fmt: skip
+    sim.reset([np.random.default_rng(0)],
+              options={"positions": [[10.0, 0.0]], "destinations": [[10.0, 50.0]]})  # fmt: skip
+    sim.step(np.array([[[0.0, 2.0, 0.0, 0.0, 0.0]]]))
+    w_o = sim.params.env.obstacle_weight
+    np.testing.assert_allclose(sim.u[0, 0], 2.0 * w_o * m(5.0) * np.array([1.0, C]))
+
+
+def test_far_obstacles_and_no_obstacles_fly_alike() -> None:
+    """Obstacles out of range change nothing: the same trajectory to the bit."""
+    far = {"circles": [[1000.0, 1000.0, 1.0]], "clearance": 0.0}
+    a, b = make_sim(5, scenario=far), make_sim(5)
+    rng = np.random.default_rng(3)
+    for s in (a, b):
+        s.reset([np.random.default_rng(1)])
+    gains = rng.uniform(0, 20, (60, 1, 5, 5))
+    for k in range(60):
+        a.step(gains[k])
+        b.step(gains[k])
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.reward, b.reward)
+
+
+# --- scenes -----------------------------------------------------------------------------------
+
+
+def test_nofly_circles_keep_their_clearance() -> None:
+    cfg = load_config(None, ["scenario=nofly"])
+    for seed in range(10):
+        pos, _, dest, obst = make_scene(np.random.default_rng(seed), cfg.env, cfg.scenario,
+                                        141.42)  # fmt: skip
+        assert obst.shape == (4, 5) and (obst[:, 0] == CIRCLE).all()
+        assert ((obst[:, 3] >= 5.0) & (obst[:, 3] <= 12.0)).all()
+        pts = np.vstack([pos, dest])
+        gap = np.hypot(pts[:, None, 0] - obst[None, :, 1], pts[:, None, 1] - obst[None, :, 2])
+        assert (gap - obst[None, :, 3] >= cfg.scenario.clearance - 1e-9).all()
+
+
+def test_city_blocks_and_streets() -> None:
+    cfg = load_config(None, ["scenario=city"])
+    blocks = city_blocks(cfg.env, cfg.scenario)
+    assert blocks.shape == (9, 5)
+    np.testing.assert_allclose(blocks[0, 1:], [5.0, 5.0, 27.0, 27.0])  # (100 − 10 − 24) / 3
+    np.testing.assert_allclose(blocks[1, 1] - blocks[0, 3], 12.0)  # a street between
+    from flockctl.sim.world import distances
+
+    pos, _, dest, obst = make_scene(np.random.default_rng(0), cfg.env, cfg.scenario, 141.42)
+    assert (distances(np.vstack([pos, dest]), obst) >= 3.0).all()
+    with pytest.raises(SceneError, match=r"do not fit the map"):
+        bad = load_config(None, ["scenario=city", "scenario.street=45"])
+        make_scene(np.random.default_rng(0), bad.env, bad.scenario, 141.42)
+
+
+# --- wind ---------------------------------------------------------------------------------------
+
+
+def test_the_gusts_have_their_stationary_variance_and_correlation_time() -> None:
+    """One flock over 200,000 steps: the OU gusts' variance is σ² (the discrete process's
+    σ²/(1 − dt/2τ)) and their autocorrelation at lag τ is e^(−1) (here (1 − dt/τ)^(τ/dt))."""
+    steps, sigma, tau, dt = 200_000, 1.5, 5.0, 0.1
+    sim = make_sim(1, env={"t_max": steps, "wind": {"gust_std": sigma, "tau": tau}})
+    sim.reset([np.random.default_rng(7)], options={"positions": [[0.0, 0.0]],
+                                                    "destinations": [[1e6, 0.0]]})  # fmt: skip
+    gusts = np.empty((steps, 2))
+    zero = np.zeros((1, 1, 5))
+    for k in range(steps):
+        sim.step(zero)
+        gusts[k] = sim.wind[0, K.WIND_USED_X : K.WIND_USED_Y + 1]
+    var = gusts.var(axis=0)
+    np.testing.assert_allclose(var, sigma**2 / (1 - dt / (2 * tau)), rtol=0.06)
+    lag = round(tau / dt)
+    g = gusts - gusts.mean(axis=0)
+    rho = (g[:-lag] * g[lag:]).mean(axis=0) / g.var(axis=0)
+    np.testing.assert_allclose(rho, (1 - dt / tau) ** lag, atol=0.04)
+    assert abs(rho.mean() - math.exp(-1)) < 0.05
+
+
+def test_wind_is_a_disturbance_after_saturation() -> None:
+    """A hovering drone (zero gains) drifts with the mean wind: v = w t."""
+    sim = make_sim(1, env={"wind": {"mean": [-2.0, 1.0]}})
+    sim.reset([np.random.default_rng(0)], options={"positions": [[50.0, 50.0]],
+                                                    "destinations": [[90.0, 90.0]]})  # fmt: skip
+    for _ in range(10):
+        sim.step(np.zeros((1, 1, 5)))
+    np.testing.assert_allclose(sim.velocities[0, 0], [-2.0, 1.0])  # 10 steps × 0.1 s
+    calm = make_sim(1)
+    assert not calm.params.env.wind.on and calm._noise.shape[1] == 1
+
+
+def test_same_seed_same_wind() -> None:
+    def run(seed: int) -> np.ndarray:
+        sim = make_sim(3, env={"wind": {"gust_std": 1.0}})
+        sim.reset([np.random.default_rng(seed)])
+        out = []
+        for _ in range(30):
+            sim.step(np.full((1, 3, 5), 5.0))
+            out.append(sim.wind[0].copy())
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(4), run(4))
+    assert not np.array_equal(run(4), run(5))
+
+
+# --- the envs in every new world ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("world", list(WORLDS))
+def test_checkers_in_every_new_world(world: str) -> None:
+    overrides = ["env.n_drones=4", *WORLDS[world]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(FlockEnv(overrides=overrides), skip_render_check=True)
+        sb3_check_env(LearnerView(FlockEnv(overrides=overrides)), warn=True)
+    env = FlockEnv(overrides=overrides)
+    extra = (3 if world in ("nofly", "city") else 0) + (2 if "sensed" in world else 0)
+    assert env.observation_space.shape == (4, 15 + extra)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert info["obstacle_vector"].shape == (4, 2) and info["wind"].shape == (2,)
+    assert "incursion" in info["reward_terms"]
+
+
+def test_the_audit_makes_going_round_pay() -> None:
+    cfg = load_config(None, ["scenario=nofly", "audit.episodes=6"])
+    rows = {r.strategy: r for r in audit(cfg)}
+    assert rows["through"].mean_return < rows["straight"].mean_return
+    assert rows["straight"].mean_return > rows["loiter"].mean_return > rows["never"].mean_return
+
+
+def test_metrics_count_incursions_and_clearance() -> None:
+    cfg = load_config(None, ["scenario=nofly", "baseline.gains=[5,0,1,0.1,0.25]"])
+    rows = evaluate(cfg, constant(cfg.baseline.gains), [10000, 10001, 10002]).rows
+    assert sum(r["incursions"] for r in rows) > 0  # K_s = 0: nothing steers round them
+    for r in rows:
+        assert r["incursion_drones"] <= 9 and (r["incursions"] > 0) == (r["incursion_drones"] > 0)
+        assert r["min_clearance"] == 0.0 or r["incursions"] == 0
+    open_rows = evaluate(load_config(None), constant(cfg.baseline.gains), [10000]).rows
+    assert open_rows[0]["incursions"] == 0 and open_rows[0]["min_clearance"] is None
+
+
+# --- policies across worlds, and MCAP ---------------------------------------------------------
+
+
+def test_a_policy_with_obstacle_features_flies_an_open_world(tmp_path: Path) -> None:
+    from flockctl.learn import training
+    from flockctl.learn.agents import LayoutMismatch
+    from flockctl.learn.policy import evaluate_run
+
+    cfg = load_config(SMOKE, ["env.control=shared", "scenario=nofly", "train.progress=false",
+                              "eval.record_mcap=false"])  # fmt: skip
+    run = training.new_run(cfg, root=tmp_path)
+    training.start(cfg, run)
+    ev = evaluate_run(run, ["scenario=uniform", "eval.episodes=1"])  # features read "none"
+    assert ev.config.env.obs.obstacles is True and ev.result.rows[0]["incursions"] == 0
+    plain = load_config(SMOKE, ["env.control=shared", "train.progress=false",
+                                "eval.record_mcap=false"])  # fmt: skip
+    old = training.new_run(plain, root=tmp_path / "old")
+    training.start(plain, old)
+    assert evaluate_run(old, ["eval.episodes=1"]).result.rows  # an open world: flies
+    with pytest.raises(LayoutMismatch) as info:
+        evaluate_run(old, ["scenario=nofly", "env.obs.obstacles=true", "eval.episodes=1"])
+    assert "observation paper-15;" in str(info.value)
+    assert "observation paper-15+obstacles" in str(info.value)
+
+
+def test_mcap_carries_the_obstacles_and_the_wind(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from flockctl.io import read_episode
+
+    cfg = load_config(None, ["scenario=city", "env=windy", "env.n_drones=3"])
+    res = evaluate(cfg, constant(cfg.baseline.gains), [3], record_dir=tmp_path)
+    trace = read_episode(res.files[0])
+    assert len(json.loads(trace.metadata["obstacles"])) == 9
+    assert trace.wind.shape == (trace.n_steps, 2) and np.abs(trace.wind[1:]).max() > 0
+    with res.files[0].open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        first: Any = next(m for _, _, _, m in reader.iter_decoded_messages(topics=["/scene"]))
+    obstacles = next(e for e in first.entities if e.id == "obstacles")
+    assert len(obstacles.cubes) == 9 and len(obstacles.cylinders) == 0
+
+
+def test_the_budget_counts_obstacle_worlds_too() -> None:
+    sim = FlockSim(SimParams.from_config(load_config(None, ["scenario=nofly"])), batch=2)
+    assert sim.obstacles.shape == (2, 4, 5)
