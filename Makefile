@@ -4,7 +4,8 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup train audit test test-slow lint format type bench bench-train clean
+.PHONY: setup train audit study study-worlds test test-slow lint format type bench bench-train \
+	bench-study clean
 
 setup: $(STAMP)
 
@@ -23,6 +24,19 @@ train: $(STAMP)
 
 audit: $(STAMP)
 	$(VENV)/bin/flockctl reward audit
+
+# The README's studies: train, tune and pair every trial, then report across training seeds.
+# Each report lands in its study folder's report/ (the newest study of that experiment).
+newest = $$(ls -d runs/*_$(1)_sweep | tail -1)
+
+study: $(STAMP)
+	$(VENV)/bin/flockctl sweep conf/study/headline.yaml
+	$(VENV)/bin/flockctl report $(call newest,study-headline) --eval-n 3,5,9,25,50
+
+study-worlds: $(STAMP)
+	$(VENV)/bin/flockctl sweep conf/study/worlds.yaml
+	$(VENV)/bin/flockctl sweep conf/study/windy.yaml
+	$(VENV)/bin/flockctl report $(call newest,study-worlds) $(call newest,study-windy)
 
 # What CI runs: lint, types, then the tests (the e2e ones included, the slow ones not).
 # pytest exits 5 when it collects nothing; say so instead of failing with a bare code.
@@ -50,6 +64,9 @@ bench: $(STAMP)
 
 bench-train: $(STAMP)
 	$(PY) benchmarks/train_throughput.py
+
+bench-study: $(STAMP)
+	$(PY) benchmarks/study_throughput.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -262,6 +262,20 @@ def test_a_clear_winner_is_named(tmp_path: Path) -> None:
     assert cell.difference.low == pytest.approx(10.0) and cell.improvement.mean == 1.0  # type: ignore[union-attr]
 
 
+def test_cells_of_two_studies_are_never_merged(tmp_path: Path) -> None:
+    # Each study paired its trials with its own tuned gains: pooling them would mix references.
+    one = _fixture_study(tmp_path / "a")
+    two = _fixture_study(tmp_path / "b")
+    info = json.loads((two / "study.json").read_text())
+    (two / "study.json").write_text(json.dumps({**info, "experiment": "other"}))
+    names = [c.name for c in build([one, two]).cells]
+    assert names == ["fix", "other"]
+    three = _fixture_study(tmp_path / "c")
+    three = three.rename(three.with_name("20260102-000000_fix_sweep"))
+    same = [c.name for c in build([one, three]).cells]
+    assert len(same) == 2 and all(n.endswith("_fix_sweep") for n in same)
+
+
 def test_report_of_run_folders_groups_them_by_cell(
     cli: Any, trained: dict[str, Path], tmp_path: Path
 ) -> None:

@@ -145,19 +145,29 @@ def _cell_of_run(run: Path) -> tuple[str, str]:
     return key, " ".join([str(info.get("experiment", "")), *rest]).strip()
 
 
+def _study_label(study: Study, experiments: Sequence[str]) -> str:
+    """A study's name among several: its experiment, or its folder where two studies share one
+    (cells of different studies are never merged: each was paired with its own tuned gains)."""
+    return study.experiment if experiments.count(study.experiment) == 1 else study.path.name
+
+
 def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
     """Runs by cell, from studies (done trials) and training run folders; and what was left
     out, one line each."""
     cells: dict[str, list[Path]] = {}
     skipped: list[str] = []
     loose: dict[str, tuple[str, list[Path]]] = {}
+    studies = [Study.load(src) for src in sources if (src / STUDY_FILE).is_file()]
+    experiments = [s.experiment for s in studies]
     for src in sources:
         if (src / STUDY_FILE).is_file():
             study = Study.load(src)
             study.refresh()
+            prefix = _study_label(study, experiments) if len(studies) > 1 else ""
             for t in study.trials:
                 if t.status == "done":
-                    cells.setdefault(t.cell, []).append(study.path / t.run)
+                    name = f"{prefix}: {t.cell}" if prefix and t.cell != "all" else prefix or t.cell
+                    cells.setdefault(name, []).append(study.path / t.run)
                 else:
                     skipped.append(f"{study.path / t.run}: {t.status}")
         else:
