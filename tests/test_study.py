@@ -284,3 +284,16 @@ def test_report_of_run_folders_groups_them_by_cell(
     assert res.code == 0, res.output
     data = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert len(data["cells"]) == 2  # env.control differs: two cells of one seed each
+
+
+@pytest.mark.slow  # ~2 minutes: every kernel compiled cold, in both workers
+def test_a_sweep_compiles_in_its_workers(
+    cli: Any, runs: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A fresh clone has no numba cache: the workers compile, which once raised "Cannot set
+    # NUMBA_NUM_THREADS …" in every tune and trial.
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    res = cli("sweep", SMOKE, "seed=0", "train.total_timesteps=64", "--jobs", "2")
+    assert res.code == 0, res.output
+    study = plan.Study.load(Path(res.out.splitlines()[0].removeprefix("study folder: ")))
+    assert [t.status for t in study.trials] == ["done"] and any((tmp_path / "cache").iterdir())

@@ -35,7 +35,8 @@ def init_local_worker() -> None:
     terminal's Ctrl-C would break the pool the sweep is still waiting on)."""
     global _parent
     _parent = os.getppid()
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    # One numba thread is set per task (``set_num_threads``), never by NUMBA_NUM_THREADS: numba
+    # is imported by now, and a changed variable makes its next compile raise.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         # A sweep killed with SIGKILL cannot stop its workers; the kernel sends them SIGTERM,
