@@ -13,6 +13,11 @@ row times what ``baseline tune`` and ``evaluate`` run: one whole
 ``flockctl.evaluation.evaluate`` of constant gains on 64 seeds of the default world,
 docs/model.md §7 metrics included, in evaluations per second.
 
+A second table prices the worlds of docs/model.md §11 at (N = 9, B = 64): ten no-fly
+circles, the 3 × 3 city, and a headwind with gusts, each step beside the open world's step
+(the worlds taking turns run by run), with their targets (≤ 1.3× for ten obstacles, ≤ 1.1×
+for wind).
+
     python benchmarks/sim_throughput.py            # table
     python benchmarks/sim_throughput.py --json     # JSON list of rows on stdout
 
@@ -42,15 +47,23 @@ CASES = ((9, 1), (9, 64), (9, 1024), (200, 16), (1000, 1))
 TARGETS = {(9, 64): 1_000_000, (1000, 1): 1_250}  # env-steps/s on one core (issue #2)
 SPEEDUP_TARGET = 1.7  # all threads over one on 2 cores, for batches and the evaluation
 EVAL_SEEDS = 64
+WORLD_CASE = (9, 64)
+WORLD_T_MAX = 50_000  # long enough for every run; gusts pre-draw (B, t_max, 2) normals
+WORLDS: dict[str, tuple[dict, float | None]] = {  # name: (config, cost target vs open)
+    "open": ({}, None),
+    "10 no-fly circles": ({"scenario": {"name": "nofly", "count": 10, "radius": [4.0, 8.0]}}, 1.3),
+    "city, 3 x 3 blocks": ({"scenario": {"name": "city"}}, 1.3),
+    "wind and gusts": ({"env": {"wind": {"mean": [-2.0, 0.0], "gust_std": 1.5}}}, 1.1),
+}
 
 
-def make_sim(n: int, batch: int) -> FlockSim:
-    """A flock of n drones on a map scaled to the default density, all flocks reset."""
+def make_sim(n: int, batch: int, world: dict | None = None, t_max: int = 10**9) -> FlockSim:
+    """A flock of n drones on a map scaled to the default density, all flocks reset; ``world``
+    adds config sections (a scenario, wind)."""
     side = 100.0 * math.sqrt(n / 9)
-    cfg = Config.model_validate(
-        {"env": {"n_drones": n, "width": side, "height": side, "t_max": 10**9,
-                 "arrival_radius": 0.0}}
-    )  # fmt: skip
+    world = world or {}
+    env = {"n_drones": n, "width": side, "height": side, "t_max": t_max, "arrival_radius": 0.0}
+    cfg = Config.model_validate({**world, "env": {**env, **world.get("env", {})}})
     sim = FlockSim(SimParams.from_config(cfg), batch=batch, scenario=cfg.scenario)
     sim.reset([np.random.default_rng(k) for k in range(batch)])
     return sim
@@ -75,7 +88,14 @@ def time_case(
     n: int, batch: int, threads: tuple[int, ...], repeats: int, seconds: float
 ) -> list[float]:
     """Median env-steps/s of runs of about ``seconds`` each, per thread count."""
-    sim = make_sim(n, batch)
+    run = runner(make_sim(n, batch), threads, seconds)
+    return alternate(run, threads, repeats)
+
+
+def runner(sim: FlockSim, threads: tuple[int, ...], seconds: float) -> Callable[[], float]:
+    """A timed run of ``sim``: about ``seconds`` of steps from its current state, in
+    env-steps/s."""
+    n, batch = sim.params.n_drones, sim.batch
     rng = np.random.default_rng(0)
     lo, hi = sim.params.gain_low, sim.params.gain_high
     pool = lo + rng.random((16, batch, n, 5)) * (hi - lo)  # drawn outside the timed region
@@ -98,7 +118,34 @@ def time_case(
             s.step(pool[k & 15])
         return steps * batch / (time.perf_counter() - t0)
 
-    return alternate(run, threads, repeats)
+    return run
+
+
+def time_worlds(threads: tuple[int, ...], repeats: int, seconds: float) -> list[dict]:
+    """Median env-steps/s of every world of ``WORLDS`` at ``WORLD_CASE``, the worlds and
+    thread counts taking turns run by run."""
+    n, batch = WORLD_CASE
+    runs = {name: runner(make_sim(n, batch, cfg, WORLD_T_MAX), threads, seconds)
+            for name, (cfg, _) in WORLDS.items()}  # fmt: skip
+    rates: dict[tuple[str, int], list[float]] = {}
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for name, run in runs.items():
+                for t in threads:
+                    numba.set_num_threads(t)
+                    rates.setdefault((name, t), []).append(run())
+    finally:
+        gc.enable()
+    rows = []
+    for name, (_, target) in WORLDS.items():
+        med = [statistics.median(rates[(name, t)]) for t in threads]
+        rows.append({"world": name, "n_drones": n, "batch": batch, "threads": list(threads),
+                     "env_steps_per_s": med, "target_cost": target})  # fmt: skip
+    open_rates = rows[0]["env_steps_per_s"]
+    for r in rows:
+        r["cost_vs_open"] = [o / x for o, x in zip(open_rates, r["env_steps_per_s"], strict=True)]
+    return rows
 
 
 def time_evaluation(threads: tuple[int, ...], repeats: int) -> list[float]:
@@ -139,8 +186,9 @@ def main() -> None:
     rows.append({"evaluation": f"evaluate, constant gains, {EVAL_SEEDS} seeds, metrics",
                  "threads": list(threads), "evaluations_per_s": rates,
                  "speedup": rates[-1] / rates[0]})  # fmt: skip
+    worlds = time_worlds(threads, repeats, args.seconds)
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows + worlds, indent=2))
         return
     layer = numba.threading_layer()
     print(f"numba threading layer {layer}, {pool} threads (NUMBA_NUM_THREADS); env-steps/s")
@@ -167,6 +215,20 @@ def main() -> None:
     print(f"{line}   evaluations/s ({ev['evaluation']})")
     if pool > 1:
         print(f"speed-up target {SPEEDUP_TARGET}x on 2 cores for batches (B > 1) and evaluate")
+    print(
+        f"\nworlds at N = {WORLD_CASE[0]}, B = {WORLD_CASE[1]}: env-steps/s and step cost vs open"
+    )
+    head = f"{'world':<20}" + "".join(f" {f'{t} thr':>11} {'cost':>6}" for t in threads)
+    print(f"{head} {'target':>8}")
+    for r in worlds:
+        line = f"{r['world']:<20}"
+        for rate, cost in zip(r["env_steps_per_s"], r["cost_vs_open"], strict=True):
+            line += f" {rate:>11,.0f} {cost:>5.2f}x"
+        target = r["target_cost"]
+        if target is not None:
+            ok = "ok" if r["cost_vs_open"][0] <= target else "MISS"
+            line += f" {f'<= {target}x':>8} {ok}"
+        print(line)
 
 
 if __name__ == "__main__":

@@ -311,3 +311,25 @@ def test_mcap_carries_the_obstacles_and_the_wind(tmp_path: Path) -> None:
 def test_the_budget_counts_obstacle_worlds_too() -> None:
     sim = FlockSim(SimParams.from_config(load_config(None, ["scenario=nofly"])), batch=2)
     assert sim.obstacles.shape == (2, 4, 5)
+
+
+# --- the worlds from the command line ---------------------------------------------------------
+
+
+@pytest.mark.e2e
+def test_the_worlds_from_the_cli(cli: Any, runs: Path, tmp_path: Path) -> None:
+    """The issue's done-means: baselines in each new world, training in the city, its replay."""
+    for world in (["scenario=city"], ["scenario=nofly"], ["env=windy"]):
+        res = cli("baseline", "constant-gains", *world, "--episodes", "2", "--json")
+        assert res.code == 0, res.output
+        assert "incursions" in json.loads(res.out)["metrics"]
+    res = cli("train", SMOKE, "scenario=city", "env.control=shared")
+    assert res.code == 0, res.output
+    run = Path(res.out.splitlines()[0].removeprefix("run folder: "))
+    res = cli("eval", str(run), "--episodes", "1")
+    assert res.code == 0, res.output
+    episode = sorted((run / "episodes").glob("seed_*.mcap"))[0]
+    gif = tmp_path / "city.gif"
+    res = cli("replay", str(episode), "--out", str(gif), "--fps", "5")
+    assert res.code == 0, res.output
+    assert gif.stat().st_size > 10_000

@@ -45,6 +45,7 @@ app = typer.Typer(
     "baselines, reward audit and RL training, driven by one typed config.\n\n"
     "Example: flockctl config show conf/smoke.yaml env.n_drones=3",
     no_args_is_help=True,
+    rich_markup_mode=None,  # docstrings are hard-wrapped: join their single line breaks
     pretty_exceptions_show_locals=False,
 )
 
