@@ -37,7 +37,7 @@ from flockctl.runs import (
     save_metrics,
     write_json,
 )
-from flockctl.sim import GAIN_NAMES, N_GAINS, budget
+from flockctl.sim import GAIN_NAMES, N_GAINS, budget, scene
 from flockctl.types import FloatArray
 
 
@@ -134,6 +134,7 @@ def new_run(
     b = cfg.baseline
     batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
     warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
+    scene.check(cfg.env, cfg.scenario)
     run = create_run(kind, cfg, source, argv, root, name, pending)
     return run, [warning] if warning else []
 

@@ -176,12 +176,15 @@ class StudyTable:
         if self._live is not None:
             self._live.update(self._render())
             return
+        from flockctl.study.engines import eta
         from flockctl.study.plan import summary
 
         line = ", ".join(f"{v} {k}" for k, v in summary(study).items() if v)
         if line != self._last:
             self._last = line
-            typer.echo(f"trials: {line}", err=True)
+            left = eta(study, self.jobs)
+            when = "" if left is None else f" (ETA {left / 60:.1f} min)"
+            typer.echo(f"trials: {line}{when}", err=True)
 
     def __exit__(self, *exc: object) -> None:
         if self._live is not None:

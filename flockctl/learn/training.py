@@ -68,7 +68,7 @@ from flockctl.runs import (
     update_info,
     write_config,
 )
-from flockctl.sim import budget
+from flockctl.sim import budget, scene
 
 CURVES = (("logs/progress.csv", "time/total_timesteps"), ("episodes.csv", "timesteps"),
           ("evals.csv", "timesteps"))  # fmt: skip
@@ -96,6 +96,7 @@ def preflight(cfg: Config) -> list[str]:
         )
     batch = max(cfg.train.n_envs, cfg.eval.episodes, cfg.train.eval_episodes)
     warning = budget.check(cfg.env, batch, "flocks")
+    scene.check(cfg.env, cfg.scenario)
     return [warning] if warning else []
 
 

@@ -11,6 +11,7 @@ no-fly circles are drawn to keep it). Without obstacles no draw changes: the wor
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -188,6 +189,13 @@ def _posed(options: Mapping[str, Any], key: str, n: int) -> FloatArray | None:
 
 
 POSE_KEYS = ("positions", "velocities", "destinations")
+
+
+def check(env: EnvConfig, scenario: ScenarioConfig) -> None:
+    """Draw one scene of the world (seed 0) so that a world that cannot be sampled — blocks
+    that do not fit, too many drones for the map, circles with no room — is refused
+    (``SceneError``) before any work and before a run folder is made."""
+    make_scene(np.random.default_rng(0), env, scenario, math.hypot(env.width, env.height))
 
 
 def make_scene(
