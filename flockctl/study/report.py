@@ -12,7 +12,8 @@ seeds) it computes, over the (training seeds × episodes) matrices:
   winner only where that interval excludes 0;
 - the probability of improvement: the share of paired episodes the learned schedule wins
   (ties count ½), with its interval, inside [0, 1];
-- arrival fraction, steps and collisions of both, with intervals inside their support.
+- arrival fraction, steps, collisions and incursions of both, with intervals inside their
+  support.
 
 ``generalise(report, ns)`` flies every shared policy at other drone counts without
 retraining, beside constant gains re-tuned at each N (tunes cached per world and N).
@@ -38,8 +39,8 @@ from flockctl.stats import CI_METHOD, Summary, bootstrap, iqm_rows
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 
-EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions")
-"""Per-episode metrics a report compares."""
+EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursions")
+"""Per-episode metrics a report compares (one a run did not record summarises as empty)."""
 
 
 @dataclass(frozen=True)
@@ -197,8 +198,10 @@ def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
         raise RunError(f"cell {name!r}: its runs were evaluated on different seeds")
     rep = CellReport(name, sorted(runs, key=lambda r: r.seed))
     for key in EPISODE_METRICS:
-        rep.learned[key] = Summary.of_matrix(_matrix(rep.runs, "learned", key))
-        rep.tuned[key] = Summary.of(list(_matrix(rep.runs[:1], "tuned", key)[0]))
+        learned_k, tuned_k = _matrix(rep.runs, "learned", key), _matrix(rep.runs[:1], "tuned", key)
+        recorded = np.isfinite(learned_k).all() and np.isfinite(tuned_k).all()
+        rep.learned[key] = Summary.of_matrix(learned_k) if recorded else Summary.of([])
+        rep.tuned[key] = Summary.of(list(tuned_k[0])) if recorded else Summary.of([])
     learned, tuned = _matrix(rep.runs, "learned", "return"), _matrix(rep.runs, "tuned", "return")
     rep.difference = Summary.of_matrix(learned - tuned)
     rep.improvement = Summary.of_matrix((learned > tuned) + 0.5 * (learned == tuned))
@@ -294,6 +297,10 @@ def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
     return f"{format(s.mean, f)} [{format(s.low or 0.0, f)}, {format(s.high or 0.0, f)}]"
 
 
+def _verdict(winner: str) -> str:
+    return "tie (interval includes 0)" if winner == "tie" else f"**{winner}**"
+
+
 def markdown(report: Report) -> str:
     """``report.md``: tables a paper could paste."""
     lines = ["# Learned gain schedule vs tuned constant gains", "",
@@ -302,18 +309,22 @@ def markdown(report: Report) -> str:
              "only where the interval of the paired difference excludes 0.", "",
              "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
              "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
-             "| steps (learned / tuned) | collisions (learned / tuned) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| steps (learned / tuned) | collisions (learned / tuned) "
+             "| incursions (learned / tuned) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in report.cells:
         lines.append(
             f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
             f"{_num(c.learned['return'].iqm)} | {_ci(c.tuned['return'])} | "
-            f"{_ci(c.difference, signed=True)} | {_ci(c.improvement, '.2f')} | {c.winner} | "
+            f"{_ci(c.difference, signed=True)} | {_ci(c.improvement, '.2f')} | "
+            f"{_verdict(c.winner)} | "
             f"{_num(c.learned['arrival_fraction'].mean, '.2f')} / "
             f"{_num(c.tuned['arrival_fraction'].mean, '.2f')} | "
             f"{_num(c.learned['steps'].mean)} / {_num(c.tuned['steps'].mean)} | "
             f"{_num(c.learned['collisions'].mean, '.2f')} / "
-            f"{_num(c.tuned['collisions'].mean, '.2f')} |"
+            f"{_num(c.tuned['collisions'].mean, '.2f')} | "
+            f"{_num(c.learned['incursions'].mean, '.2f')} / "
+            f"{_num(c.tuned['incursions'].mean, '.2f')} |"
         )
     lines += ["", "Tuned constant gains per cell (K_a, K_s, K_al, K_c, K_d):", ""]
     for c in report.cells:
@@ -326,7 +337,7 @@ def markdown(report: Report) -> str:
                   "|---|---|---|---|---|---|"]  # fmt: skip
         for g in report.generalisation:
             lines.append(f"| {g.cell} | {g.n} | {_ci(g.learned)} | {_ci(g.tuned)} | "
-                         f"{_ci(g.difference, signed=True)} | {g.winner} |")  # fmt: skip
+                         f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} |")  # fmt: skip
     if report.skipped:
         lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
     return "\n".join(lines) + "\n"
