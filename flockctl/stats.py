@@ -9,8 +9,9 @@ The resampling generator has a fixed seed, so the same values always give the sa
 With very few values (n < 10) the interval is narrow and its coverage below 95 %: read it as
 a description of the values, not as an estimate.
 
-``stratified`` resamples within groups (episodes within training seeds, docs/model.md §7):
-the spread across seeds and the spread across episodes both enter the interval.
+``two_way`` bootstraps a (training seeds × evaluation episodes) matrix, drawing whole seeds
+and whole episodes (docs/model.md §7): the spread across seeds and across scenes both enter
+the interval.
 """
 
 from __future__ import annotations
@@ -70,34 +71,24 @@ def bootstrap(
     return _percentiles(statistic(x[idx]))
 
 
-def stratified(
-    groups: Sequence[FloatArray], statistic: Statistic = mean_rows, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile bootstrap interval of ``statistic`` over groups resampled within each.
-
-    Each group (e.g. one training seed's episodes) is resampled with replacement on its own,
-    the resampled groups are pooled, and the statistic is taken over the pool; so every
-    resample keeps each group's size and no group can drop out.
-    """
-    arrays = [np.asarray(g, dtype=np.float64) for g in groups if len(g)]
-    rng = np.random.default_rng(seed)
-    parts = [g[rng.integers(0, g.size, size=(RESAMPLES, g.size))] for g in arrays]
-    return _percentiles(statistic(np.concatenate(parts, axis=1)))
-
-
-def stratified_runs(
+def two_way(
     matrix: FloatArray, statistic: Statistic = mean_rows, seed: int = 0
 ) -> tuple[float, float]:
-    """Percentile bootstrap of ``statistic`` over a (runs × tasks) matrix, runs resampled
-    within each task: rliable's stratified bootstrap, with training seeds as runs and the
-    evaluation episodes (the same seeds for every run) as tasks. Each resample keeps every
-    episode and draws, for each, training seeds with replacement; the statistic is taken
-    over all entries, so the interval carries the spread across training seeds."""
+    """Percentile bootstrap of ``statistic`` over a (training seeds × evaluation episodes)
+    matrix, resampling both: each resample draws whole training seeds (rows) and whole
+    episodes (columns) with replacement, and takes the statistic over the resampled matrix.
+
+    A training seed's policy is good or bad on every episode alike, so its rows are drawn
+    whole (drawing seeds afresh for every episode would average that effect away and give an
+    interval far too narrow); the episodes are a sample of the world's scenes, so they are
+    drawn too. The interval is then about a new training seed flying new scenes.
+    """
     m = np.asarray(matrix, dtype=np.float64)
     runs, tasks = m.shape
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, runs, size=(RESAMPLES, runs, tasks))
-    resampled = m[idx, np.arange(tasks)[None, None, :]]  # (R, runs, tasks)
+    rows = rng.integers(0, runs, size=(RESAMPLES, runs))
+    cols = rng.integers(0, tasks, size=(RESAMPLES, tasks))
+    resampled = m[rows[:, :, None], cols[:, None, :]]  # (R, runs, tasks)
     return _percentiles(statistic(resampled.reshape(RESAMPLES, runs * tasks)))
 
 
@@ -128,11 +119,11 @@ class Summary:
     @classmethod
     def of_matrix(cls, matrix: FloatArray) -> Summary:
         """The summary of a (training seeds × episodes) matrix: mean and IQM over every
-        entry, the standard deviation of the seeds' means, and the stratified interval."""
+        entry, the standard deviation of the seeds' means, and the two-way interval."""
         m = np.asarray(matrix, dtype=np.float64)
         if m.size == 0:
             return cls(None, None, None, None, None, 0)
-        low, high = stratified_runs(m)
+        low, high = two_way(m)
         flat = m.reshape(1, -1)
         seeds = m.mean(axis=1)
         std = float(seeds.std(ddof=1)) if seeds.size > 1 else 0.0

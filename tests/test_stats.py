@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flockctl.stats import Summary, bootstrap, iqm_rows, stratified
+from flockctl.stats import Summary, bootstrap, iqm_rows, two_way
 
 
 def test_summary_of_values() -> None:
@@ -54,11 +54,13 @@ def test_iqm_is_the_mean_of_the_middle_half() -> None:
     assert iqm_rows(np.array([[1.0, 2.0, 9.0]]))[0] == pytest.approx(4.0)  # n < 4: the mean
 
 
-def test_stratified_keeps_every_group() -> None:
-    """Groups far apart: a plain bootstrap of 2 + 20 values could drop the small group; the
-    stratified one always keeps its share, so the interval stays tight around the pooled
-    mean."""
-    a, b = np.full(2, 100.0), np.zeros(20)
-    lo, hi = stratified([a, b])
-    pooled = np.concatenate([a, b]).mean()
-    assert lo == pytest.approx(pooled) and hi == pytest.approx(pooled)
+def test_two_way_draws_whole_training_seeds() -> None:
+    """Two seeds, one scoring 10 on every episode and one 0: a seed effect shared by all
+    episodes. Drawing whole seeds, a resample holds both, one or the other, so the interval
+    spans [0, 10]; drawing seeds afresh per episode would average it away (about ±1.4)."""
+    m = np.array([[10.0] * 50, [0.0] * 50])
+    assert two_way(m) == pytest.approx((0.0, 10.0))
+    assert two_way(np.full((3, 4), 7.0)) == pytest.approx((7.0, 7.0))
+    frac = np.random.default_rng(1).random((5, 10)) > 0.7
+    lo, hi = two_way(frac.astype(float))
+    assert 0.0 <= lo <= frac.mean() <= hi <= 1.0

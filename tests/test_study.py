@@ -18,7 +18,7 @@ from conftest import CONF, SMOKE, run_json, spawn, wait_for
 
 from flockctl.config import ConfigError
 from flockctl.learn.agents import checkpoints
-from flockctl.stats import stratified_runs
+from flockctl.stats import two_way
 from flockctl.study import engines, plan
 from flockctl.study.grid import axes, cell_name, expand
 from flockctl.study.report import build, markdown, rows, write
@@ -231,7 +231,7 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
     assert cell.tuned["return"].mean == pytest.approx(tuned.mean())  # −94.333…
     diff = learned - tuned
     assert cell.difference is not None and cell.difference.mean == pytest.approx(diff.mean())
-    assert (cell.difference.low, cell.difference.high) == pytest.approx(stratified_runs(diff))
+    assert (cell.difference.low, cell.difference.high) == pytest.approx(two_way(diff))
     wins = (learned > tuned).mean()  # 6 of 9 paired episodes: 0.667
     assert cell.improvement is not None and cell.improvement.mean == pytest.approx(wins)
     assert 0.0 <= cell.improvement.low <= cell.improvement.high <= 1.0  # type: ignore[operator]

@@ -27,8 +27,9 @@ def command(
 ) -> None:
     """Per cell: learned return across seeds, tuned gains, the paired difference, winner.
 
-    Intervals are stratified bootstraps across training seeds (within each evaluation
-    episode); a cell names a winner only where the difference's interval excludes 0. Writes
+    Intervals are two-way bootstraps over training seeds and evaluation episodes (whole seeds
+    and whole episodes resampled); a cell names a winner only where the difference's
+    interval excludes 0. Writes
     report.md, results.csv, results.json and figures (curves, differences, generalisation).
 
     Example: flockctl report runs/20261213-0900_study_sweep --eval-n 3,5,9,25,50

@@ -5,8 +5,8 @@ into cells (runs that differ only by seed). Per cell, from each trial's final ev
 (``metrics.json``: its episodes, and the reference's — the tuned gains flown on the same
 seeds) it computes, over the (training seeds × episodes) matrices:
 
-- the learned return: mean and IQM, with rliable's stratified bootstrap 95 % interval
-  (``stats.stratified_runs``: training seeds resampled within each evaluation episode);
+- the learned return: mean and IQM, with a two-way bootstrap 95 % interval
+  (``stats.two_way``: whole training seeds and whole evaluation episodes resampled);
 - the tuned constant gains' return (the same for every seed: same seeds, same gains);
 - the paired difference learned − tuned per episode, with the same interval; a cell names a
   winner only where that interval excludes 0;
@@ -304,9 +304,10 @@ def _verdict(winner: str) -> str:
 def markdown(report: Report) -> str:
     """``report.md``: tables a paper could paste."""
     lines = ["# Learned gain schedule vs tuned constant gains", "",
-             f"Intervals: {CI_METHOD}; across training seeds the stratified bootstrap "
-             "(training seeds resampled within each evaluation episode). A cell names a winner "
-             "only where the interval of the paired difference excludes 0.", "",
+             f"Intervals: {CI_METHOD}; over training seeds × evaluation episodes a two-way "
+             "bootstrap (whole seeds and whole episodes resampled), so an interval is about a "
+             "new training seed flying new scenes. A cell names a winner only where the "
+             "interval of the paired difference excludes 0.", "",
              "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
              "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
              "| steps (learned / tuned) | collisions (learned / tuned) "
