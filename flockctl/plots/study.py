@@ -61,7 +61,11 @@ def differences(report: Report) -> Figure:
     ax.axhline(0.0, color="k", ls="--", lw=1)
     ax.set_xticks(x, [c.name for c in cells], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("learned − tuned return per episode")
-    ax.set_title(f"paired difference, 95 % interval across seeds ({CI_METHOD})", fontsize=9)
+    ax.set_title(
+        f"paired difference learned − tuned, 95 % interval\n"
+        f"two-way {CI_METHOD}\nover training seeds × evaluation episodes",
+        fontsize=9,
+    )
     return fig
 
 
