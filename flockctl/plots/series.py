@@ -39,6 +39,10 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     gains are ignored from then on (docs/model.md §2.5). With ``cfg`` the limits
     ``env.action.low/high`` are dashed and the region outside them shaded (see ``_limits``
     for the view). Each panel's title gives the mean and range over drones and steps.
+
+    In a world with obstacles or wind (docs/model.md §11) a last panel shows what a schedule
+    answers: each drone's avoidance magnitude ``|V_O|`` of the same pre-step state as its
+    gains, and the wind ``w(t)``, so that a gain rising near an obstacle or in a gust shows.
     """
     gains = np.asarray(trace.gains, dtype=np.float64)[1:].copy()  # (T−1, N, 5)
     landed_before = np.asarray(trace.landed, dtype=bool)[:-1]  # pre-step state of steps 1..
@@ -46,10 +50,17 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     t = time_axis(trace)[1:]
     n = gains.shape[1]
     colors = drone_colors(n)
-    fig = new_figure(8.0, 9.0)
-    axes = fig.subplots(len(GAIN_NAMES), 1, sharex=True)
+    avoid = np.linalg.norm(np.asarray(trace.arrays.get("obstacle_vector", np.zeros((1, n, 2))),
+                                      dtype=np.float64), axis=-1)[1:]  # fmt: skip
+    wind = np.asarray(trace.arrays.get("wind", np.zeros((1, 2))), dtype=np.float64)[1:]
+    context = bool(np.any(avoid > 0) or np.any(wind != 0))
+    rows = len(GAIN_NAMES) + context
+    fig = new_figure(8.0, 9.0 + 1.8 * context)
+    axes = fig.subplots(rows, 1, sharex=True)
     alpha = 1.0 if n <= 20 else 0.4
-    for k, (ax, name) in enumerate(zip(axes, GAIN_NAMES, strict=True)):
+    if context:
+        _context(axes[-1], t, np.where(landed_before, np.nan, avoid), wind, colors, alpha)
+    for k, (ax, name) in enumerate(zip(axes, GAIN_NAMES, strict=False)):
         ax.set_prop_cycle(color=colors)
         ax.plot(t, gains[:, :, k], lw=1.2, alpha=alpha)
         if cfg is not None:
@@ -63,6 +74,22 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
         fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
     fig.suptitle(f"Applied gains per drone: {outcome(trace)}", fontsize=11)
     return fig
+
+
+def _context(ax: Axes, t: FloatArray, avoid: FloatArray, wind: FloatArray,
+             colors: FloatArray, alpha: float) -> None:  # fmt: skip
+    """The last panel of ``gains_over_time``: ``|V_O|`` per drone, the wind on a twin axis."""
+    if np.any(np.nan_to_num(avoid) > 0):
+        ax.set_prop_cycle(color=colors)
+        ax.plot(t, avoid, lw=1.0, alpha=alpha)
+        ax.set_ylabel("$|V_O|$ avoidance\n[1/m]", fontsize=9)
+    if np.any(wind != 0):
+        w = ax.twinx() if np.any(np.nan_to_num(avoid) > 0) else ax
+        w.plot(t, wind[: t.size, 0], color="k", lw=1.0, label="wind x")
+        w.plot(t, wind[: t.size, 1], color="k", lw=1.0, ls=":", label="wind y")
+        w.set_ylabel("wind [m/s²]", fontsize=9)
+        w.legend(loc="upper right", fontsize=7, frameon=False)
+    ax.grid(alpha=0.3)
 
 
 def _range_note(ax: Axes, values: FloatArray) -> None:
