@@ -158,11 +158,11 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
     cells: dict[str, list[Path]] = {}
     skipped: list[str] = []
     loose: dict[str, tuple[str, list[Path]]] = {}
-    studies = [Study.load(src) for src in sources if (src / STUDY_FILE).is_file()]
-    experiments = [s.experiment for s in studies]
+    studies = {src: Study.load(src) for src in sources if (src / STUDY_FILE).is_file()}
+    experiments = [s.experiment for s in studies.values()]
     for src in sources:
-        if (src / STUDY_FILE).is_file():
-            study = Study.load(src)
+        if src in studies:
+            study = studies[src]
             study.refresh()
             prefix = _study_label(study, experiments) if len(studies) > 1 else ""
             for t in study.trials:
