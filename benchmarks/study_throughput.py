@@ -1,7 +1,7 @@
 """Wall time of a study: 4 short trials with --jobs 1 and --jobs 2, on both engines.
 
 Each row runs `flockctl sweep` (as a user would, in a child process) on the smoke experiment
-with `train.total_timesteps` raised so that a trial takes a few seconds, and reports the
+with `train.total_timesteps` raised so that a trial takes about 20 s, and reports the
 sweep's wall time, the trials' own time (the sum of what the workers measured), the overhead
 the sweep adds per trial, and the ratio to `--jobs 1`. Ray's row also states the start-up of
 the Ray instance the sweep starts for itself. Run: `python benchmarks/study_throughput.py`.
@@ -48,7 +48,7 @@ def ray_startup() -> float:
 def main() -> None:
     """Print the table (or JSON rows)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=6144, help="timesteps per trial")
+    ap.add_argument("--steps", type=int, default=60000, help="timesteps per trial (~20 s each)")
     ap.add_argument("--engines", default="local,ray")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
