@@ -284,10 +284,13 @@ def test_a_policy_with_obstacle_features_flies_an_open_world(tmp_path: Path) -> 
     old = training.new_run(plain, root=tmp_path / "old")
     training.start(plain, old)
     assert evaluate_run(old, ["eval.episodes=1"]).result.rows  # an open world: flies
-    with pytest.raises(LayoutMismatch) as info:
-        evaluate_run(old, ["scenario=nofly", "env.obs.obstacles=true", "eval.episodes=1"])
-    assert "observation paper-15;" in str(info.value)
-    assert "observation paper-15+obstacles" in str(info.value)
+    for explicit in ([], ["env.obs.obstacles=true"]):  # never flown blind unasked
+        with pytest.raises(LayoutMismatch) as info:
+            evaluate_run(old, ["scenario=nofly", *explicit, "eval.episodes=1"])
+        assert "observation paper-15;" in str(info.value)
+        assert "observation paper-15+obstacles" in str(info.value)
+    blind = evaluate_run(old, ["scenario=nofly", "env.obs.obstacles=false", "eval.episodes=1"])
+    assert blind.result.rows  # asked for: flies without the features
 
 
 def test_mcap_carries_the_obstacles_and_the_wind(tmp_path: Path) -> None:

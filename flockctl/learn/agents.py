@@ -201,15 +201,17 @@ def read_layout(path: Path) -> PolicyLayout | None:
 
 
 def fit_observation(cfg: Config, path: Path) -> Config:
-    """``cfg`` with ``env.obs.obstacles: auto`` resolved to what the checkpoint at ``path``
-    expects, so a policy trained with obstacle features flies an open world (its features
-    then read "none in range"). An explicit true/false is left alone: a mismatch is then
-    the one-sentence error of ``load_weights``."""
+    """``cfg`` with ``env.obs.obstacles: auto`` turned on for a checkpoint trained with
+    obstacle features, so such a policy flies an open world (its features then read "none in
+    range"). A checkpoint without them in an obstacle world is not flown blind: ``auto``
+    stays on and ``load_weights`` refuses it in one sentence naming both layouts
+    (``env.obs.obstacles=false`` flies it blind on purpose). An explicit true/false is left
+    alone."""
     trained = read_layout(path) if path.is_file() else None
     if trained is None or cfg.env.obs.obstacles != "auto":
         return cfg
     wants = "+obstacles" in trained.observation
-    if wants == obstacle_features(cfg.env, cfg.scenario):
+    if not wants or obstacle_features(cfg.env, cfg.scenario):
         return cfg
     obs = cfg.env.obs.model_copy(update={"obstacles": wants})
     return cfg.model_copy(update={"env": cfg.env.model_copy(update={"obs": obs})})
