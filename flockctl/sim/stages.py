@@ -113,10 +113,10 @@ def integrate(
 
     ``v ← sat(v + (u + w) dt, v_max)``, ``p ← p + v dt``: the wind ``w`` (docs/model.md
     §11.2) is a disturbance after the control's saturation, added only when ``windy``; a
-    drone within ``arrival`` of its
-    destination lands: velocity 0, position frozen. Every drone's update reads only its own
-    pre-step state and its ``u`` (computed from the pre-step flock), so the update order does
-    not matter. Returns the first drone whose state is non-finite or exploding, or −1.
+    drone within ``arrival`` of its destination lands: velocity 0, position frozen. Every
+    drone's update reads only its own pre-step state and its ``u`` (computed from the
+    pre-step flock), so the update order does not matter. Returns the first drone whose state
+    is non-finite or exploding, or −1.
     """
     n = pos.shape[0]
     bad = -1
