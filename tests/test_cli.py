@@ -77,8 +77,9 @@ def test_smoke_trains_the_control_structure_the_readme_says(cli: Cli) -> None:
     assert _show(cli, SMOKE)["env"]["control"] == "central"
     readme = (REPO / "README.md").read_text()
     assert "conf/smoke.yaml" in readme
-    line = next(ln for ln in readme.splitlines() if "`conf/smoke.yaml`" in ln and "CI" in ln)
-    assert "central" in line
+    paragraphs = [" ".join(p.split()) for p in readme.split("\n\n")]  # lines wrap anywhere
+    said = next(p for p in paragraphs if "`conf/smoke.yaml`, seconds-long runs" in p)
+    assert "central control" in said.split("`conf/smoke.yaml`, seconds-long runs")[1]
 
 
 # --- help and version ---------------------------------------------------------------------

@@ -304,3 +304,15 @@ def test_nan_gain_raises_naming_the_drone() -> None:
     gains[0, 2, 1] = np.nan
     with pytest.raises(SimulationDiverged, match=r"non-finite gains at step 1, flock 0, drone 2"):
         sim.step(gains)
+
+
+def test_every_caller_compiles_the_same_step() -> None:
+    """Constant gains (a read-only broadcast), a C array and float32 actions all reach the
+    kernel in one layout: a second signature would compile the fused step again."""
+    sim = make_sim(3)
+    pose(sim, [(10, 10), (50, 50), (90, 10)], [(90, 90)] * 3)
+    sim.step(np.broadcast_to(np.ones(5), (1, 3, 5)))
+    sim.step(np.ones((1, 3, 5)))
+    sim.step(np.ones((1, 3, 5), dtype=np.float32))
+    sim.step(np.ones((1, 5, 3)).transpose(0, 2, 1))
+    assert len(K.step_batch.signatures) == 1

@@ -184,7 +184,10 @@ class FlockSim:
         Raises ``SimulationDiverged`` naming the step, flock and drone if an action is not
         finite or the state becomes non-finite or explodes.
         """
-        gains = np.asarray(gains, dtype=np.float64)
+        # One layout for the kernel, whatever the caller holds (a broadcast of constant gains
+        # is read-only and strided): numba compiles a kernel per argument type, and the fused
+        # step takes about a minute to compile, so a second layout would compile it again.
+        gains = np.require(np.asarray(gains, dtype=np.float64), requirements=["C", "W"])
         if gains.shape != (self.batch, self.n, N_GAINS):
             raise ValueError(
                 f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"

@@ -95,6 +95,16 @@ STATUS_OK, STATUS_BAD_ACTION, STATUS_DIVERGED = 0, 1, 2
 # more than a 9-drone flock-step, hence the serial path for tiny batches; splitting one
 # flock pays from a few hundred drones, below that its extra parallel regions cost more than
 # they save.
+#
+# What is inlined where: numba compiles an ``inline="always"`` function into every caller, and
+# the fused step is large (tens of seconds of compiling per copy on these machines). Only the
+# prange step over flocks, the path of training and evaluation, inlines the per-flock refresh
+# (there numba knows the arrays do not overlap: not inlining it cost (9, 64) about a third
+# of its steps per second, benchmarks/sim_throughput.py). The serial step of a few flocks,
+# the refresh after a reset and the split over one large flock call ``_refresh_alone`` and
+# ``_refresh_split``, compiled once each, where a call costs nothing measurable beside the
+# work. ``FlockSim`` passes every array in one layout, so each kernel compiles for one
+# signature (tests/test_kernels.py holds it to that).
 
 AXIS_SERIAL, AXIS_FLOCKS, AXIS_DRONES = 0, 1, 2
 PARALLEL_MIN_DRONES = 64
@@ -174,7 +184,33 @@ def _refresh_one(
     observe(prm, pos, vel, dest, v, cnt, obs, avo, wind)
 
 
-@nb.njit(inline="always", fastmath=FAST, cache=True)
+@nb.njit(fastmath=FAST, cache=True)
+def _refresh_alone(
+    prm: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    order: np.ndarray,
+    v: np.ndarray,
+    cnt: np.ndarray,
+    flock_all: np.ndarray,
+    flock_mates: np.ndarray,
+    x32: np.ndarray,
+    y32: np.ndarray,
+    obs: np.ndarray,
+    obst: np.ndarray,
+    n_obst: int,
+    avo: np.ndarray,
+    wind: np.ndarray,
+) -> None:
+    """``_refresh_one`` compiled once as a function of its own, for the paths where a call
+    costs nothing measurable (see "what is inlined where" below)."""
+    _refresh_one(prm, pos, vel, dest, landed, order, v, cnt, flock_all, flock_mates, x32, y32,
+                 obs, obst, n_obst, avo, wind)  # fmt: skip
+
+
+@nb.njit(fastmath=FAST, cache=True)
 def _refresh_split(
     prm: np.ndarray,
     pos: np.ndarray,
@@ -231,7 +267,7 @@ def _refresh_flocks(
     """``refresh_batch`` with its flocks split over threads."""
     for b in nb.prange(pos.shape[0]):
         if which[b]:
-            _refresh_one(
+            _refresh_alone(
                 prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
                 flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
                 obst[b], n_obst[b], avo[b], wind[b],
@@ -281,7 +317,7 @@ def refresh_batch(
                 obst[b], n_obst[b], avo[b], wind[b], parts,
             )  # fmt: skip
         else:
-            _refresh_one(
+            _refresh_alone(
                 prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
                 flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
                 obst[b], n_obst[b], avo[b], wind[b],
@@ -502,7 +538,7 @@ def step_batch(
         for b in range(pos.shape[0]):
             _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u,
                      new, status, n_obst, avo, wind, noise)  # fmt: skip
-            _refresh_one(
+            _refresh_alone(
                 prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
                 flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
                 obst[b], n_obst[b], avo_new[b], wind[b],
