@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import warnings
 from pathlib import Path
 from typing import Any
@@ -268,7 +269,9 @@ def test_metrics_count_incursions_and_clearance() -> None:
 # --- policies across worlds, and MCAP ---------------------------------------------------------
 
 
-def test_a_policy_with_obstacle_features_flies_an_open_world(tmp_path: Path) -> None:
+def test_a_policy_with_obstacle_features_flies_an_open_world(
+    tmp_path: Path, trained: dict[str, Path]
+) -> None:
     from flockctl.learn import training
     from flockctl.learn.agents import LayoutMismatch
     from flockctl.learn.policy import evaluate_run
@@ -279,10 +282,7 @@ def test_a_policy_with_obstacle_features_flies_an_open_world(tmp_path: Path) -> 
     training.start(cfg, run)
     ev = evaluate_run(run, ["scenario=uniform", "eval.episodes=1"])  # features read "none"
     assert ev.config.env.obs.obstacles is True and ev.result.rows[0]["incursions"] == 0
-    plain = load_config(SMOKE, ["env.control=shared", "train.progress=false",
-                                "eval.record_mcap=false"])  # fmt: skip
-    old = training.new_run(plain, root=tmp_path / "old")
-    training.start(plain, old)
+    old = Path(shutil.copytree(trained["shared"], tmp_path / "old"))  # no obstacle features
     assert evaluate_run(old, ["eval.episodes=1"]).result.rows  # an open world: flies
     for explicit in ([], ["env.obs.obstacles=true"]):  # never flown blind unasked
         with pytest.raises(LayoutMismatch) as info:
@@ -326,7 +326,7 @@ def test_the_worlds_from_the_cli(cli: Any, runs: Path, tmp_path: Path) -> None:
         res = cli("baseline", "constant-gains", *world, "--episodes", "2", "--json")
         assert res.code == 0, res.output
         assert "incursions" in json.loads(res.out)["metrics"]
-    res = cli("train", SMOKE, "scenario=city", "env.control=shared")
+    res = cli("train", SMOKE, "scenario=city", "env.control=shared", "env.t_max=40")
     assert res.code == 0, res.output
     run = Path(res.out.splitlines()[0].removeprefix("run folder: "))
     res = cli("eval", str(run), "--episodes", "1")

@@ -242,10 +242,10 @@ def trim_curves(run: Path, steps: int) -> None:
 
 
 def _logger(cfg: Config, run: Path) -> Logger:
+    (run / "logs").mkdir(parents=True, exist_ok=True)
     formats: list[KVWriter] = [_AppendingCSV(str(run / "logs" / "progress.csv"))]
     if cfg.train.tensorboard:
         formats.append(make_output_format("tensorboard", str(run / "tensorboard")))
-    (run / "logs").mkdir(parents=True, exist_ok=True)
     return Logger(str(run / "logs"), formats)
 
 
@@ -258,8 +258,21 @@ def _learn(
 ) -> TrainOutcome:
     """The learning loop with its callbacks, then ``final.zip`` and the final evaluation
     beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
-    (run / "logs").mkdir(parents=True, exist_ok=True)
-    model.set_logger(_logger(cfg, run))
+    logger = _logger(cfg, run)
+    model.set_logger(logger)
+    try:
+        return _learn_logged(cfg, run, model, resumed_from, against)
+    finally:
+        logger.close()  # the curve files, whatever ends the loop
+
+
+def _learn_logged(
+    cfg: Config,
+    run: Path,
+    model: BaseAlgorithm,
+    resumed_from: int | None,
+    against: tuple[tuple[float, ...], str],
+) -> TrainOutcome:
     meta = mcap_metadata(run, cfg)
     evaluator = PeriodicEval(cfg, run, meta)
     ckpt = Checkpoints(cfg, run / "checkpoints")
