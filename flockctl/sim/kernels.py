@@ -205,7 +205,7 @@ def _refresh_alone(
     wind: np.ndarray,
 ) -> None:
     """``_refresh_one`` compiled once as a function of its own, for the paths where a call
-    costs nothing measurable (see "what is inlined where" below)."""
+    costs nothing measurable (see "what is inlined where" at the top)."""
     _refresh_one(prm, pos, vel, dest, landed, order, v, cnt, flock_all, flock_mates, x32, y32,
                  obs, obst, n_obst, avo, wind)  # fmt: skip
 
