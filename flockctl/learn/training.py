@@ -286,9 +286,13 @@ def _learn_logged(
             with stop.soft():
                 model.learn(remaining, callback=CallbackList(cbs),
                             reset_num_timesteps=resumed_from is None)  # fmt: skip
-        ckpt.init_callback(model)
-        ckpt.save()
-        update_info(run, timesteps=int(model.num_timesteps))
+        # A second signal (a killed sweep's worker can get two) is only recorded while the
+        # checkpoint the first one asked for is written: raised mid-write it cut the zip and
+        # ended the run `failed`.
+        with stop.soft():
+            ckpt.init_callback(model)
+            ckpt.save()
+            update_info(run, timesteps=int(model.num_timesteps))
         if stop.requested:
             raise Interrupted(
                 f"interrupted at {model.num_timesteps:,} timesteps; checkpoint saved. "
