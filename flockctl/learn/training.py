@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 from collections.abc import Callable, Sequence
+from contextlib import closing
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -260,23 +261,10 @@ def _learn(
     beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
     logger = _logger(cfg, run)
     model.set_logger(logger)
-    try:
-        return _learn_logged(cfg, run, model, resumed_from, against)
-    finally:
-        logger.close()  # the curve files, whatever ends the loop
-
-
-def _learn_logged(
-    cfg: Config,
-    run: Path,
-    model: BaseAlgorithm,
-    resumed_from: int | None,
-    against: tuple[tuple[float, ...], str],
-) -> TrainOutcome:
     meta = mcap_metadata(run, cfg)
     evaluator = PeriodicEval(cfg, run, meta)
     ckpt = Checkpoints(cfg, run / "checkpoints")
-    with StopRequest() as stop:
+    with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
         cbs: list[BaseCallback] = [EpisodeLog(run / "episodes.csv"), evaluator, ckpt,
                                    StopOnSignal(stop)]  # fmt: skip
         if cfg.train.progress:
