@@ -98,6 +98,67 @@ def test_every_help_has_an_example(path: tuple[str, ...]) -> None:
     assert "Example" in result.stdout
 
 
+def _commands(group: typer.Typer, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
+    """(path, callback) of every command of ``group``, read off typer's registrations."""
+    for info in group.registered_commands:
+        yield (*path, info.name or info.callback.__name__), info.callback
+    for sub in group.registered_groups:
+        yield from _commands(sub.typer_instance, (*path, sub.typer_instance.info.name))
+
+
+def _usage_errors() -> Iterator[tuple[str, ...]]:
+    """Every command's usage errors: an unknown option, a missing argument, a value of the
+    wrong type for every number option, and both sides of every bounded option (read off
+    the commands' ``Annotated`` parameters)."""
+    import inspect
+    import typing
+
+    yield ("--nope",)
+    for path, callback in _commands(app):
+        yield (*path, "--nope")
+        sig = inspect.signature(callback)
+        hints = typing.get_type_hints(callback, include_extras=True)
+        for name, param in sig.parameters.items():
+            meta = next((m for m in getattr(hints[name], "__metadata__", ())), None)
+            if isinstance(meta, typer.models.ArgumentInfo) and param.default is param.empty:
+                yield path  # a required argument left out
+            if not isinstance(meta, typer.models.OptionInfo):
+                continue
+            default_flag = "--" + name.replace("_", "-")
+            flag = next((d for d in meta.param_decls if d.startswith("--")), default_flag)
+            base = typing.get_args(hints[name])[0]
+            kinds = set(typing.get_args(base)) | {base}
+            if kinds & {int, float}:
+                yield (*path, flag, "abc")
+            if meta.min is not None:
+                yield (*path, flag, str(meta.min - 1))
+            if meta.max is not None:
+                yield (*path, flag, str(meta.max + 1))
+    yield ("sweep", "conf/study/smoke.yaml", "--engine", "foo")
+    yield ("report", "x", "--eval-n", "abc")
+    yield ("report", "x", "--eval-n", "0")
+    yield ("nope",)
+
+
+def test_every_usage_error_is_one_line_exit_2(cli: Cli, runs: Path) -> None:
+    cases = list(_usage_errors())
+    failures = []
+    for args in cases:
+        res = cli(*args)
+        ok = (res.code == 2 and res.out == "" and res.err.count("\n") == 1
+              and res.err.startswith("error: ") and "--help" in res.err)  # fmt: skip
+        if not ok:
+            failures.append((args, res.code, res.out[-200:], res.err[-300:]))
+    assert not failures, failures
+    assert len(cases) >= 25
+    assert not list(runs.iterdir())
+
+
+def test_a_bare_group_shows_its_help(cli: Cli) -> None:
+    res = cli("baseline")
+    assert res.code == 2 and "Usage: flockctl baseline" in res.output
+
+
 def test_version(cli: Cli) -> None:
     res = cli("--version")
     assert res.code == 0 and res.out == f"flockctl {__version__}\n"

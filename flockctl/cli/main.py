@@ -16,7 +16,6 @@ import warnings
 from collections.abc import Sequence
 from typing import Annotated
 
-import click
 import typer
 
 from flockctl import __version__
@@ -72,6 +71,24 @@ for _verb in (train_cmd, sweep_cmd, eval_cmd, report_cmd, plot_cmd, replay_cmd):
     app.command(_verb.NAME)(_verb.command)
 
 
+def _usage_errors() -> tuple[type[Exception], ...]:
+    """The usage-error classes of the typer in use: click's ``ClickException`` in older
+    releases, the copy of it that newer ones bundle (a ``typer.TyperException``)."""
+    return tuple(k for k in typer.BadParameter.__mro__ if k.__name__ == "ClickException")
+
+
+USAGE_ERRORS = _usage_errors()
+
+
+def usage_line(exc: Exception) -> str:
+    """A usage error as one line naming the problem and where to read the usage."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(str(message).split())
+    ctx = getattr(exc, "ctx", None)
+    path = getattr(ctx, "command_path", None) or "flockctl"
+    return f"error: {message} (see: {path} --help)"
+
+
 def _one_line(message: Warning | str, category: type[Warning], *_: object, **__: object) -> str:
     return f"warning: {message}\n"
 
@@ -87,12 +104,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     except Interrupted as exc:
         typer.echo(f"{exc}", err=True)
         code = exc.exit_code
-    except (KeyboardInterrupt, click.exceptions.Abort):
+    except (KeyboardInterrupt, typer.Abort):
         typer.echo("interrupted", err=True)
         code = EXIT_INTERRUPTED
-    except click.exceptions.ClickException as exc:
-        exc.show()
-        code = exc.exit_code
+    except USAGE_ERRORS as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # a bare group: its help, as asked
+            exc.show()  # type: ignore[attr-defined]
+        else:
+            typer.echo(usage_line(exc), err=True)
+        code = EXIT_USER
     except BrokenPipeError:
         # The reader of stdout went away (`flockctl … | head`): stop writing to it quietly.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
