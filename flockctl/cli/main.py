@@ -97,7 +97,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: run the app; every way of ending becomes its exit code."""
     warnings.formatwarning = _one_line  # library warnings as `warning: …` lines
     try:
-        code = app(args=list(argv) if argv is not None else None, standalone_mode=False)
+        args = list(argv) if argv is not None else None
+        code = app(args=args, prog_name="flockctl", standalone_mode=False)
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         code = EXIT_USER
