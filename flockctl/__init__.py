@@ -6,6 +6,17 @@ docs/model.md §10); ``gymnasium.make("flockctl/Flock-v0", overrides=["env.n_dro
 
 from __future__ import annotations
 
+import os
+
+# OpenMP threads that finished a parallel step sleep instead of spinning for the next one.
+# numba's OpenMP layer and torch read this once, when their runtime loads (after this line,
+# for any program that imports flockctl first). Spinning is slightly faster on an idle
+# machine, but with the other core busy a spinning worker holds the core the main thread
+# needs: training ran 1,300–2,400 timesteps/s instead of ~11,000 and an evaluation 7× slower
+# (benchmarks/busy.py). An explicit OMP_WAIT_POLICY or GOMP_SPINCOUNT is left as it is.
+if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+
 import gymnasium as gym
 
 __version__ = "0.1.0"

@@ -43,12 +43,18 @@ import numpy as np
 from flockctl import measure as M
 from flockctl.config import Config
 from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
+from flockctl.sim.core import one_thread_below
 from flockctl.stats import CI_METHOD, Summary
 from flockctl.types import BoolArray, FloatArray
 
 __all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "pair_stats", "paired_difference"]
 pair_stats = M.pair_stats
 
+ACCUMULATE_MIN_DRONES = 8192
+"""B·N from which a step's metrics accumulate on numba's threads: a few flops per drone, so
+below about a thousand flocks of 9 a second thread's wake-up costs more than its share
+(benchmarks/busy.py: with sleeping workers an evaluation of 64 flocks ran at 0.73× of
+one thread when the metrics woke the threads every step)."""
 STEP_METRICS = ("polarisation", "mean_flockmates", "cohesion_radius", "min_distance", "collisions")
 
 
@@ -144,6 +150,12 @@ class EpisodeMetrics:
     def update(self, live: BoolArray) -> None:
         """Add the step just taken for the flocks in ``live`` (B,)."""
         s = self.sim
+        with one_thread_below(s.batch * s.n, ACCUMULATE_MIN_DRONES):
+            self._accumulate(live)
+        self._pairs(live)
+
+    def _accumulate(self, live: BoolArray) -> None:
+        s = self.sim
         M.accumulate(
             live, s.positions, s.velocities, s.landed, s.new_landed, s.t, s.reward, s.terms,
             s.penalty, s.u, s.gains, s.flockmates, s.params.gain_low, s.params.gain_high,
@@ -152,7 +164,6 @@ class EpisodeMetrics:
             self.n_flock_steps, self.gain_sum, self.gain_sq, self.gain_limit, self.gain_count,
             self._last, s.avoidance, self.incursions, self.ever_inside, self.clearance,
         )  # fmt: skip
-        self._pairs(live)
 
     def rows(self, seeds: Sequence[int]) -> list[dict[str, Any]]:
         """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""

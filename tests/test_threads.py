@@ -185,3 +185,50 @@ def test_the_axis_depends_on_shapes_only() -> None:
     assert K.parallel_axis(1, 200) == K.AXIS_FLOCKS
     assert K.parallel_axis(1, 1000) == K.AXIS_DRONES
     assert K.parallel_axis(2, 1000) == K.AXIS_FLOCKS
+
+
+# --- a machine that is not idle ---------------------------------------------------------------
+
+
+def test_openmp_workers_sleep_unless_told_otherwise() -> None:
+    """Importing flockctl sets OMP_WAIT_POLICY=PASSIVE before any OpenMP runtime loads, and
+    leaves an explicit setting alone (benchmarks/busy.py: spinning workers on a busy
+    machine made training 5–9× slower)."""
+    import os
+    import subprocess
+    import sys
+
+    probe = "import flockctl, os; print(os.environ.get('OMP_WAIT_POLICY'))"
+    clean = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    for extra, expected in (({}, "PASSIVE"), ({"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE"),
+                            ({"GOMP_SPINCOUNT": "1000"}, "None")):  # fmt: skip
+        out = subprocess.run([sys.executable, "-c", probe], env={**clean, **extra},
+                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+        assert out.strip() == expected
+
+
+@needs_two
+def test_a_small_batch_steps_on_one_thread(
+    restore_threads: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Below ``THREADED_MIN_DRONES`` drones a step runs on one thread (training's 8 × 9),
+    and the caller's thread count is back afterwards; a larger batch uses the threads."""
+    from flockctl.sim.core import THREADED_MIN_DRONES
+
+    step = K.step_batch
+    seen: list[int] = []
+
+    def spy(*args: Any) -> Any:
+        seen.append(numba.get_num_threads())
+        return step(*args)
+
+    monkeypatch.setattr(K, "step_batch", spy)
+    gains = np.array([5.0, 20.0, 1.0, 0.1, 0.25])
+    for batch, threads in ((8, 1), (THREADED_MIN_DRONES // 9 + 1, POOL)):
+        numba.set_num_threads(POOL)
+        sim = FlockSim(SimParams.from_config(make_cfg(9)), batch=batch)
+        sim.reset([np.random.default_rng(s) for s in range(batch)])
+        seen.clear()
+        sim.step(np.tile(gains, (batch, 9, 1)))
+        assert seen == [threads]
+        assert numba.get_num_threads() == POOL

@@ -7,7 +7,8 @@ views into buffers that the next step overwrites: copy what you keep.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numba
@@ -22,6 +23,28 @@ from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
 from flockctl.sim.world import AVO_NEAR, N_AVO
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
+
+THREADED_MIN_DRONES = 256
+"""B·N from which a step or reset runs on numba's threads; below it, on one. Measured with
+sleeping OpenMP workers (benchmarks/busy.py): at (9, 8) a second thread gained 2 % on an
+idle machine and lost 12 % on a busy one; at (9, 64) it gains 25 % idle and breaks even busy.
+Training's batches (8 flocks of 9) are below it."""
+
+
+@contextmanager
+def one_thread_below(drones: int, minimum: int) -> Iterator[None]:
+    """Run the block's kernels on one numba thread when the work, ``drones`` drones in all,
+    is below ``minimum``: there waking a second thread costs more than it saves (a sleeping
+    OpenMP worker takes tens of µs to wake). The caller's count is back afterwards."""
+    if drones >= minimum:
+        yield
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 def set_threads(n: int | None = None) -> int:
@@ -128,6 +151,11 @@ class FlockSim:
         gusty = params.env.wind.gust_std > 0
         self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
 
+    def _kernel(self, kernel: Any, *args: Any) -> Any:
+        """``kernel(*args)``, on one thread for a batch below ``THREADED_MIN_DRONES``."""
+        with one_thread_below(self.batch * self.n, THREADED_MIN_DRONES):
+            return kernel(*args)
+
     @property
     def drone_rewards(self) -> FloatArray:
         """(B, N) each drone's own reward r_i of the last step (a view)."""
@@ -171,11 +199,11 @@ class FlockSim:
         self.penalty[mask] = 0.0
         self.terminated[mask] = False
         self.truncated[mask] = False
-        K.refresh_batch(
-            self._prm, mask, self.positions, self.velocities, self.destinations, self.landed,
-            self._order, self.guidance, self.flockmates, self._flock_all, self._flock_mates,
-            self._scratch, self.obs, self.obstacles, self.n_obstacles, self.avoidance,
-            self.wind,
+        self._kernel(
+            K.refresh_batch, self._prm, mask, self.positions, self.velocities,
+            self.destinations, self.landed, self._order, self.guidance, self.flockmates,
+            self._flock_all, self._flock_mates, self._scratch, self.obs, self.obstacles,
+            self.n_obstacles, self.avoidance, self.wind,
         )  # fmt: skip
 
     def step(self, gains: FloatArray | Float32Array) -> None:
@@ -192,12 +220,12 @@ class FlockSim:
             raise ValueError(
                 f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"
             )
-        flagged = K.step_batch(
-            self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
-            self.destinations, self.landed, self.t, self._order, self.guidance, self.flockmates,
-            self.guidance_prev, self.flockmates_prev, self._flock_all, self._flock_mates,
-            self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward,
-            self.terminated, self.truncated, self._status, self._scratch, self.obs,
+        flagged = self._kernel(
+            K.step_batch, self._prm, self._lo, self._hi, gains, self.positions,
+            self.velocities, self.destinations, self.landed, self.t, self._order, self.guidance,
+            self.flockmates, self.guidance_prev, self.flockmates_prev, self._flock_all,
+            self._flock_mates, self.gains, self.u, self.new_landed, self.terms, self.penalty,
+            self.reward, self.terminated, self.truncated, self._status, self._scratch, self.obs,
             self.obstacles, self.n_obstacles, self.avoidance, self.avoidance_prev, self.wind,
             self._noise,
         )  # fmt: skip
