@@ -5,7 +5,7 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
 .PHONY: setup train audit study study-worlds test test-slow lint format type bench bench-train \
-	bench-study clean
+	bench-study bench-busy clean
 
 setup: $(STAMP)
 
@@ -40,8 +40,12 @@ study-worlds: $(STAMP)
 
 # What CI runs: lint, types, then the tests (the e2e ones included, the slow ones not).
 # pytest exits 5 when it collects nothing; say so instead of failing with a bare code.
+# The tests run on both cores (pytest-xdist, TEST_WORKERS of them); `make test TEST_WORKERS=0`
+# runs them in this process.
+TEST_WORKERS ?= 2
+
 test: lint type
-	@$(PY) -m pytest -q; rc=$$?; \
+	@$(PY) -m pytest -q -n $(TEST_WORKERS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
 
 test-slow: $(STAMP)
@@ -67,6 +71,10 @@ bench-train: $(STAMP)
 
 bench-study: $(STAMP)
 	$(PY) benchmarks/study_throughput.py
+
+# train, evaluate and step with the other core idle and busy (a spinning process).
+bench-busy: $(STAMP)
+	$(PY) benchmarks/busy.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

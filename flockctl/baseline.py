@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flockctl.config import Config, ConfigSource
+from flockctl.config.schema import gains_problem
 from flockctl.evaluation import (
     EvalResult,
     Reference,
@@ -129,24 +130,35 @@ def new_run(
     argv: Sequence[str] | None = None, root: Path | None = None, name: str | None = None,
     pending: bool = False,
 ) -> tuple[Path, list[str]]:  # fmt: skip
-    """A run folder for a ``constant-gains`` or ``tune`` run, made after the budget check;
+    """A run folder for a ``constant-gains`` or ``tune`` run, made after ``preflight``;
     returns it and any warning about the run's cost."""
+    warnings = preflight(cfg, kind)
+    run = create_run(kind, cfg, source, argv, root, name, pending)
+    return run, warnings
+
+
+def preflight(cfg: Config, kind: str) -> list[str]:
+    """Refuse a ``constant-gains`` or ``tune`` run that cannot be done (too large for this
+    machine's memory, a world that cannot be sampled); returns warnings about its cost."""
     b = cfg.baseline
     batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
     warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
     scene.check(cfg.env, cfg.scenario)
-    run = create_run(kind, cfg, source, argv, root, name, pending)
-    return run, [warning] if warning else []
+    return [warning] if warning else []
 
 
-def tuned_gains(path: Path) -> tuple[tuple[float, ...], str]:
+def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
     """The best gains of a tune run folder (or its ``best_gains.json``), and where they came
-    from, for ``Reference``."""
+    from, for ``Reference``; checked as config gains are (five finite numbers, inside
+    ``cfg.env.action``'s limits) before anything flies them."""
     file = path / "best_gains.json" if path.is_dir() else path
     data = read_json(file)
     gains = data.get("gains") if isinstance(data, dict) else None
     if not (isinstance(gains, list) and len(gains) == N_GAINS):
         raise RunError(f"{file} holds no gains (a tune run's best_gains.json is needed)")
+    problem = gains_problem(gains, cfg.env.action)
+    if problem:
+        raise RunError(f"{file}: {problem}")
     return tuple(float(g) for g in gains), str(file)
 
 

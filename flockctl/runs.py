@@ -15,14 +15,16 @@ so (SIGKILL, power loss) still reads ``running`` in ``run.json``; ``status()`` r
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import platform
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
@@ -32,12 +34,12 @@ from flockctl.config import Config, ConfigSource, compose_saved, display_path, t
 from flockctl.errors import UserError
 from flockctl.evaluation import EvalResult
 from flockctl.stats import CI_METHOD
+from flockctl.status import Status
 
 RUNS_ENV = "FLOCKCTL_RUNS"
 PACKAGES = ("flockctl", "numpy", "numba", "gymnasium", "stable-baselines3", "torch", "mcap",
             "hydra-core", "pydantic", "foxglove-sdk")  # fmt: skip
-STATUSES = ("pending", "running", "done", "failed", "interrupted", "stale")
-"""Every status a run can report; ``stale`` is never written, only read off a dead process."""
+__all__ = ["Status"]  # re-exported: runs are where a status is read and written
 
 
 class RunError(UserError):
@@ -53,8 +55,14 @@ class Interrupted(Exception):
 
 
 def runs_root() -> Path:
-    """Where run folders go: ``$FLOCKCTL_RUNS`` or ``./runs``."""
-    return Path(os.environ.get(RUNS_ENV, "runs"))
+    """Where run folders go: ``$FLOCKCTL_RUNS`` or ``./runs``; an empty variable is refused
+    (it would put run folders in the working directory)."""
+    value = os.environ.get(RUNS_ENV)
+    if value is None:
+        return Path("runs")
+    if not value.strip():
+        raise RunError(f"${RUNS_ENV} is set but empty: unset it (runs/) or name a folder")
+    return Path(value)
 
 
 def versions() -> dict[str, str]:
@@ -155,7 +163,7 @@ def create_run(
         "overrides": list(source.overrides) if source else [],
         "config_file": display_path(source.config_file) if source else None,
         "created": datetime.now().isoformat(timespec="seconds"),
-        **({"status": "pending"} if pending else {"status": "running", **process()}),
+        **({"status": Status.PENDING} if pending else {"status": Status.RUNNING, **process()}),
         "versions": versions(),
         "git_commit": git_commit(),
     }
@@ -201,19 +209,23 @@ def _alive(info: dict[str, Any]) -> bool:
     return start is None or _start_ticks(pid) in (None, start)
 
 
-def status(run: Path) -> str:
+def status(run: Path) -> Status:
     """The run's status: ``run.json``'s, or ``stale`` when it says running and its process is
     gone."""
     info = run_info(run)
-    recorded = str(info.get("status", "unknown"))
-    return "stale" if recorded == "running" and not _alive(info) else recorded
+    try:
+        recorded = Status(str(info.get("status")))
+    except ValueError:
+        raise RunError(f"{run / 'run.json'}: unknown status {info.get('status')!r}") from None
+    return Status.STALE if recorded == Status.RUNNING and not _alive(info) else recorded
 
 
-def set_status(run: Path, status: str, **extra: Any) -> None:
+def set_status(run: Path, status: Status, **extra: Any) -> None:
     """Update ``run.json``'s status (``running``, ``done``, ``failed``, ``interrupted``)."""
-    if status not in STATUSES or status == "stale":
-        raise ValueError(f"not a status to write: {status}")
-    ended = {} if status == "running" else {"ended": datetime.now().isoformat(timespec="seconds")}
+    if status == Status.STALE:
+        raise ValueError("stale is never written, only read off a dead process")
+    now = datetime.now().isoformat(timespec="seconds")
+    ended = {} if status == Status.RUNNING else {"ended": now}
     update_info(run, status=status, **extra, **ended)
 
 
@@ -274,21 +286,83 @@ def mcap_metadata(run: Path, cfg: Config) -> dict[str, str]:
     }
 
 
+LOCK_FILE = ".lock"
+_held: set[Path] = set()
+"""Folders whose lock this process holds (``locked`` nests)."""
+
+
+@contextmanager
+def locked(folder: Path, what: str = "run", wait: float = 0.0) -> Iterator[Path]:
+    """Hold ``folder``'s lock for the block, or raise ``RunError`` naming its holder (after
+    trying for ``wait`` seconds).
+
+    An advisory ``flock`` on ``folder/.lock``: taking it is the check (no check-then-act
+    window between two processes), and the kernel releases it when its process dies, so a
+    killed holder never leaves it taken. The file stays; it only names the last holder.
+    Nested blocks of one process on one folder share the outer block's lock.
+    """
+    key = folder.resolve()
+    if key in _held:
+        yield folder
+        return
+    path = folder / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise RunError(f"cannot lock {folder}: {exc.strerror or exc}") from None
+    try:
+        end = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() < end:
+                    time.sleep(0.05)
+                    continue
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+                raise RunError(
+                    f"{what} {folder} is in use by {holder}; wait for it or stop it"
+                ) from None
+        me = process()
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {me['pid']} on {me['host']}\n".encode(), 0)
+        _held.add(key)
+        try:
+            yield folder
+        finally:
+            _held.discard(key)
+    finally:
+        os.close(fd)  # releases the lock
+
+
 @contextmanager
 def running(run: Path, **start: Any) -> Iterator[Path]:
     """The one place a run's status changes: ``running`` (with this process) when the block
     starts, then ``done``, ``interrupted`` (Ctrl-C, SIGTERM: ``Interrupted`` or
-    ``KeyboardInterrupt``) or ``failed`` with the error. ``start`` adds keys to ``run.json``."""
-    set_status(run, "running", **process(), **start)
+    ``KeyboardInterrupt``) or ``failed`` with the error. ``start`` adds keys to ``run.json``.
+
+    The run's lock (``locked``) is held throughout: a second process refused it writes
+    nothing."""
+    with locked(run), _status_block(run, **start):
+        yield run
+
+
+@contextmanager
+def _status_block(run: Path, **start: Any) -> Iterator[Path]:
+    set_status(run, Status.RUNNING, **process(), **start)
     try:
         yield run
     except (Interrupted, KeyboardInterrupt):
-        set_status(run, "interrupted")
+        set_status(run, Status.INTERRUPTED)
         raise
     except BaseException as exc:
-        set_status(run, "failed", error=f"{type(exc).__name__}: {exc}")
+        # On a full disk this write may fail too: the original error is the one to report,
+        # and the run then reads ``stale`` (its process gone), never ``running``.
+        with suppress(OSError):
+            set_status(run, Status.FAILED, error=f"{type(exc).__name__}: {exc}")
         raise
-    set_status(run, "done")
+    set_status(run, Status.DONE)
 
 
 def save_metrics(

@@ -143,3 +143,44 @@ def wait_for(
 def rng() -> Iterator[np.random.Generator]:
     """A seeded generator."""
     yield np.random.default_rng(0)
+
+
+# A finished study with known numbers (tests/test_study.py checks the report by hand).
+LEARNED = [[-90.0, -100.0, -80.0], [-95.0, -99.0, -85.0], [-70.0, -120.0, -88.0]]
+TUNED = [-92.0, -101.0, -90.0]
+
+
+def fixture_study(root: Path) -> Path:
+    """A finished study of one cell, three seeds, three evaluation episodes: known numbers."""
+    folder = root / "20260101-000000_fix_sweep"
+    trials = []
+    for s, returns in enumerate(LEARNED):
+        run = folder / "trials" / f"{s:03d}_all_s{s}"
+        run.mkdir(parents=True)
+        info = {"kind": "train", "experiment": "fix", "seed": s, "status": "done",
+                "overrides": [f"seed={s}"]}  # fmt: skip
+        (run / "run.json").write_text(json.dumps(info))
+
+        def ep(seed: int, ret: float, arrived: float) -> dict[str, Any]:
+            return {"seed": seed, "return": ret, "arrival_fraction": arrived, "steps": 100,
+                    "collisions": 0}  # fmt: skip
+
+        metrics = {"episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
+                   "reference": {"gains": [1, 2, 3, 4, 5], "source": str(root / "best.json"),
+                                 "episodes": [ep(10000 + k, r, 0.5) for k, r in
+                                              enumerate(TUNED)]}}  # fmt: skip
+        (run / "metrics.json").write_text(json.dumps(metrics))
+        (run / "evals.csv").write_text(f"timesteps,return\n100,-150\n200,{returns[0]}\n")
+        trials.append({"id": s, "overrides": [f"seed={s}"], "cell": "all",
+                       "run": str(run.relative_to(folder)), "status": "done", "seconds": 1.0,
+                       "error": None})  # fmt: skip
+    tune = folder / "tunes" / "c00_all"
+    tune.mkdir(parents=True)
+    (tune / "run.json").write_text(json.dumps({"kind": "tune", "status": "done"}))
+    study = {"kind": "sweep", "experiment": "fix", "conf": "x", "base": [],
+             "grid": {"seed": ["0", "1", "2"]}, "engine": "local", "command": [],
+             "cells": [{"name": "all", "overrides": [], "tune": "tunes/c00_all",
+                        "status": "done", "seconds": 1.0, "error": None}],
+             "trials": trials}  # fmt: skip
+    (folder / "study.json").write_text(json.dumps(study))
+    return folder

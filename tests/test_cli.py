@@ -98,7 +98,9 @@ def test_every_help_has_an_example(path: tuple[str, ...]) -> None:
     assert "Example" in result.stdout
 
 
-def _commands(group: typer.Typer, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
+def _commands(
+    group: typer.Typer, path: tuple[str, ...] = ()
+) -> Iterator[tuple[tuple[str, ...], Any]]:
     """(path, callback) of every command of ``group``, read off typer's registrations."""
     for info in group.registered_commands:
         yield (*path, info.name or info.callback.__name__), info.callback

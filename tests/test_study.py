@@ -9,12 +9,13 @@ import csv
 import json
 import os
 import signal
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import CONF, SMOKE, run_json, spawn, wait_for
+from conftest import CONF, LEARNED, SMOKE, TUNED, fixture_study, run_json, spawn, wait_for
 
 from flockctl.config import ConfigError
 from flockctl.learn.agents import checkpoints
@@ -178,50 +179,38 @@ def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) 
         assert steps == sorted(steps) and len(steps) == len(set(steps))
 
 
+@pytest.mark.e2e
+@pytest.mark.parametrize("presses", [1, 2])
+def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
+    tmp_path: Path, presses: int
+) -> None:
+    proc = spawn(["sweep", STUDY_SMOKE, "seed=range(4)", *LONG, "--jobs", "1"], tmp_path,
+                 start_new_session=True)  # fmt: skip
+    folder = wait_for(lambda: next(iter(tmp_path.glob("*_sweep/study.json")), None), proc).parent
+    first = folder / "trials" / "000_all_s0"
+    wait_for(lambda: checkpoints(first / "checkpoints"), proc, timeout=180)
+    t0 = time.monotonic()
+    for _ in range(presses):
+        os.kill(proc.pid, signal.SIGINT)
+        time.sleep(0.05)
+    out, _ = proc.communicate(timeout=120)
+    took = time.monotonic() - t0
+    assert proc.returncode == 130, out
+    assert took < 60, f"{took:.0f} s to stop"
+    study = plan.Study.load(folder)
+    later = [study.path / t.run for t in study.trials[1:]]
+    assert [run_json(t)["status"] for t in later] == ["pending"] * 3  # none started
+    assert not any((t / "checkpoints").is_dir() and checkpoints(t / "checkpoints") for t in later)
+    assert [t.status for t in study.trials[1:]] == ["pending"] * 3
+    stopped = ("interrupted",) if presses == 1 else ("interrupted", "stale")
+    assert study.trials[0].status in stopped
+
+
 # --- the report, checked by hand -----------------------------------------------------------
-
-LEARNED = [[-90.0, -100.0, -80.0], [-95.0, -99.0, -85.0], [-70.0, -120.0, -88.0]]
-TUNED = [-92.0, -101.0, -90.0]
-
-
-def _fixture_study(root: Path) -> Path:
-    """A finished study of one cell, three seeds, three evaluation episodes: known numbers."""
-    folder = root / "20260101-000000_fix_sweep"
-    trials = []
-    for s, returns in enumerate(LEARNED):
-        run = folder / "trials" / f"{s:03d}_all_s{s}"
-        run.mkdir(parents=True)
-        info = {"kind": "train", "experiment": "fix", "seed": s, "status": "done",
-                "overrides": [f"seed={s}"]}  # fmt: skip
-        (run / "run.json").write_text(json.dumps(info))
-
-        def ep(seed: int, ret: float, arrived: float) -> dict[str, Any]:
-            return {"seed": seed, "return": ret, "arrival_fraction": arrived, "steps": 100,
-                    "collisions": 0}  # fmt: skip
-
-        metrics = {"episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
-                   "reference": {"gains": [1, 2, 3, 4, 5], "source": str(root / "best.json"),
-                                 "episodes": [ep(10000 + k, r, 0.5) for k, r in
-                                              enumerate(TUNED)]}}  # fmt: skip
-        (run / "metrics.json").write_text(json.dumps(metrics))
-        (run / "evals.csv").write_text(f"timesteps,return\n100,-150\n200,{returns[0]}\n")
-        trials.append({"id": s, "overrides": [f"seed={s}"], "cell": "all",
-                       "run": str(run.relative_to(folder)), "status": "done", "seconds": 1.0,
-                       "error": None})  # fmt: skip
-    tune = folder / "tunes" / "c00_all"
-    tune.mkdir(parents=True)
-    (tune / "run.json").write_text(json.dumps({"kind": "tune", "status": "done"}))
-    study = {"kind": "sweep", "experiment": "fix", "conf": "x", "base": [],
-             "grid": {"seed": ["0", "1", "2"]}, "engine": "local", "command": [],
-             "cells": [{"name": "all", "overrides": [], "tune": "tunes/c00_all",
-                        "status": "done", "seconds": 1.0, "error": None}],
-             "trials": trials}  # fmt: skip
-    (folder / "study.json").write_text(json.dumps(study))
-    return folder
 
 
 def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
-    folder = _fixture_study(tmp_path)
+    folder = fixture_study(tmp_path)
     report = build([folder])
     (cell,) = report.cells
     learned, tuned = np.array(LEARNED), np.array(TUNED)
@@ -251,7 +240,7 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
 
 
 def test_a_clear_winner_is_named(tmp_path: Path) -> None:
-    folder = _fixture_study(tmp_path)
+    folder = fixture_study(tmp_path)
     for t in (folder / "trials").iterdir():  # every learned episode 10 better than tuned
         m = json.loads((t / "metrics.json").read_text())
         for e, r in zip(m["episodes"], m["reference"]["episodes"], strict=True):
@@ -264,13 +253,13 @@ def test_a_clear_winner_is_named(tmp_path: Path) -> None:
 
 def test_cells_of_two_studies_are_never_merged(tmp_path: Path) -> None:
     # Each study paired its trials with its own tuned gains: pooling them would mix references.
-    one = _fixture_study(tmp_path / "a")
-    two = _fixture_study(tmp_path / "b")
+    one = fixture_study(tmp_path / "a")
+    two = fixture_study(tmp_path / "b")
     info = json.loads((two / "study.json").read_text())
     (two / "study.json").write_text(json.dumps({**info, "experiment": "other"}))
     names = [c.name for c in build([one, two]).cells]
     assert names == ["fix", "other"]
-    three = _fixture_study(tmp_path / "c")
+    three = fixture_study(tmp_path / "c")
     three = three.rename(three.with_name("20260102-000000_fix_sweep"))
     same = [c.name for c in build([one, three]).cells]
     assert len(same) == 2 and all(n.endswith("_fix_sweep") for n in same)

@@ -25,6 +25,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from flockctl.runs import Status
 from flockctl.stats import CI_METHOD, Summary
 
 console = Console()
@@ -134,14 +135,22 @@ def note(message: str) -> None:
     typer.echo(message, err=True)
 
 
+SHOWN = (Status.DONE, Status.RUNNING, Status.PENDING, Status.FAILED, Status.INTERRUPTED,
+         Status.STALE)  # fmt: skip
+"""The columns of a sweep's live table."""
+
+
 class StudyTable:
     """A live table of a sweep on stderr: trials done/running/pending/failed and the ETA.
 
-    On a terminal it redraws in place; otherwise it prints a line whenever the counts change.
+    ``begin(study, jobs)`` names the study folder and starts it; on a terminal it redraws in
+    place, otherwise it prints a line whenever the counts change. Nothing is shown before
+    ``begin``, so an error found before the study exists prints nothing else.
     """
 
-    def __init__(self, study: Any, jobs: int) -> None:
-        self.study, self.jobs = study, jobs
+    def __init__(self) -> None:
+        self.study: Any = None
+        self.jobs = 1
         self._live: Any = None
         self._last = ""
 
@@ -152,23 +161,27 @@ class StudyTable:
         counts = summary(self.study)
         left = eta(self.study, self.jobs)
         table = Table(title=escape(f"sweep {self.study.path.name}"), show_edge=False)
-        for key in ("done", "running", "pending", "failed", "interrupted", "stale"):
-            table.add_column(key, justify="right", no_wrap=True)  # the order of `keys` below
+        for key in SHOWN:
+            table.add_column(key, justify="right", no_wrap=True)
         table.add_column("tunes done", justify="right", no_wrap=True)
         table.add_column("ETA", justify="right", no_wrap=True)
-        tunes = sum(c.status == "done" for c in self.study.cells)
+        tunes = sum(c.status == Status.DONE for c in self.study.cells)
         when = "—" if left is None else f"{left / 60:.1f} min"
-        keys = ("done", "running", "pending", "failed", "interrupted", "stale")
-        table.add_row(*(str(counts[k]) for k in keys), f"{tunes}/{len(self.study.cells)}", when)
+        table.add_row(*(str(counts[k]) for k in SHOWN), f"{tunes}/{len(self.study.cells)}", when)
         return table
 
     def __enter__(self) -> StudyTable:
+        return self
+
+    def begin(self, study: Any, jobs: int) -> None:
+        """Name the study folder on stdout and start showing its state."""
+        self.study, self.jobs = study, jobs
+        typer.echo(f"study folder: {study.path}")
         if notes.is_terminal:
             from rich.live import Live
 
             self._live = Live(self._render(), console=notes, refresh_per_second=2)
             self._live.__enter__()
-        return self
 
     def update(self, study: Any) -> None:
         """Show the study's current state."""

@@ -75,7 +75,7 @@ def command(
     with progress_bar("episodes", quiet=as_json) as bar:
         ev = evaluate_run(run, items, checkpoint, deterministic, on_start=started,
                           on_episode=bar, against=against)  # fmt: skip
-    if ev.status in ("stale", "running", "failed", "interrupted"):
+    if ev.status.unfinished:
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
     diff = ev.reference.difference
     if as_json:

@@ -10,6 +10,7 @@ run (Ctrl-C, SIGTERM) exits with 130. Every help text carries an `Example:` line
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 import warnings
@@ -35,6 +36,11 @@ from flockctl.runs import Interrupted
 
 EXIT_USER = 2
 """Exit code of a user error (bad config, run folder, checkpoint, …), as of a usage error."""
+EXIT_FAILED = 1
+"""Exit code of work that could not go on (a full disk)."""
+DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS)
+"""Errors of the file system under a run, reported as one line: no space, over quota, a
+file-size limit, read-only."""
 EXIT_INTERRUPTED = 130
 """Exit code of a run stopped by Ctrl-C or SIGTERM (128 + SIGINT)."""
 
@@ -118,6 +124,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         # The reader of stdout went away (`flockctl … | head`): stop writing to it quietly.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = 141
+    except OSError as exc:
+        if exc.errno not in DISK_ERRORS:
+            raise
+        where = f" {exc.filename}" if exc.filename else ""
+        typer.echo(f"error: cannot write{where}: {exc.strerror} (the work stopped there)",
+                   err=True)  # fmt: skip
+        code = EXIT_FAILED
     sys.exit(code if isinstance(code, int) else 0)
 
 

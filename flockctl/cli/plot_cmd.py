@@ -34,7 +34,7 @@ def command(
     folders = list(runs) if runs else [latest_run()]
     written = plot_runs(folders, warn=lambda msg: note(f"warning: {msg}"))
     for folder in (f for f in folders if (f / "run.json").is_file()):
-        if (now := status(folder)) in ("stale", "running", "failed", "interrupted"):
+        if (now := status(folder)).unfinished:
             note(f"note: {folder} is {now}: its figures show it as it stands")
     for path in written:
         typer.echo(str(path))

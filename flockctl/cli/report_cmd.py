@@ -37,10 +37,11 @@ def command(
     from flockctl.study import report as rep  # torch and SB3 load only for this command
 
     ns = _ns(eval_n)
-    target = out if out is not None else _default_out(sources)
-    report = rep.build(sources)
-    if ns:
-        report = rep.generalise(report, ns, target / "tunes", progress=lambda m: note(m))
+    report = rep.build(sources)  # every check before the output folder exists
+    worlds = rep.generalisation_worlds(report, ns)
+    target = rep.output_folder(sources, out)
+    if worlds:
+        report = rep.generalise(report, worlds, target / "tunes", progress=lambda m: note(m))
     for path in rep.write(report, target):
         typer.echo(str(path))
     for line in report.skipped:
@@ -57,11 +58,3 @@ def _ns(text: str | None) -> list[int]:
     if not ns or min(ns) < 1:
         raise typer.BadParameter(f"--eval-n takes drone counts >= 1, got {text!r}")
     return ns
-
-
-def _default_out(sources: list[Path]) -> Path:
-    from flockctl.runs import make_folder, runs_root, stamp
-    from flockctl.study.plan import STUDY_FILE
-
-    study = next((s for s in sources if (s / STUDY_FILE).is_file()), None)
-    return study / "report" if study is not None else make_folder(runs_root(), f"{stamp()}_report")

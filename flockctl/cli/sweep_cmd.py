@@ -9,6 +9,7 @@ import typer
 
 from flockctl.cli._common import ConfArg, OverridesArg, split_args
 from flockctl.cli._report import StudyTable, note
+from flockctl.runs import Status
 
 NAME = "sweep"
 
@@ -29,6 +30,9 @@ def command(
         Path | None,
         typer.Option("--resume", help="Continue this study: re-run what is not done."),
     ] = None,
+    max_trials: Annotated[
+        int, typer.Option("--max-trials", min=1, help="Refuse a grid of more trials than this.")
+    ] = 1000,
 ) -> None:
     """Train every point of a grid of overrides, with a tuned baseline per cell.
 
@@ -44,27 +48,19 @@ def command(
 
     Example: flockctl sweep conf/smoke.yaml 'seed=range(2)' --jobs 2
     """
-    from flockctl.study import engines, plan  # torch and SB3 load only for this command
+    from flockctl.study import plan  # torch and SB3 load only for this command
+    from flockctl.study.sweep import sweep
 
     if engine not in ("local", "ray"):
         raise typer.BadParameter(f"--engine must be local or ray, got {engine!r}")
-    later: list[str] = []
-    if resume is not None:
-        conf_arg, later = split_args(conf, overrides)
-        if conf_arg is not None:
-            raise plan.RunError(f"--resume continues the study it names; drop CONF ({conf_arg})")
-        study = plan.Study.load(resume)
-    else:
-        study = plan.create(*split_args(conf, overrides), engine=engine)
-    typer.echo(f"study folder: {study.path}")
-    runner = engines.make_engine(engine, jobs, address)
-    table = StudyTable(study, getattr(runner, "jobs", jobs or 1))
-    with table:
-        study = engines.run(study, runner, on_update=table.update, overrides=later)
+    with StudyTable() as table:
+        study = sweep(*split_args(conf, overrides), engine=engine, jobs=jobs, address=address,
+                      resume=resume, max_trials=max_trials, on_start=table.begin,
+                      on_update=table.update)  # fmt: skip
     counts = plan.summary(study)
     typer.echo(", ".join(f"{v} {k}" for k, v in counts.items() if v))
-    if counts["failed"]:
+    if counts[Status.FAILED]:
         for t in study.trials:
-            if t.status == "failed":
+            if t.status == Status.FAILED:
                 note(f"trial {t.id} ({t.run}) failed: {t.error}")
         raise typer.Exit(1)

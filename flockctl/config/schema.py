@@ -7,6 +7,8 @@ docstring; pydantic reads these docstrings as the field descriptions.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -87,12 +89,23 @@ class ObsConfig(Strict):
     """Append the wind w(t) / a_max (docs/model.md §11.2)."""
 
 
+MAX_WIND = 100.0
+"""Bound of each wind component and of the gusts' σ [m/s²], ten times g: far past any
+drone's control authority (a wind of 1e308 overflowed the state to a standstill)."""
+GUST_MIN_STEPS = 10.0
+"""Least gust correlation time in steps (τ / dt): the Euler step of the gusts is unstable
+below 2 and its stationary variance is σ² / (1 − dt / 2τ), 5 % high at 10."""
+
+
 class WindConfig(Strict):
     """Prevailing wind and gusts, a disturbance after the control's saturation (§11.2)."""
 
-    mean: tuple[float, float] = (0.0, 0.0)
+    mean: tuple[
+        Annotated[float, Field(ge=-MAX_WIND, le=MAX_WIND)],
+        Annotated[float, Field(ge=-MAX_WIND, le=MAX_WIND)],
+    ] = (0.0, 0.0)
     """Mean wind acceleration w̄ [m/s²]."""
-    gust_std: float = Field(default=0.0, ge=0)
+    gust_std: float = Field(default=0.0, ge=0, le=MAX_WIND)
     """Stationary standard deviation σ of each gust component (Ornstein–Uhlenbeck) [m/s²]."""
     tau: float = Field(default=5.0, gt=0)
     """Correlation time τ of the gusts [s]."""
@@ -154,6 +167,17 @@ class EnvConfig(Strict):
             raise ValueError(
                 f"2*margin must be < width and < height "
                 f"(margin {self.margin}, width {self.width}, height {self.height})"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _gusts_resolved(self) -> EnvConfig:
+        w = self.wind
+        if w.gust_std > 0 and w.tau < GUST_MIN_STEPS * self.dt:
+            raise ValueError(
+                f"wind.tau = {w.tau:g} s is shorter than {GUST_MIN_STEPS:g} steps of dt = "
+                f"{self.dt:g} s: the gusts' step is unstable below 2 dt and their variance "
+                f"wrong; raise wind.tau to >= {GUST_MIN_STEPS * self.dt:g} or lower dt"
             )
         return self
 
@@ -410,11 +434,23 @@ class Config(Strict):
     def _gains_within_limits(self) -> Config:
         # Refuse rather than clip: a baseline whose gains are silently clipped is not the
         # baseline the user named, and the policy's initial action would differ too.
-        low, high = self.env.action.low, self.env.action.high
-        for name, g, lo, hi in zip(GAIN_NAMES, self.baseline.gains, low, high, strict=True):
-            if not lo <= g <= hi:
-                raise ValueError(
-                    f"baseline.gains: {name} = {g:g} is outside env.action [{lo:g}, {hi:g}] "
-                    "(gains are not clipped; change the gain or the limits)"
-                )
+        problem = gains_problem(self.baseline.gains, self.env.action)
+        if problem:
+            raise ValueError(f"baseline.gains: {problem}")
         return self
+
+
+def gains_problem(gains: Sequence[object], action: ActionLimits) -> str | None:
+    """What is wrong with ``gains`` as constant gains under ``action``'s limits (not five
+    finite numbers, or one outside its limit), or None."""
+    if len(gains) != len(GAIN_NAMES):
+        return f"expected {len(GAIN_NAMES)} gains ({', '.join(GAIN_NAMES)}), got {len(gains)}"
+    for name, g, lo, hi in zip(GAIN_NAMES, gains, action.low, action.high, strict=True):
+        if isinstance(g, bool) or not isinstance(g, int | float):
+            return f"{name} = {g!r} is not a number"
+        if not math.isfinite(g):
+            return f"{name} = {g} is not finite"
+        if not lo <= g <= hi:
+            return (f"{name} = {g:g} is outside env.action [{lo:g}, {hi:g}] "
+                    "(gains are not clipped; change the gain or the limits)")  # fmt: skip
+    return None

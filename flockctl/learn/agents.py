@@ -15,6 +15,7 @@ from __future__ import annotations
 import inspect
 import io
 import json
+import math
 import os
 import pickle
 import re
@@ -86,8 +87,50 @@ class PolicyLayout:
         return f"{self.algo}, {self.control} control{n}, observation {self.observation}"
 
 
+PARAM_RANGES: dict[str, tuple[float | None, float | None]] = {
+    "n_steps": (1, None), "batch_size": (1, None), "n_epochs": (1, None),
+    "gae_lambda": (0, 1), "clip_range": (0, None), "clip_range_vf": (0, None),
+    "ent_coef": (0, None), "vf_coef": (0, None), "max_grad_norm": (0, None),
+    "target_kl": (0, None), "rms_prop_eps": (0, None), "buffer_size": (1, None),
+    "learning_starts": (0, None), "tau": (0, 1), "train_freq": (1, None),
+    "gradient_steps": (-1, None), "policy_delay": (1, None), "target_policy_noise": (0, None),
+    "target_noise_clip": (0, None), "sde_sample_freq": (-1, None),
+    "target_update_interval": (1, None), "stats_window_size": (1, None),
+}  # fmt: skip
+"""Inclusive bounds of the SB3 arguments a config may set through ``agent.params``; ``0``
+is refused where SB3 divides by it or loops on it (``n_steps``, ``batch_size``, …): those
+start at 1."""
+
+
+def _param_problem(key: str, value: object, default: object) -> str | None:
+    """What is wrong with ``value`` for the SB3 argument ``key`` whose default is
+    ``default`` (its type, then its range), or None."""
+    integer = isinstance(value, int) and not isinstance(value, bool)
+    number = integer or isinstance(value, float)
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"expected true or false, got {value!r}"
+    if isinstance(default, int) and not integer:
+        if key == "train_freq" and isinstance(value, list | tuple):  # (4, "step") is SB3's too
+            return None
+        return f"expected an integer, got {value!r}"
+    if isinstance(default, float) and not number:
+        return f"expected a number, got {value!r}"
+    if not number:
+        return None
+    x = float(value)  # type: ignore[arg-type]
+    lo, hi = PARAM_RANGES.get(key, (None, None))
+    if not math.isfinite(x):
+        return f"expected a finite number, got {value!r}"
+    if lo is not None and x < lo:
+        return f"must be >= {lo:g}, got {value!r}"
+    if hi is not None and x > hi:
+        return f"must be <= {hi:g}, got {value!r}"
+    return None
+
+
 def check_params(cfg: Config) -> None:
-    """Reject ``agent.params`` keys the algorithm does not take, before any work."""
+    """Reject ``agent.params`` keys the algorithm does not take, and values of the wrong
+    type (the SB3 default's) or out of range (``PARAM_RANGES``), before any work."""
     cls = ALGOS[cfg.agent.algo]
     params = inspect.signature(cls.__init__).parameters
     accepted = {p for p in params if not p.startswith("_")} - {"self", "policy", "env"}
@@ -101,6 +144,10 @@ def check_params(cfg: Config) -> None:
                 f"agent.params.{key}: {cls.__name__} takes no such argument "
                 f"(choose from: {', '.join(sorted(accepted - reserved))})"
             )
+        default = params[key].default
+        problem = _param_problem(key, cfg.agent.params[key], default)
+        if problem and not (cfg.agent.params[key] is None and default is None):
+            raise ConfigError(f"agent.params.{key}: {problem}")
 
 
 def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, ref
 from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
 from flockctl.runs import (
     RunError,
+    Status,
     latest_run,
     make_folder,
     mcap_metadata,
@@ -35,7 +36,7 @@ class RunEvaluation:
     """One evaluation of a run's policy, and where it was written."""
 
     run: Path
-    status: str
+    status: Status
     """The run's status when it was evaluated (``stale``: its process died mid-training)."""
     checkpoint: Path
     config: Config
@@ -75,7 +76,7 @@ def evaluate_run(
     cfg = run_config(run, overrides)
     mean_action = cfg.eval.deterministic if deterministic is None else deterministic
     gains, source = (
-        tuned_gains(against) if against is not None else (cfg.baseline.gains, "baseline.gains")
+        tuned_gains(against, cfg) if against is not None else (cfg.baseline.gains, "baseline.gains")
     )
     path = checkpoint_path(run, checkpoint)
     cfg = fit_observation(cfg, path)

@@ -59,7 +59,9 @@ from flockctl.learn.callbacks import (
 from flockctl.runs import (
     Interrupted,
     RunError,
+    Status,
     create_run,
+    locked,
     mcap_metadata,
     run_config,
     run_info,
@@ -134,7 +136,7 @@ def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
 def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ...], str]:
     if against is None:
         return tuple(cfg.baseline.gains), "baseline.gains"
-    return tuned_gains(against)
+    return tuned_gains(against, cfg)
 
 
 @dataclass(frozen=True)
@@ -154,7 +156,7 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
     if info.get("kind") != "train":
         raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
     now = status(run)
-    if now == "running":
+    if now == Status.RUNNING:
         raise RunError(
             f"{run} is being trained by process {info.get('pid')} on {info.get('host')}; "
             "stop it first (or wait: a dead process makes the run stale)"
@@ -162,7 +164,7 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
     cfg = run_config(run, overrides)
     preflight(cfg)
     done_at = int(info.get("timesteps") or 0)
-    if now == "done" and cfg.train.total_timesteps <= done_at:
+    if now == Status.DONE and cfg.train.total_timesteps <= done_at:
         raise RunError(
             f"{run} is done at {done_at:,} timesteps (train.total_timesteps="
             f"{cfg.train.total_timesteps:,}): raise train.total_timesteps to train on"
@@ -181,18 +183,30 @@ def resume(
     """Continue ``run`` from its newest loadable checkpoint, ``overrides`` applied to its
     config; ``on_ready(plan)`` runs once every check passed, before anything is written;
     ``against`` as for ``start``."""
-    plan = plan_resume(run, overrides)
-    gains = _reference_gains(plan.cfg, against)
-    if on_ready is not None:
-        on_ready(plan)
-    write_config(run, plan.cfg)
-    trim_curves(run, plan.steps)
-    resumes = [*run_info(run).get("resumes", []),
-               {"from": plan.steps, "overrides": list(overrides),
-                "at": datetime.now().isoformat(timespec="seconds")}]  # fmt: skip
-    with running(run, resumes=resumes,
-                 agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))):  # fmt: skip
-        return _learn(plan.cfg, run, plan.model, plan.steps, gains)
+    run_info(run)  # a folder that is a run, before its lock is taken
+    with locked(run):  # taken before the checks: a second resume writes nothing
+        plan = plan_resume(run, overrides)
+        gains = _reference_gains(plan.cfg, against)
+        if on_ready is not None:
+            on_ready(plan)
+        write_config(run, plan.cfg)
+        trim_curves(run, plan.steps)
+        resumes = [*run_info(run).get("resumes", []),
+                   {"from": plan.steps, "overrides": list(overrides),
+                    "at": datetime.now().isoformat(timespec="seconds")}]  # fmt: skip
+        with running(run, resumes=resumes,
+                     agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))):  # fmt: skip
+            return _learn(plan.cfg, run, plan.model, plan.steps, gains)
+
+
+def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = None) -> TrainOutcome:
+    """Train ``run`` again from step 0 (a trial that never reached a checkpoint): its config
+    with ``overrides``, the curves it wrote set aside, under its lock."""
+    with locked(run):
+        cfg = run_config(run, overrides)
+        write_config(run, cfg)
+        trim_curves(run, 0)
+        return start(cfg, run, against=against)
 
 
 def _slots(cfg: Config) -> int:

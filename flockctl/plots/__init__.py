@@ -6,7 +6,7 @@ and returns a ``matplotlib.figure.Figure`` on an Agg canvas; ``save(fig, path)``
 """
 
 from flockctl.plots._common import drone_colors, save
-from flockctl.plots.animate import AnimationError, frame_steps, render_animation
+from flockctl.plots.animate import AnimationError, check_output, frame_steps, render_animation
 from flockctl.plots.compare import COMPARE_KEYS, compare_runs
 from flockctl.plots.reward import (
     default_scene,
@@ -26,6 +26,7 @@ __all__ = [
     "MissingData",
     "RunData",
     "RunPlot",
+    "check_output",
     "compare_runs",
     "default_scene",
     "drone_colors",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,6 +63,21 @@ def _writer(out: Path, fps: int) -> MovieWriter | PillowWriter:
             )
         return FFMpegWriter(fps=fps)  # h264, yuv420p: plays in browsers and players
     raise AnimationError(f"cannot write {out.name}: use a .gif or .mp4 file name")
+
+
+def check_output(out: Path, fps: int = 20) -> MovieWriter | PillowWriter:
+    """The writer for ``out``, once its format is known and ``out`` can be written (its
+    folder made): checked before any frame is drawn. Raises ``AnimationError``."""
+    writer = _writer(out, fps)
+    if out.is_dir():
+        raise AnimationError(f"cannot write {out}: it is a folder")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise AnimationError(f"cannot write {out}: {exc.strerror or exc}") from None
+    if not os.access(out if out.exists() else out.parent, os.W_OK):
+        raise AnimationError(f"cannot write {out}: permission denied")
+    return writer
 
 
 class _Scene:
@@ -164,7 +180,9 @@ def render_animation(
     for an unknown suffix or when ffmpeg is missing for .mp4.
     """
     out = Path(out)
-    writer = _writer(out, fps)
+    writer = check_output(out, fps)
+    if trace.n_steps < 1:
+        raise AnimationError("the episode holds no recorded step to draw")
     cfg = cfg or trace_config(trace) or Config()
     fig = new_figure(6.4, 6.4, square=True)
     scene = _Scene(fig, trace, cfg)
@@ -181,7 +199,6 @@ def render_animation(
         cache_frame_data=False,
         repeat=False,
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
     callback = None if progress is None else (lambda i, n: progress(i + 1, n))
     anim.save(str(out), writer=writer, dpi=dpi, progress_callback=callback)
     return out

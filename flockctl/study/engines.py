@@ -12,8 +12,10 @@ live display. Engines:
   CPUs) when no address is given. Every node must see the study folder at the same path
   (a shared filesystem), since tasks read and write their run folders.
 
-Ctrl-C (SIGINT or SIGTERM to the sweep) is passed on to every running task — each trial
-saves a checkpoint and ends ``interrupted`` — and then raises ``runs.Interrupted``. A sweep
+Ctrl-C (SIGINT or SIGTERM to the sweep) starts no new task and is passed on to every
+running one — each trial saves a checkpoint and ends ``interrupted`` within seconds — and
+then raises ``runs.Interrupted``; a second Ctrl-C while they checkpoint kills them at once
+(each loses what it did since its last checkpoint; its run shows ``stale``). A sweep
 killed outright loses what its running trials did since their last checkpoint: a local
 worker is stopped by the kernel when its parent dies (and checkpoints on the way), a Ray
 task dies with the driver that started it.
@@ -24,18 +26,23 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import re
 import signal
+import socket
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
 
 from flockctl.errors import UserError
-from flockctl.runs import Interrupted
+from flockctl.runs import Interrupted, Status
 from flockctl.study.plan import Cell, Study, Trial
 from flockctl.study.worker import Outcome, Task, execute, init_local_worker
 
 INTERRUPT_GRACE = 300.0
 """Seconds to wait for running tasks to checkpoint after Ctrl-C [s]."""
+CONNECT_TIMEOUT = 10.0
+"""Seconds a Ray cluster's address has to answer before the sweep gives up [s]."""
+_ADDRESS = re.compile(r"^(ray://)?(?P<host>[A-Za-z0-9_.\-]+|\[[0-9A-Fa-f:]+\]):(?P<port>\d{1,5})$")
 
 
 class EngineError(UserError):
@@ -51,7 +58,11 @@ class Engine(Protocol):
         """Start ``task``; its outcome arrives in the future."""
 
     def interrupt(self) -> None:
-        """Ask every running task to stop cleanly (checkpoint, ``interrupted``)."""
+        """Start no queued task; ask every running one to stop cleanly (checkpoint,
+        ``interrupted``)."""
+
+    def kill(self) -> None:
+        """Stop every running task at once."""
 
     def shutdown(self) -> None:
         """Release the workers."""
@@ -65,18 +76,36 @@ class LocalEngine:
     def __init__(self, jobs: int | None = None) -> None:
         self.jobs = jobs or os.cpu_count() or 1
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(self.jobs, mp_context=ctx, initializer=init_local_worker)
+        # Set on Ctrl-C: the executor hands a worker one task more than it runs, and a task
+        # that a worker takes after the stop must end before it starts.
+        self._stop = ctx.Event()
+        self._futures: list[Future[Outcome]] = []
+        self._pool = ProcessPoolExecutor(
+            self.jobs, mp_context=ctx, initializer=init_local_worker, initargs=(self._stop,)
+        )
 
     def submit(self, task: Task) -> Future[Outcome]:
         """Queue ``task`` for the next free worker."""
-        return self._pool.submit(execute, task)
+        future = self._pool.submit(execute, task)
+        self._futures.append(future)
+        return future
 
     def interrupt(self) -> None:
-        """SIGINT to every worker: a terminal's Ctrl-C reaches them already, a signal sent
-        to the sweep's pid alone does not."""
+        """Cancel the queued tasks, and SIGINT every worker: a terminal's Ctrl-C reaches
+        them already, a signal sent to the sweep's pid alone does not."""
+        self._stop.set()
+        for future in self._futures:
+            future.cancel()
+        self._signal(signal.SIGINT)
+
+    def kill(self) -> None:
+        """SIGKILL every worker."""
+        self._signal(signal.SIGKILL)
+
+    def _signal(self, signum: int) -> None:
         for proc in list(getattr(self._pool, "_processes", {}).values()):
             with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGINT)
+                os.kill(proc.pid, signum)
 
     def shutdown(self) -> None:
         """Stop the workers, dropping tasks that have not started."""
@@ -95,6 +124,8 @@ class RayEngine:
             raise EngineError(
                 "--engine ray needs Ray: pip install -e '.[ray]' (the dev extra has it)"
             ) from None
+        if address:
+            reachable(address)
         self._ray = ray
         self._started = not ray.is_initialized()
         try:
@@ -121,10 +152,37 @@ class RayEngine:
         for ref in self._refs:
             self._ray.cancel(ref, force=False)
 
+    def kill(self) -> None:
+        """``ray.cancel(force=True)``: the workers of running tasks are killed."""
+        for ref in self._refs:
+            with contextlib.suppress(Exception):  # a task that already ended
+                self._ray.cancel(ref, force=True)
+
     def shutdown(self) -> None:
         """Disconnect; stop the Ray this engine started."""
         if self._started:
             self._ray.shutdown()
+
+
+def reachable(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
+    """Check that a Ray ``address`` is well formed and that its port answers within
+    ``timeout`` (Ray itself retries an unreachable address for minutes); ``auto`` is left to
+    Ray, which fails at once when no cluster runs here."""
+    if address == "auto":
+        return
+    m = _ADDRESS.match(address)
+    if m is None or not 0 < int(m["port"]) < 65536:
+        raise EngineError(
+            f"--address {address!r} is not a Ray address: auto, host:port or ray://host:port"
+        )
+    try:
+        with socket.create_connection((m["host"].strip("[]"), int(m["port"])), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise EngineError(
+            f"cannot reach the Ray cluster at {address}: {exc.strerror or exc} "
+            f"(waited up to {timeout:g} s)"
+        ) from None
 
 
 def make_engine(name: str, jobs: int | None = None, address: str | None = None) -> Engine:
@@ -154,31 +212,32 @@ def run(
 
     def submit_ready() -> None:
         for cell in study.cells:
-            if cell.status != "done" and cell.tune not in submitted:
+            if cell.status != Status.DONE and cell.tune not in submitted:
                 submitted.add(cell.tune)
-                cell.status = "pending"
-                pending[engine.submit({"kind": "tune", "run": str(study.path / cell.tune)})] = cell
+                cell.status = Status.PENDING
+                pending[engine.submit(Task("tune", study.path / cell.tune))] = cell
         for trial in study.trials:
             cell = study.cell(trial.cell)
-            if trial.status == "done" or trial.run in submitted or cell.status != "done":
-                if cell.status == "failed" and trial.status != "done":
-                    trial.status, trial.error = "failed", f"its cell's tune failed: {cell.error}"
+            if trial.status == Status.DONE or trial.run in submitted or cell.status != Status.DONE:
+                if cell.status == Status.FAILED and trial.status != Status.DONE:
+                    trial.status = Status.FAILED
+                    trial.error = f"its cell's tune failed: {cell.error}"
                 continue
             submitted.add(trial.run)
-            task = {"kind": "train", "run": str(study.path / trial.run),
-                    "against": str(study.path / cell.tune),
-                    "overrides": list(overrides)}  # fmt: skip
-            trial.status, trial.error = "pending", None
+            task = Task("train", study.path / trial.run, study.path / cell.tune, tuple(overrides))
+            trial.status, trial.error = Status.PENDING, None
             pending[engine.submit(task)] = trial
 
     def record(futures: set[Future[Outcome]]) -> None:
         for fut in futures:
             item = pending.pop(fut)
+            if fut.cancelled():
+                continue
             try:
                 out = fut.result()
             except Exception as exc:  # the worker itself died (not the task)
-                out = {"status": "failed", "seconds": None, "error": f"worker lost: {exc}"}
-            item.status, item.seconds, item.error = out["status"], out["seconds"], out["error"]
+                out = Outcome(Status.FAILED, None, f"worker lost: {exc}")
+            item.status, item.seconds, item.error = out.status, out.seconds, out.error
 
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     stopping = False
@@ -201,14 +260,16 @@ def run(
                 on_update(study)
     except KeyboardInterrupt:
         stopping = True
-        for s in old:  # a second Ctrl-C while we wait is not an error
-            signal.signal(s, signal.SIG_IGN)
         engine.interrupt()
-        done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
+        try:  # the running tasks checkpoint; a second Ctrl-C stops them at once
+            done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
+        except KeyboardInterrupt:
+            for s in old:
+                signal.signal(s, signal.SIG_IGN)
+            engine.kill()
+            done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
         record(done)
-        for item in pending.values():
-            item.status = "interrupted"
-        study.refresh()
+        study.refresh()  # what each run folder says: a task that never started is pending
         study.save()
     finally:
         for s, handler in old.items():
@@ -229,14 +290,14 @@ def _mark_running(study: Study, items: Any) -> None:
     for item in items:
         folder = item.tune if isinstance(item, Cell) else item.run
         now = status(study.path / folder)
-        if now == "running":
-            item.status = "running"
+        if now == Status.RUNNING:
+            item.status = Status.RUNNING
 
 
 def eta(study: Study, jobs: int) -> float | None:
     """Seconds until the trials still to run are done, from the mean of those done."""
-    took = [t.seconds for t in study.trials if t.status == "done" and t.seconds]
-    left = sum(t.status != "done" for t in study.trials)
+    took = [t.seconds for t in study.trials if t.status == Status.DONE and t.seconds]
+    left = sum(t.status != Status.DONE for t in study.trials)
     if not took:
         return None
     return left * (sum(took) / len(took)) / max(jobs, 1)

@@ -10,6 +10,7 @@ replicate axis; every other swept key makes a *cell* (the trials that differ onl
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,6 +22,8 @@ from flockctl.config import ConfigError
 
 SEED = "seed"
 """The replicate axis."""
+UNSWEPT = ("sweep", "experiment")
+"""Keys a grid may not vary: the grid itself, and the name that places the study folder."""
 
 
 @dataclass(frozen=True)
@@ -66,9 +69,11 @@ def axes(overrides: Sequence[str]) -> list[Axis]:
         ov = _parse(raw)
         key = ov.get_key_element()
         if ov.is_sweep_override():
+            if key in UNSWEPT:
+                raise ConfigError(f"cannot sweep '{raw}': {key} is not a setting a grid varies")
             try:
                 values = tuple(ov.sweep_string_iterator())
-            except HydraException as exc:
+            except (HydraException, ValueError) as exc:
                 raise ConfigError(
                     f"cannot sweep '{raw}': {exc} (sweep lists a,b, choice(...) or range(...))"
                 ) from None
@@ -79,6 +84,11 @@ def axes(overrides: Sequence[str]) -> list[Axis]:
         found.pop(key, None)  # a later override of the key takes the earlier one's place
         found[key] = Axis(key, values)
     return list(found.values())
+
+
+def size(overrides: Sequence[str]) -> int:
+    """How many trials the grid of ``overrides`` has (without listing them)."""
+    return math.prod(len(a.values) for a in axes(overrides))
 
 
 def expand(overrides: Sequence[str]) -> list[Point]:

@@ -26,11 +26,24 @@ from pathlib import Path
 
 from flockctl.baseline import new_run as new_baseline_run
 from flockctl.config import ConfigSource, compose, display_path
-from flockctl.runs import RunError, make_folder, read_json, runs_root, stamp, status, write_json
-from flockctl.study.grid import Point, axes, cell_name, expand
+from flockctl.runs import (
+    RunError,
+    Status,
+    make_folder,
+    read_json,
+    runs_root,
+    stamp,
+    status,
+    write_json,
+)
+from flockctl.study.grid import Point, axes, cell_name, expand, size
 
 STUDY_FILE = "study.json"
-TRIAL_STATUSES = ("pending", "running", "done", "failed", "interrupted", "stale")
+MAX_TRIALS = 1000
+"""Trials a grid may have unless ``--max-trials`` raises the limit."""
+TRIAL_DISK_MB = 8.0
+"""Disk one trial of the default budget takes (checkpoints, curves, episodes) [MB]: a run
+folder of ``conf/default.yaml`` measured 6–8 MB."""
 
 
 @dataclass
@@ -43,7 +56,7 @@ class Trial:
     cell: str
     run: str
     """Its run folder, relative to the study."""
-    status: str = "pending"
+    status: Status = Status.PENDING
     seconds: float | None = None
     error: str | None = None
 
@@ -56,7 +69,7 @@ class Cell:
     overrides: list[str]
     tune: str
     """Its tune run folder, relative to the study."""
-    status: str = "pending"
+    status: Status = Status.PENDING
     seconds: float | None = None
     error: str | None = None
 
@@ -90,11 +103,25 @@ class Study:
         try:
             cells = [Cell(**c) for c in data["cells"]]
             trials = [Trial(**t) for t in data["trials"]]
-            return cls(path, data["experiment"], data["conf"], list(data["base"]),
-                       dict(data["grid"]), data["engine"], list(data["command"]), cells,
-                       trials, data.get("created", ""))  # fmt: skip
-        except (KeyError, TypeError) as exc:
+            study = cls(path, data["experiment"], data["conf"], list(data["base"]),
+                        dict(data["grid"]), data["engine"], list(data["command"]), cells,
+                        trials, data.get("created", ""))  # fmt: skip
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
             raise RunError(f"{path / STUDY_FILE} is malformed ({exc})") from None
+        if not study.cells or not study.trials:
+            raise RunError(f"{path / STUDY_FILE} lists no {'cells' if not cells else 'trials'}")
+        names = {c.name for c in study.cells}
+        items: list[Cell | Trial] = [*study.cells, *study.trials]
+        for item in items:
+            folder = item.tune if isinstance(item, Cell) else item.run
+            _within(path, folder, STUDY_FILE)
+            try:
+                item.status = Status(item.status)
+            except ValueError:
+                raise RunError(f"{path / STUDY_FILE}: unknown status {item.status!r}") from None
+            if isinstance(item, Trial) and item.cell not in names:
+                raise RunError(f"{path / STUDY_FILE}: trial {item.id} names no cell of the study")
+        return study
 
     def cell(self, name: str) -> Cell:
         """The cell called ``name``."""
@@ -108,6 +135,19 @@ class Study:
             item.status = status(self.path / (item.tune if isinstance(item, Cell) else item.run))
 
 
+def _within(study: Path, folder: object, source: str) -> Path:
+    """``study / folder`` for a folder named in ``source``, refused unless it is a relative
+    path that stays inside the study (a hand-edited ``"run": "../victim"``)."""
+    if not isinstance(folder, str) or not folder:
+        raise RunError(f"{study / source} names a folder that is not a path: {folder!r}")
+    rel = Path(folder)
+    inside = not rel.is_absolute() and ".." not in rel.parts
+    target = (study / rel).resolve()
+    if not inside or not target.is_relative_to(study.resolve()) or target == study.resolve():
+        raise RunError(f"{study / source} names {folder!r}, outside the study folder {study}")
+    return study / rel
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")[:60] or "all"
 
@@ -118,11 +158,13 @@ def create(
     engine: str = "local",
     argv: Sequence[str] | None = None,
     root: Path | None = None,
+    max_trials: int = MAX_TRIALS,
 ) -> Study:
     """Compose and check every trial of the grid, then write the study folder.
 
     The experiment file's ``sweep:`` strings come first, the command line's after them (a
-    key given on both takes the command line's values).
+    key given on both takes the command line's values). A grid of more than ``max_trials``
+    trials is refused before anything is composed.
     """
     from flockctl.learn.training import new_run as new_train_run  # torch: only to create
     from flockctl.learn.training import preflight
@@ -130,6 +172,13 @@ def create(
     base_cfg, source = compose(conf, [o for o in overrides if not _is_sweep(o)])
     raw = [*base_cfg.sweep, *overrides]
     grid = axes(raw)
+    count = size(raw)
+    if count > max_trials:
+        raise RunError(
+            f"the grid has {count:,} trials, more than the limit of {max_trials:,} "
+            f"(about {count * TRIAL_DISK_MB / 1024:,.1f} GB of run folders at "
+            f"~{TRIAL_DISK_MB:g} MB a trial): narrow it, or raise --max-trials"
+        )
     points = expand(raw)
     if len(points) < 1:
         raise RunError("the sweep has no trials")
@@ -171,9 +220,9 @@ def _is_sweep(raw: str) -> bool:
     return any(a.swept for a in axes([raw]))
 
 
-def summary(study: Study) -> dict[str, int]:
+def summary(study: Study) -> dict[Status, int]:
     """How many trials are in each status."""
-    counts = dict.fromkeys(TRIAL_STATUSES, 0)
+    counts = dict.fromkeys(Status, 0)
     for t in study.trials:
         counts[t.status] = counts.get(t.status, 0) + 1
     return counts

@@ -15,8 +15,9 @@ seeds) it computes, over the (training seeds × episodes) matrices:
 - arrival fraction, steps, collisions and incursions of both, with intervals inside their
   support.
 
-``generalise(report, ns)`` flies every shared policy at other drone counts without
-retraining, beside constant gains re-tuned at each N (tunes cached per world and N).
+``generalise(report, generalisation_worlds(report, ns))`` flies every shared policy at other
+drone counts without retraining, beside constant gains re-tuned at each N (tunes cached per
+world and N).
 ``write(report, out)`` writes ``report.md``, ``results.csv``, ``results.json`` and the
 figures: learning curves per cell, paired differences per cell, return against N.
 """
@@ -34,11 +35,13 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import Config, to_yaml
-from flockctl.runs import RunError, read_json, run_config, run_info, stamp, status
+from flockctl.runs import RunError, Status, read_json, run_config, run_info, stamp, status
 from flockctl.stats import CI_METHOD, Summary, bootstrap, iqm_rows
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 
+ONE_SEED = "one seed"
+"""The verdict of a cell of a single training seed."""
 EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursions")
 """Per-episode metrics a report compares (one a run did not record summarises as empty)."""
 
@@ -72,8 +75,12 @@ class CellReport:
 
     @property
     def winner(self) -> str:
-        """``learned`` or ``tuned`` where the difference's interval excludes 0, else ``tie``."""
+        """``learned`` or ``tuned`` where the difference's interval excludes 0, else ``tie``;
+        ``one seed`` for a cell of one training seed, whose interval holds the episodes'
+        spread but not the seeds', so it cannot name a winner."""
         d = self.difference
+        if len(self.runs) < 2:
+            return ONE_SEED
         if d is None or not d.excludes_zero or d.low is None:
             return "tie"
         return "learned" if d.low > 0 else "tuned"
@@ -120,19 +127,22 @@ def seed_run(run: Path) -> SeedRun:
     if not metrics_file.is_file():
         raise RunError(f"{run} has no metrics.json (not finished?)")
     m = read_json(metrics_file)
-    ref = m.get("reference") or {}
-    learned, tuned = m.get("episodes", []), ref.get("episodes", [])
-    if not learned or [r["seed"] for r in learned] != [r["seed"] for r in tuned]:
-        raise RunError(f"{metrics_file} holds no paired reference episodes")
-    return SeedRun(
-        run=run,
-        seed=int(run_info(run).get("seed", 0)),
-        learned={k: _values(learned, k) for k in EPISODE_METRICS},
-        tuned={k: _values(tuned, k) for k in EPISODE_METRICS},
-        episodes=[int(r["seed"]) for r in learned],
-        gains=tuple(float(g) for g in ref.get("gains", ())),
-        source=str(ref.get("source", "")),
-    )
+    try:
+        ref = m.get("reference") or {}
+        learned, tuned = m.get("episodes", []), ref.get("episodes", [])
+        if not learned or [r["seed"] for r in learned] != [r["seed"] for r in tuned]:
+            raise RunError(f"{metrics_file} holds no paired reference episodes")
+        return SeedRun(
+            run=run,
+            seed=int(run_info(run).get("seed", 0)),
+            learned={k: _values(learned, k) for k in EPISODE_METRICS},
+            tuned={k: _values(tuned, k) for k in EPISODE_METRICS},
+            episodes=[int(r["seed"]) for r in learned],
+            gains=tuple(float(g) for g in ref.get("gains", ())),
+            source=str(ref.get("source", "")),
+        )
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None
 
 
 def _cell_of_run(run: Path) -> tuple[str, str]:
@@ -158,7 +168,10 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
     cells: dict[str, list[Path]] = {}
     skipped: list[str] = []
     loose: dict[str, tuple[str, list[Path]]] = {}
+    sources = list({src.resolve(): src for src in sources}.values())  # each source once
     studies = {src: Study.load(src) for src in sources if (src / STUDY_FILE).is_file()}
+    in_studies = {(s.path / t.run).resolve() for s in studies.values() for t in s.trials}
+    sources = [s for s in sources if s in studies or s.resolve() not in in_studies]
     experiments = [s.experiment for s in studies.values()]
     for src in sources:
         if src in studies:
@@ -166,7 +179,7 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
             study.refresh()
             prefix = _study_label(study, experiments) if len(studies) > 1 else ""
             for t in study.trials:
-                if t.status == "done":
+                if t.status == Status.DONE:
                     name = f"{prefix}: {t.cell}" if prefix and t.cell != "all" else prefix or t.cell
                     cells.setdefault(name, []).append(study.path / t.run)
                 else:
@@ -175,7 +188,7 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
             info = run_info(src)
             if info.get("kind") != "train":
                 raise RunError(f"{src} is a {info.get('kind')} run, not a training run or study")
-            if status(src) != "done":
+            if status(src) != Status.DONE:
                 skipped.append(f"{src}: {status(src)}")
                 continue
             key, label = _cell_of_run(src)
@@ -184,7 +197,14 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
     for key, (label, runs) in loose.items():
         name = f"{label} [{key}]" if labels.count(label) > 1 else label
         cells.setdefault(name, []).extend(runs)
-    return cells, skipped
+    seen: set[Path] = set()  # a run given loose and inside a study given too counts once
+    unique: dict[str, list[Path]] = {}
+    for name, runs in cells.items():
+        for run in runs:
+            if run.resolve() not in seen:
+                seen.add(run.resolve())
+                unique.setdefault(name, []).append(run)
+    return unique, skipped
 
 
 def _matrix(runs: Sequence[SeedRun], side: str, key: str) -> np.ndarray:
@@ -235,8 +255,8 @@ def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
     from flockctl.baseline import new_run, tune_run, tuned_gains
 
     folder = cache / f"n{cfg.env.n_drones}_{_world_key(cfg)}"
-    if (folder / "best_gains.json").is_file() and status(folder) == "done":
-        return tuned_gains(folder)[0]
+    if (folder / "best_gains.json").is_file() and status(folder) == Status.DONE:
+        return tuned_gains(folder, cfg)[0]
     if folder.exists():  # an unfinished tune: start it again, its files set aside
         folder.rename(folder.with_name(f"{folder.name}.unfinished-{stamp()}"))
     cache.mkdir(parents=True, exist_ok=True)
@@ -244,27 +264,43 @@ def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
     return tune_run(cfg, run).search.best.gains
 
 
+def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[Config]]:
+    """Each shared-policy cell's config at every N of ``ns``, checked (composes, fits in
+    memory, the world can be sampled) before anything is tuned or flown."""
+    from flockctl.baseline import preflight
+
+    worlds: dict[str, list[Config]] = {}
+    if not ns:
+        return worlds
+    for cell in report.cells:
+        if run_config(cell.runs[0].run).env.control != "shared":
+            continue
+        worlds[cell.name] = [run_config(cell.runs[0].run, [f"env.n_drones={n}"]) for n in ns]
+        for cfg_n in worlds[cell.name]:
+            preflight(cfg_n, "tune")
+    return worlds
+
+
 def generalise(
-    report: Report, ns: Sequence[int], cache: Path,
+    report: Report, worlds: dict[str, list[Config]], cache: Path,
     progress: Callable[[str], None] | None = None,
 ) -> Report:  # fmt: skip
-    """Fly every shared policy of the report at each N in ``ns`` (no retraining), beside
-    constant gains re-tuned at that N, on the evaluation seeds; fills
-    ``report.generalisation``. Cells of central policies are left out (their network is
-    sized for one N)."""
+    """Fly every shared policy of the report in its cell's ``worlds`` (its config at other
+    N, from ``generalisation_worlds``; no retraining), beside constant gains re-tuned at
+    that N, on the evaluation seeds; fills ``report.generalisation``. Cells of central
+    policies are left out (their network is sized for one N)."""
     from flockctl.envs.vec import make_vec_env
     from flockctl.evaluation import constant, eval_seeds, evaluate
     from flockctl.learn.agents import build_model, controller, load_weights
 
     for cell in report.cells:
-        base = run_config(cell.runs[0].run)
-        if base.env.control != "shared":
+        if cell.name not in worlds:
             report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
             continue
-        for n in ns:
+        for cfg_n in worlds[cell.name]:
+            n = cfg_n.env.n_drones
             if progress is not None:
                 progress(f"{cell.name}: N = {n}")
-            cfg_n = run_config(cell.runs[0].run, [f"env.n_drones={n}"])
             gains = cached_tune(cfg_n, cache)
             seeds = eval_seeds(cfg_n)
             tuned = [r["return"] for r in evaluate(cfg_n, constant(gains), seeds).rows]
@@ -298,6 +334,8 @@ def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
 
 
 def _verdict(winner: str) -> str:
+    if winner == ONE_SEED:
+        return "none: one training seed (the interval holds no seed variance)"
     return "tie (interval includes 0)" if winner == "tie" else f"**{winner}**"
 
 
@@ -405,6 +443,28 @@ def curve_band(runs: Sequence[SeedRun]) -> tuple[np.ndarray, np.ndarray, np.ndar
     iqm = iqm_rows(vals.T)
     band = [bootstrap(vals[:, k], iqm_rows) for k in range(len(common))]
     return t, iqm, np.array([b[0] for b in band]), np.array([b[1] for b in band])
+
+
+def output_folder(sources: Sequence[Path], out: Path | None = None) -> Path:
+    """Where a report of ``sources`` goes, made (and checked writable) now: ``out``, else
+    the first study's ``report/``, else a new ``<stamp>_report`` folder under the runs root."""
+    from flockctl.runs import make_folder, runs_root
+
+    if out is None:
+        study = next((s for s in sources if (s / STUDY_FILE).is_file()), None)
+        if study is None:
+            return make_folder(runs_root(), f"{stamp()}_report")
+        out = study / "report"
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".writable"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
+    return out
 
 
 def write(report: Report, out: Path) -> list[Path]:

@@ -1,40 +1,64 @@
 """What a worker process does with one task of a study: a tune, or a training trial.
 
-Tasks are plain dicts of paths (``{"kind": "train", "run": …, "against": …}``), so the same
-function runs in a local worker process and as a Ray task; everything else a task needs is
-in its run folder, written when the study was created. A worker runs with one thread for
+A ``Task`` holds only paths (and a resume's overrides), so the same function runs in a
+local worker process and as a Ray task; everything else a task needs is in its run folder,
+written when the study was created. A worker runs with one thread for
 torch and numba, so a machine's cores are shared out by the number of workers.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import signal
 import sys
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, Literal
 
-Task = dict[str, Any]
-"""``kind`` (``tune`` or ``train``), ``run`` (folder), for a trial ``against`` (its cell's
-tune run folder) and ``overrides`` (applied to a trial that runs again)."""
-Outcome = dict[str, Any]
-"""``status`` (done, failed, interrupted), ``seconds``, ``error``."""
+from flockctl.status import Status
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task of a study."""
+
+    kind: Literal["tune", "train"]
+    run: Path
+    """Its run folder."""
+    against: Path | None = None
+    """A trial's cell's tune run folder (its final evaluation is paired with those gains)."""
+    overrides: tuple[str, ...] = ()
+    """Applied to a trial that runs again (``sweep --resume … KEY=VALUE``)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a task ended: done, failed, interrupted; pending for a task never started."""
+
+    status: Status
+    seconds: float | None = None
+    error: str | None = None
+
 
 _PR_SET_PDEATHSIG = 1
 _parent: int | None = None
 """The sweep's pid, in a local worker (None in a Ray task)."""
+_stop: Any = None
+"""The sweep's stop event, in a local worker: set, a task ends before it starts."""
 
 
-def init_local_worker() -> None:
+def init_local_worker(stop: Any = None) -> None:
     """Initialiser of a local worker process: one thread, die with the sweep, and ignore
     Ctrl-C while idle (a task installs its own handlers; an idle worker killed by the
     terminal's Ctrl-C would break the pool the sweep is still waiting on)."""
-    global _parent
+    global _parent, _stop
     _parent = os.getppid()
+    _stop = stop
     # One numba thread is set per task (``set_num_threads``), never by NUMBA_NUM_THREADS: numba
     # is imported by now, and a changed variable makes its next compile raise.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -51,6 +75,8 @@ def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
 
 def execute(task: Task) -> Outcome:
     """Run ``task`` here; never raises: the outcome says how it ended."""
+    if _stop is not None and _stop.is_set():  # taken from the queue after a Ctrl-C
+        return Outcome(Status.PENDING)
     import numba
 
     from flockctl.errors import UserError
@@ -63,39 +89,48 @@ def execute(task: Task) -> Outcome:
     t0 = time.monotonic()
     try:
         _run(task)
-        return {"status": "done", "seconds": time.monotonic() - t0, "error": None}
+        return Outcome(Status.DONE, time.monotonic() - t0)
     except (Interrupted, KeyboardInterrupt):
-        return {"status": "interrupted", "seconds": time.monotonic() - t0, "error": None}
+        if _stop is not None:  # a terminal's Ctrl-C may reach this worker before the sweep
+            _stop.set()
+        return Outcome(Status.INTERRUPTED, time.monotonic() - t0)
     except UserError as exc:
-        return {"status": "failed", "seconds": time.monotonic() - t0, "error": str(exc)}
+        return Outcome(Status.FAILED, time.monotonic() - t0, str(exc))
     except Exception as exc:  # a bug in a trial must not take the sweep down
         last = traceback.extract_tb(exc.__traceback__)[-1]
         where = f" ({Path(last.filename).name}:{last.lineno})"
-        return {"status": "failed", "seconds": time.monotonic() - t0,
-                "error": f"{type(exc).__name__}: {exc}{where}"}  # fmt: skip
+        return Outcome(Status.FAILED, time.monotonic() - t0, f"{type(exc).__name__}: {exc}{where}")
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
         if _parent is not None and os.getppid() != _parent:
+            _record_orphan(task.run)
             os._exit(0)  # the sweep died: nobody takes the outcome, and the pool would hang
+
+
+def _record_orphan(run: Path) -> None:
+    """The sweep died while this task ran: bring ``study.json`` up to date with the run
+    folders (under the study's lock, so orphans of one sweep take turns), so that it does
+    not say ``running`` until the next command reads the study."""
+    from flockctl.runs import locked
+    from flockctl.study.plan import Study
+
+    # A study being resumed holds the lock: it records this run itself.
+    with contextlib.suppress(Exception), locked(run.parent.parent, "study", wait=10.0):
+        study = Study.load(run.parent.parent)
+        study.refresh()
+        study.save()
 
 
 def _run(task: Task) -> None:
     from flockctl.baseline import tune_run
     from flockctl.learn import training
     from flockctl.learn.agents import checkpoints
-    from flockctl.runs import run_config, write_config
+    from flockctl.runs import run_config
 
-    run = Path(task["run"])
-    if task["kind"] == "tune":
-        tune_run(run_config(run), run)
-        return
-    against = Path(task["against"]) if task.get("against") else None
-    overrides = list(task.get("overrides", ()))
-    if checkpoints(run / "checkpoints"):
-        training.resume(run, overrides, against=against)
-    else:  # never got to a checkpoint: start again from 0, any rows written set aside
-        cfg = run_config(run, overrides)
-        write_config(run, cfg)
-        training.trim_curves(run, 0)
-        training.start(cfg, run, against=against)
+    if task.kind == "tune":
+        tune_run(run_config(task.run), task.run)
+    elif checkpoints(task.run / "checkpoints"):
+        training.resume(task.run, task.overrides, against=task.against)
+    else:  # never got to a checkpoint: start again from 0
+        training.restart(task.run, task.overrides, against=task.against)

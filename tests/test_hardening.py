@@ -1,0 +1,219 @@
+"""Hand-made files and usage, round two: studies, reports, tunes, MCAP, worlds and faults.
+
+Every bad input is one ``error:`` line on stderr, exit 2, nothing on stdout and nothing
+written: no run, study or report folder, no tune; the files it points at are unchanged.
+Concurrency is tested with a second real process holding a lock; a full disk with a real
+file-size limit (``RLIMIT_FSIZE``) on a real training process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import CONF, REPO, SMOKE, CliResult, fixture_study, run_json
+
+from flockctl.study import plan
+from flockctl.study.report import ONE_SEED, build
+
+STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    return Path(shutil.copytree(src, dst))
+
+
+def _edit_json(path: Path, **changes: Any) -> None:
+    path.write_text(json.dumps({**json.loads(path.read_text()), **changes}))
+
+
+def _tune_with(tmp: Path, name: str, gain: Any) -> str:
+    folder = tmp / name
+    folder.mkdir()
+    text = json.dumps({"gains": [5.0, 20.0, 1.0, 0.1, gain]})
+    (folder / "best_gains.json").write_text(text.replace('"NaN"', "NaN"))
+    return str(folder)
+
+
+def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str]]:
+    """(arguments, a fragment the error line must hold)."""
+    central, shared = str(trained["central"]), str(trained["shared"])
+    study = fixture_study(tmp / "studies")
+    escaped = _copy(study, tmp / "escaped_sweep")
+    (tmp / "victim").mkdir()
+    data = json.loads((escaped / "study.json").read_text())
+    data["trials"][0]["run"] = "../../victim"
+    (escaped / "study.json").write_text(json.dumps(data))
+    nocells = _copy(study, tmp / "nocells_sweep")
+    _edit_json(nocells / "study.json", cells=[])
+    badmetrics = _copy(study, tmp / "badmetrics_sweep")
+    (badmetrics / "trials" / "000_all_s0" / "metrics.json").write_text('{"episodes": [1, 2]}')
+    pending = plan.create(STUDY_SMOKE, [], root=tmp / "pending").path
+    afile = tmp / "afile"
+    afile.write_text("not a folder")
+    episode = next(trained["central"].rglob("*.mcap"))
+    (tmp / "dir.gif").mkdir()
+    return [
+        (["sweep", STUDY_SMOKE, "seed=range(100000)"], "100,000 trials, more than the limit"),
+        (["sweep", STUDY_SMOKE, "seed=range(5)", "--max-trials", "4"], "raise --max-trials"),
+        (["sweep", STUDY_SMOKE, "seed=range(1,5,0)"], "must not be zero"),
+        (["sweep", STUDY_SMOKE, "sweep=a,b"], "sweep is not a setting a grid varies"),
+        (["sweep", STUDY_SMOKE, "agent.params.n_steps=0"], "agent.params.n_steps: must be >= 1"),
+        (["train", SMOKE, "agent.params.n_steps=0"], "agent.params.n_steps: must be >= 1"),
+        (["train", SMOKE, "agent.params.n_epochs=abc"], "agent.params.n_epochs: expected an"),
+        (["train", SMOKE, "agent.params.gae_lambda=2"], "agent.params.gae_lambda: must be <= 1"),
+        (["train", SMOKE, "agent.params.normalize_advantage=3"], "expected true or false"),
+        (["sweep", STUDY_SMOKE, "--engine", "ray", "--address", "bogus"], "not a Ray address"),
+        (["sweep", STUDY_SMOKE, "--engine", "ray", "--address", "127.0.0.1:1"], "cannot reach"),
+        (["sweep", STUDY_SMOKE, "--address", "auto"], "--address needs --engine ray"),
+        (["sweep", "--resume", str(escaped)], "outside the study folder"),
+        (["sweep", "--resume", str(nocells)], "lists no cells"),
+        (["sweep", "--resume", str(pending), "train.total_timestepz=5"], "did you mean"),
+        (["sweep", "--resume", str(tmp / "nope")], "not a study folder"),
+        (["report", str(tmp / "nope")], "run folder not found"),
+        (["report", str(escaped)], "outside the study folder"),
+        (["report", str(badmetrics)], "is malformed"),
+        (["report", str(study), "--out", str(afile)], "is a file, not a folder"),
+        (["report", shared, "--eval-n", "100000"], "more than the"),
+        (["eval", central, "--against", _tune_with(tmp, "t500", 500)], "K_d = 500 is outside"),
+        (["eval", central, "--against", _tune_with(tmp, "tneg", -5)], "K_d = -5 is outside"),
+        (["eval", central, "--against", _tune_with(tmp, "ttrue", True)], "is not a number"),
+        (["eval", central, "--against", _tune_with(tmp, "tstr", "x")], "is not a number"),
+        (["eval", central, "--against", _tune_with(tmp, "tnull", None)], "is not a number"),
+        (["eval", central, "--against", _tune_with(tmp, "tnan", "NaN")], "is not finite"),
+        (["train", SMOKE, "env.wind.mean=[1e308,0]"], "env.wind.mean"),
+        (["train", SMOKE, "env.wind.gust_std=1", "env.wind.tau=0.01"], "wind.tau = 0.01 s"),
+        (["replay", str(episode), "--out", str(tmp / "dir.gif")], "it is a folder"),
+    ]
+
+
+def test_every_bad_input_is_one_line_and_writes_nothing(
+    cli: Any, runs: Path, tmp_path: Path, trained: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(REPO)
+    cases = bad_inputs(tmp_path, trained)
+    watched = [trained["central"], trained["shared"], tmp_path]
+    before = {p: p.stat().st_mtime_ns for w in watched for p in w.rglob("*")}
+    failures = []
+    for args, fragment in cases:
+        res: CliResult = cli(*args)
+        ok = (res.code == 2 and res.out == "" and res.err.count("\n") == 1
+              and res.err.startswith("error: ") and fragment in res.err)  # fmt: skip
+        if not ok:
+            failures.append((args, res.code, res.out[-200:], res.err[-400:]))
+    assert not failures, failures
+    assert not list(runs.iterdir())  # no run, study or report folder
+    assert {p: p.stat().st_mtime_ns for w in watched for p in w.rglob("*")} == before
+    assert not list((tmp_path / "victim").iterdir())
+
+
+def test_an_empty_runs_root_is_refused(cli: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FLOCKCTL_RUNS", "")
+    res = cli("train", SMOKE)
+    assert res.code == 2 and res.err.startswith("error: $FLOCKCTL_RUNS is set but empty")
+
+
+def test_a_study_given_twice_counts_its_seeds_once(tmp_path: Path) -> None:
+    study = fixture_study(tmp_path)
+    once, twice = build([study]), build([study, study, Path(str(study) + "/")])
+    assert len(twice.cells) == 1 and len(twice.cells[0].runs) == len(once.cells[0].runs) == 3
+    assert twice.cells[0].difference == once.cells[0].difference
+    runs = [study / "trials" / t for t in ("000_all_s0", "001_all_s1")]
+    assert len(build([study, *runs]).cells[0].runs) == 3  # a run inside a given study too
+
+
+def test_a_one_seed_cell_names_no_winner(tmp_path: Path) -> None:
+    study = fixture_study(tmp_path)
+    data = json.loads((study / "study.json").read_text())
+    data["trials"] = data["trials"][:1]
+    (study / "study.json").write_text(json.dumps(data))
+    cell = build([study]).cells[0]
+    assert cell.winner == ONE_SEED
+
+
+# --- two processes at once -------------------------------------------------------------------
+
+HOLD = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from flockctl.runs import locked
+    with locked(Path(sys.argv[1]), sys.argv[2]):
+        print("held", flush=True)
+        time.sleep(120)
+""")
+
+
+@pytest.mark.parametrize("what", ["study", "run"])
+def test_a_second_process_is_refused_naming_the_holder(
+    cli: Any, tmp_path: Path, trained: dict[str, Path], what: str
+) -> None:
+    """The study's (or run's) lock is held by another process: ``sweep --resume`` (``train
+    --resume``) is one line naming it, and writes nothing."""
+    if what == "study":
+        folder = plan.create(STUDY_SMOKE, [], root=tmp_path).path
+        args = ["sweep", "--resume", str(folder)]
+    else:
+        folder = _copy(trained["shared"], tmp_path / "run")
+        args = ["train", "--resume", str(folder), "train.total_timesteps=4096"]
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), what], cwd=REPO,
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        before = {p: p.stat().st_mtime_ns for p in folder.rglob("*")}
+        res = cli(*args)
+        assert res.code == 2 and res.err.count("\n") == 1, res.err
+        assert f"is in use by process {holder.pid}" in res.err
+        assert {p: p.stat().st_mtime_ns for p in folder.rglob("*")} == before
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_killed_holder_never_leaves_the_lock_taken(tmp_path: Path) -> None:
+    from flockctl.runs import locked
+
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path), "run"], cwd=REPO,
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+    os.kill(holder.pid, signal.SIGKILL)
+    holder.wait()
+    with locked(tmp_path):
+        pass
+
+
+# --- faults ----------------------------------------------------------------------------------
+
+
+def _limit_file_size() -> None:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64_000, 64_000))
+
+
+@pytest.mark.e2e
+def test_a_full_disk_is_one_line_and_the_run_does_not_stay_running(tmp_path: Path) -> None:
+    """Training under a file-size limit the first checkpoint exceeds: one ``error:`` line
+    naming the file, exit 1, and the run reads ``failed`` (or ``stale``), never ``running``."""
+    env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "flockctl", "train", SMOKE, "train.progress=false"],
+        cwd=REPO, env=env, capture_output=True, text=True, preexec_fn=_limit_file_size,
+        timeout=300,
+    )  # fmt: skip
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert lines[-1].startswith("error: cannot write") and "File too large" in lines[-1]
+    assert "Traceback" not in proc.stderr
+    (run,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    from flockctl.runs import status
+
+    assert status(run) in ("failed", "stale")
+    assert run_json(run)["status"] != "running" or status(run) == "stale"
