@@ -64,7 +64,7 @@ def make_sim(n: int, batch: int, world: dict | None = None, t_max: int = 10**9) 
     world = world or {}
     env = {"n_drones": n, "width": side, "height": side, "t_max": t_max, "arrival_radius": 0.0}
     cfg = Config.model_validate({**world, "env": {**env, **world.get("env", {})}})
-    sim = FlockSim(SimParams.from_config(cfg), batch=batch, scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg), batch=batch)
     sim.reset([np.random.default_rng(k) for k in range(batch)])
     return sim
 

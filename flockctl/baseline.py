@@ -81,6 +81,12 @@ def score(cfg: Config, candidates: FloatArray, seeds: list[int]) -> tuple[FloatA
     return ret, arr
 
 
+def tune_rounds(cfg: Config) -> int:
+    """How many rounds ``tune`` runs: the budget in rounds of the population, the last one
+    full."""
+    return math.ceil(cfg.baseline.tune_budget / cfg.baseline.tune_population)
+
+
 def tune(cfg: Config, on_round: Callable[[int, int, Candidate], None] | None = None) -> TuneResult:
     """Cross-entropy search of the gain box for the best constant gains under ``cfg``.
 
@@ -93,7 +99,7 @@ def tune(cfg: Config, on_round: Callable[[int, int, Candidate], None] | None = N
     hi = np.asarray(cfg.env.action.high, dtype=np.float64)
     rng = np.random.default_rng(cfg.seed)
     seeds = seeds_from(b.tune_seed_offset, b.tune_seeds)
-    rounds = math.ceil(b.tune_budget / b.tune_population)
+    rounds = tune_rounds(cfg)
     n_elite = max(2, round(b.tune_elite_frac * b.tune_population))
     mean = np.clip(np.asarray(b.gains, dtype=np.float64), lo, hi)
     std = (hi - lo) / 4

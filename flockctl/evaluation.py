@@ -125,7 +125,7 @@ def evaluate(
     §8) with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
     ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
     """
-    sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds), scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds))
     sim.reset([np.random.default_rng(s) for s in seeds])
     acc = EpisodeMetrics(sim, cfg)
     acc.start()

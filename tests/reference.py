@@ -218,7 +218,7 @@ def make_cfg(
 def make_sim(n: int, **sections: dict[str, Any]) -> FlockSim:
     """A one-flock ``FlockSim`` of ``n`` drones (sections as in ``make_cfg``)."""
     cfg = make_cfg(n, **sections)
-    return FlockSim(SimParams.from_config(cfg), batch=1, scenario=cfg.scenario)
+    return FlockSim(SimParams.from_config(cfg), batch=1)
 
 
 def pose(sim: FlockSim, p: Any, g: Any, v: Any = None) -> None:

@@ -390,3 +390,39 @@ def test_dt_is_accepted_exactly_in_range(dt: float) -> None:
         assert validation_message(exc, lambda key: None).startswith("env.dt: must be")
     else:
         assert 0 < dt <= 10
+
+
+# --- scenarios: one model each ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["scenario=uniform", "scenario.blocks=[4,4]"],
+         "scenario.blocks: not a setting of scenario name 'uniform' (it belongs to city)"),
+        (["scenario=city", "scenario.count=3"],
+         "scenario.count: not a setting of scenario name 'city' (it belongs to nofly)"),
+        (["scenario.spread=0.2"],
+         "scenario.spread: not a setting of scenario name 'uniform' (it belongs to crossing, "
+         "corridor)"),
+        (["scenario.name=ring"], "scenario.name: expected one of"),
+    ],
+)  # fmt: skip
+def test_a_key_of_another_scenario_is_refused(overrides: list[str], message: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_config(None, overrides)
+    assert str(err.value).startswith(message)
+
+
+def test_a_run_saved_before_scenarios_had_models_of_their_own_loads(tmp_path: Path) -> None:
+    """Run folders of the shared scenario model saved every scenario's keys; they load, and a
+    key no scenario has is still refused."""
+    data = yaml.safe_load(to_yaml(load_config(None, ["scenario=crossing"])))
+    data["scenario"] |= {"count": 4, "radius": [5.0, 12.0], "blocks": [3, 3], "street": 12.0}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    cfg, _ = compose_saved(tmp_path / "config.yaml")
+    assert cfg.scenario.name == "crossing" and cfg.scenario.spread == 0.15
+    data["scenario"]["blockz"] = 1
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=r"did you mean 'scenario\.blocks'"):
+        compose_saved(tmp_path / "config.yaml")

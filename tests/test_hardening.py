@@ -23,7 +23,7 @@ import pytest
 from conftest import CONF, REPO, SMOKE, CliResult, fixture_study, run_json
 
 from flockctl.study import plan
-from flockctl.study.report import ONE_SEED, build
+from flockctl.study.gather import ONE_SEED, build
 
 STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
 

@@ -131,7 +131,7 @@ def test_observe_kernel_matches_sim() -> None:
 def sim_of(n: int, batch: int, env: dict[str, Any], scenario: dict[str, Any]) -> FlockSim:
     """A ``batch``-flock simulator of ``n`` drones."""
     cfg = make_cfg(n, env=env, scenario=scenario)
-    return FlockSim(SimParams.from_config(cfg), batch=batch, scenario=cfg.scenario)
+    return FlockSim(SimParams.from_config(cfg), batch=batch)
 
 
 def reset_done(sim: FlockSim, seed: int) -> bool:

@@ -76,7 +76,7 @@ def simulate(
     options: dict[str, Any] | None = None,
 ) -> EpisodeTrace:
     """Run one episode with constant gains until it ends (or ``steps``), as a trace."""
-    sim = FlockSim(SimParams.from_config(cfg), batch=1, scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
     sim.reset([np.random.default_rng(seed)], options=options)
     frames = [StepFrame.from_sim(sim, 0, _metrics(sim))]
     g = np.broadcast_to(np.asarray(gains, dtype=float), (1, sim.n, 5))

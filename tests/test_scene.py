@@ -56,7 +56,7 @@ def test_reset_is_reproducible() -> None:
 @pytest.mark.parametrize("name", ["crossing", "corridor"])
 def test_scenario_regions(name: str) -> None:
     cfg = make_cfg(9, scenario={"name": name})
-    sim = FlockSim(SimParams.from_config(cfg), scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg))
     start, dest = regions(cfg.env, cfg.scenario)
     for seed in range(5):
         sim.reset([np.random.default_rng(seed)])

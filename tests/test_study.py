@@ -19,10 +19,12 @@ from conftest import CONF, LEARNED, SMOKE, TUNED, fixture_study, run_json, spawn
 
 from flockctl.config import ConfigError
 from flockctl.learn.agents import checkpoints
+from flockctl.plots.study import study_figures
 from flockctl.stats import two_way
 from flockctl.study import engines, plan
+from flockctl.study.gather import build
 from flockctl.study.grid import axes, cell_name, expand
-from flockctl.study.report import build, markdown, rows, write
+from flockctl.study.output import markdown, rows, write
 
 STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
 
@@ -234,7 +236,7 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
     assert row["cell"] == "all" and row["seeds"] == 3 and row["winner"] == "tie"
     text = markdown(report)
     assert "| all | 3 |" in text and "tie" in text
-    written = write(report, tmp_path / "out")
+    written = write(report, tmp_path / "out") + study_figures(report, tmp_path / "out")
     assert {p.name for p in written} >= {"report.md", "results.csv", "results.json",
                                          "curves.png", "differences.png"}  # fmt: skip
 

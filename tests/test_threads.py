@@ -54,7 +54,7 @@ def run(cfg: Any, batch: int, threads: int, seeds: list[int] | None = None) -> d
     and the episode metric rows at the end."""
     numba.set_num_threads(threads)
     seeds = list(range(batch)) if seeds is None else seeds
-    sim = FlockSim(SimParams.from_config(cfg), batch=batch, scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg), batch=batch)
     sim.reset([np.random.default_rng(s) for s in seeds])
     acc = EpisodeMetrics(sim, cfg)
     acc.start()
@@ -122,7 +122,7 @@ def test_a_flock_steps_the_same_alone_and_in_a_batch(
     assert K.parallel_axis(1, n) == (K.AXIS_SERIAL if n == 9 else K.AXIS_DRONES)
     assert K.parallel_axis(batch, n) == K.AXIS_FLOCKS
     numba.set_num_threads(POOL)
-    sim = FlockSim(SimParams.from_config(cfg), batch=batch, scenario=cfg.scenario)
+    sim = FlockSim(SimParams.from_config(cfg), batch=batch)
     sim.reset([np.random.default_rng(s) for s in range(batch)])
     acc = EpisodeMetrics(sim, cfg)
     acc.start()

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from flockctl.baseline import constant_run, new_run, tune_run
+from flockctl.baseline import constant_run, new_run, tune_rounds, tune_run
 from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,
@@ -94,7 +94,7 @@ def tune(
     for w in warnings:
         note(f"warning: {w}")
     announce_compilation()
-    rounds = -(-cfg.baseline.tune_budget // cfg.baseline.tune_population)
+    rounds = tune_rounds(cfg)
     with progress_bar("search rounds", rounds, quiet=as_json) as advance:
         out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k))
     best = out.search.best
@@ -110,3 +110,8 @@ def tune(
     ))  # fmt: skip
     typer.echo(paired_line("tuned − baseline.gains, return", out.reference.difference))
     typer.echo(f"run folder: {run}")
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command group to ``parent``."""
+    parent.add_typer(app)

@@ -31,3 +31,8 @@ def show(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
     derived = dataclasses.asdict(reward_constants(cfg.env, cfg.reward))
     typer.echo("# derived (docs/model.md §3.1): computed from the config, not part of it")
     typer.echo(to_yaml({"derived": derived}), nl=False)
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command group to ``parent``."""
+    parent.add_typer(app)

@@ -13,6 +13,7 @@ from flockctl.cli._common import (
     OverridesArg,
     announce_compilation,
     episodes_override,
+    split_args,
 )
 from flockctl.cli._report import (
     emit_json,
@@ -64,9 +65,9 @@ def command(
     """
     from flockctl.learn.policy import evaluate_run  # torch and SB3 load only for this command
 
-    if run is not None and "=" in str(run):  # `flockctl eval env.n_drones=25`: an override
-        overrides, run = [str(run), *(overrides or [])], None
-    items = [*(overrides or []), *episodes_override(episodes)]
+    run_arg, given = split_args(str(run) if run is not None else None, overrides)
+    run = Path(run_arg) if run_arg is not None else None  # `flockctl eval env.n_drones=25`
+    items = [*given, *episodes_override(episodes)]
 
     def started(episodes: int) -> None:
         announce_compilation()
@@ -93,3 +94,8 @@ def command(
     ))  # fmt: skip
     typer.echo(paired_line(f"return − {what}", diff))
     typer.echo(f"metrics: {ev.folder / 'metrics.json'}")
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

@@ -1,11 +1,11 @@
 """The `flockctl` command.
 
-Each command group lives in its own file of this folder and exposes a `typer.Typer` named
-`app` (with `name=` set); single commands expose `NAME` and `command`. Commands parse, call a
-library entry point and print. Every user error is a `flockctl.errors.UserError`; `main` turns
-it into `error: <message>` on stderr and exit code 2, here and nowhere else; an interrupted
-run (Ctrl-C, SIGTERM) exits with 130. Every help text carries an `Example:` line
-(tests/test_cli.py checks each command).
+Each command (or command group) lives in its own file of this folder and adds itself to the
+app with `register(app)`. Commands parse, call a library entry point and print. Every user
+error is a `flockctl.errors.UserError` and every usage error typer's; `main` turns both into
+one `error: <message>` line on stderr and exit code 2, here and nowhere else; an interrupted
+run (Ctrl-C, SIGTERM) exits with 130, a full disk with 1. Every help text carries an
+`Example:` line (tests/test_cli.py checks each command).
 """
 
 from __future__ import annotations
@@ -71,10 +71,9 @@ def _root(
     """Learned gain scheduling for boids + potential-field UAV flocking."""
 
 
-for _module in (config_cmd, reward_cmd, baseline_cmd):
-    app.add_typer(_module.app)
-for _verb in (train_cmd, sweep_cmd, eval_cmd, report_cmd, plot_cmd, replay_cmd):
-    app.command(_verb.NAME)(_verb.command)
+for _module in (config_cmd, reward_cmd, baseline_cmd, train_cmd, sweep_cmd, eval_cmd, report_cmd,
+                plot_cmd, replay_cmd):  # fmt: skip
+    _module.register(app)
 
 
 def _usage_errors() -> tuple[type[Exception], ...]:

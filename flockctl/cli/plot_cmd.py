@@ -38,3 +38,8 @@ def command(
             note(f"note: {folder} is {now}: its figures show it as it stands")
     for path in written:
         typer.echo(str(path))
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

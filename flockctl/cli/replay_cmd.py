@@ -32,3 +32,8 @@ def command(
     with progress_bar("frames", len(frame_steps(trace.n_steps))) as advance:
         render_animation(trace, target, fps=fps, progress=lambda done, _total: advance(done))
     typer.echo(str(target))
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

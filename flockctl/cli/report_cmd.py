@@ -34,15 +34,16 @@ def command(
 
     Example: flockctl report runs/20261213-0900_study_sweep --eval-n 3,5,9,25,50
     """
-    from flockctl.study import report as rep  # torch and SB3 load only for this command
+    from flockctl.plots.study import study_figures  # torch and SB3 load only for this command
+    from flockctl.study import gather, generalise, output
 
     ns = _ns(eval_n)
-    report = rep.build(sources)  # every check before the output folder exists
-    worlds = rep.generalisation_worlds(report, ns)
-    target = rep.output_folder(sources, out)
+    report = gather.build(sources)  # every check before the output folder exists
+    worlds = generalise.generalisation_worlds(report, ns)
+    target = output.output_folder(sources, out)
     if worlds:
-        report = rep.generalise(report, worlds, target / "tunes", progress=lambda m: note(m))
-    for path in rep.write(report, target):
+        report = generalise.generalise(report, worlds, target / "tunes", progress=note)
+    for path in [*output.write(report, target), *study_figures(report, target)]:
         typer.echo(str(path))
     for line in report.skipped:
         note(f"left out: {line}")
@@ -58,3 +59,8 @@ def _ns(text: str | None) -> list[int]:
     if not ns or min(ns) < 1:
         raise typer.BadParameter(f"--eval-n takes drone counts >= 1, got {text!r}")
     return ns
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

@@ -52,3 +52,8 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
         table.add_row(r.strategy, f"{r.mean_return:.1f} ± {r.std_return:.1f}",
                       f"{r.arrival:.2f}", f"{r.steps:.0f}", str(ranked.index(r) + 1))  # fmt: skip
     show(table)
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command group to ``parent``."""
+    parent.add_typer(app)

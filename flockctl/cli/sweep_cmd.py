@@ -64,3 +64,8 @@ def command(
             if t.status == Status.FAILED:
                 note(f"trial {t.id} ({t.run}) failed: {t.error}")
         raise typer.Exit(1)
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

@@ -57,3 +57,8 @@ def _started(run: Path, steps: int | None) -> None:
     where = f" (resuming at {steps:,} timesteps)" if steps is not None else ""
     typer.echo(f"run folder: {run}{where}")
     announce_compilation()
+
+
+def register(parent: typer.Typer) -> None:
+    """Add this command to ``parent``."""
+    parent.command(NAME)(command)

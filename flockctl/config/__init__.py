@@ -28,6 +28,7 @@ from flockctl.config.schema import (
     ScenarioConfig,
     Strict,
     TrainConfig,
+    UniformScenario,
 )
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "ScenarioConfig",
     "Strict",
     "TrainConfig",
+    "UniformScenario",
     "compose",
     "compose_saved",
     "default_config_dir",

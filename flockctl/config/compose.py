@@ -37,7 +37,7 @@ from flockctl.config.errors import (
     unknown_key_message,
     validation_message,
 )
-from flockctl.config.schema import Config
+from flockctl.config.schema import SCENARIOS, Config
 
 _ROOT = "_flockctl_root_"
 """ConfigStore name of the composition root; unlikely to clash with a user's file."""
@@ -119,6 +119,20 @@ def _load_mapping(path: Path) -> dict[str, Any]:
             f"{display_path(path)} holds a {type(data).__name__}, not a mapping of config keys"
         )
     return data
+
+
+def _saved_scenario_keys(saved: dict[str, Any]) -> dict[str, Any]:
+    """``saved`` without the keys of other scenarios than its own: run folders written while
+    every scenario shared one model saved them all, with no effect. Any other key stays, so
+    that a hand-edited typo is still refused."""
+    scenario = saved.get("scenario")
+    if not isinstance(scenario, dict):
+        return saved
+    model = SCENARIOS.get(str(scenario.get("name", "uniform")))
+    if model is None:
+        return saved  # validation names the bad scenario
+    others = {k for m in SCENARIOS.values() for k in m.model_fields} - set(model.model_fields)
+    return {**saved, "scenario": {k: v for k, v in scenario.items() if k not in others}}
 
 
 def _is_config_dir(folder: Path) -> bool:
@@ -312,7 +326,7 @@ def compose_saved(
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
-    saved = _load_mapping(path)
+    saved = _saved_scenario_keys(_load_mapping(path))
     source = ConfigSource(path.resolve().parent, path.stem, tuple(overrides))
     parsed = [_parse(raw, groups_dir) for raw in overrides]
     swaps = {p.group: p.option for p in parsed if p.group is not None}

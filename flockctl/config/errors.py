@@ -13,7 +13,7 @@ from pydantic import BaseModel, Tag, ValidationError
 from pydantic.fields import FieldInfo
 from pydantic_core import ErrorDetails
 
-from flockctl.config.schema import UNION_TAG, Config
+from flockctl.config.schema import UNION_TAGS, Config
 from flockctl.errors import UserError
 
 
@@ -48,7 +48,8 @@ def _walk_schema(model: type[BaseModel], prefix: str) -> Iterator[tuple[str, Fie
 
 
 def variants_of(key: str) -> tuple[str, ...]:
-    """The union tags (reward presets) whose model has ``key``; () if ``key`` is not in one."""
+    """The union tags (reward presets, scenarios) whose model has ``key``; () if ``key`` is
+    not in one."""
     parent, _, leaf = key.rpartition(".")
     model: type[BaseModel] | None = Config
     fields = parent.split(".") if parent else []
@@ -219,7 +220,7 @@ def validation_message(exc: ValidationError, origin: Callable[[str], str | None]
     err = exc.errors(include_url=False)[0]
     key, field, tagged = _resolve(err["loc"])
     if err["type"] == "union_tag_invalid":
-        key = f"{key}.{UNION_TAG}"
+        key = f"{key}.{UNION_TAGS.get(key.rpartition('.')[2], 'preset')}"
     where = origin(key) if key else None
     if err["type"] == "union_tag_invalid":
         got, tags = err.get("ctx", {}).get("tag"), err.get("ctx", {}).get("expected_tags", "")
@@ -231,8 +232,9 @@ def validation_message(exc: ValidationError, origin: Callable[[str], str | None]
             group, _, _ = key.rpartition(".")
             tag = err["loc"][len(group.split("."))] if group else ""
             suffix = f" (in {where})" if where else ""
+            tag_field = UNION_TAGS.get(group.rpartition(".")[2], "preset")
             return (
-                f"{key}: not a setting of {group} {UNION_TAG} '{tag}' "
+                f"{key}: not a setting of {group} {tag_field} '{tag}' "
                 f"(it belongs to {', '.join(owners)}){suffix}"
             )
         return unknown_key_message(key, where)

@@ -8,7 +8,7 @@ docstring; pydantic reads these docstrings as the field descriptions.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -182,27 +182,18 @@ class EnvConfig(Strict):
         return self
 
 
-class ScenarioConfig(Strict):
-    """How starts and destinations are sampled (docs/model.md §2.6)."""
+class _ScenarioBase(Strict):
+    """What every scenario has: fixed obstacles, and the clearance of starts and destinations
+    from every obstacle."""
 
-    name: Literal["uniform", "crossing", "corridor", "nofly", "city"] = "uniform"
-    """Sampling scenario."""
-    spread: float = Field(default=0.15, gt=0, le=1)
-    """Size of the start/destination regions of crossing and corridor [fraction of map side]."""
+    name: str = "uniform"
+    """Sampling scenario (each scenario narrows it to its own name)."""
     circles: list[tuple[float, float, Annotated[float, Field(gt=0)]]] = Field(default_factory=list)
     """Fixed no-fly zones [x, y, r], in any scenario [m]."""
     boxes: list[tuple[float, float, float, float]] = Field(default_factory=list)
     """Fixed axis-aligned blocks [x0, y0, x1, y1] with x0 < x1, y0 < y1, in any scenario [m]."""
-    count: Int = Field(default=4, ge=0, le=64)
-    """nofly: random no-fly circles per episode [-]."""
-    radius: tuple[PositiveFloat, PositiveFloat] = (5.0, 12.0)
-    """nofly: radius range of the circles [m]."""
     clearance: float = Field(default=3.0, ge=0)
     """Distance every start and destination keeps from every obstacle [m]."""
-    blocks: tuple[Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)]] = (3, 3)
-    """city: blocks along x and y [-]."""
-    street: float = Field(default=12.0, gt=0)
-    """city: street width between blocks [m]."""
 
     @field_validator("boxes")
     @classmethod
@@ -214,12 +205,66 @@ class ScenarioConfig(Strict):
                 raise ValueError(f"need x0 < x1 and y0 < y1, got [{x0:g}, {y0:g}, {x1:g}, {y1:g}]")
         return boxes
 
+
+class UniformScenario(_ScenarioBase):
+    """Starts and destinations uniform over the map inside the margin (docs/model.md §2.6)."""
+
+    name: Literal["uniform"] = "uniform"
+    """Sampling scenario."""
+
+
+class CrossingScenario(_ScenarioBase):
+    """Two groups start on opposite sides and swap (docs/model.md §2.6)."""
+
+    name: Literal["crossing"] = "crossing"
+    """Sampling scenario."""
+    spread: float = Field(default=0.15, gt=0, le=1)
+    """Size of the start/destination regions [fraction of map side]."""
+
+
+class CorridorScenario(_ScenarioBase):
+    """Every drone flies one way along the map (docs/model.md §2.6)."""
+
+    name: Literal["corridor"] = "corridor"
+    """Sampling scenario."""
+    spread: float = Field(default=0.15, gt=0, le=1)
+    """Size of the start/destination regions [fraction of map side]."""
+
+
+class NoflyScenario(_ScenarioBase):
+    """Uniform starts and destinations among random no-fly circles (docs/model.md §11.1)."""
+
+    name: Literal["nofly"] = "nofly"
+    """Sampling scenario."""
+    count: Int = Field(default=4, ge=0, le=64)
+    """Random no-fly circles per episode [-]."""
+    radius: tuple[PositiveFloat, PositiveFloat] = (5.0, 12.0)
+    """Radius range of the circles [m]."""
+
     @field_validator("radius")
     @classmethod
     def _radius_ordered(cls, radius: tuple[float, float]) -> tuple[float, float]:
         if radius[0] > radius[1]:
             raise ValueError(f"low > high ({radius[0]:g} > {radius[1]:g})")
         return radius
+
+
+class CityScenario(_ScenarioBase):
+    """Equal blocks filling the map, starts and destinations in the streets (§11.1)."""
+
+    name: Literal["city"] = "city"
+    """Sampling scenario."""
+    blocks: tuple[Annotated[Int, Field(ge=1)], Annotated[Int, Field(ge=1)]] = (3, 3)
+    """Blocks along x and y [-]."""
+    street: float = Field(default=12.0, gt=0)
+    """Street width between blocks [m]."""
+
+
+SCENARIOS: dict[str, type[_ScenarioBase]] = {
+    "uniform": UniformScenario, "crossing": CrossingScenario, "corridor": CorridorScenario,
+    "nofly": NoflyScenario, "city": CityScenario,
+}  # fmt: skip
+"""Scenarios by name: the options of `scenario.name`."""
 
 
 class _RewardBase(Strict):
@@ -275,23 +320,40 @@ REWARD_PRESETS: dict[str, type[_RewardBase]] = {"paper": PaperReward, "delivery"
 """Reward presets by name: the options of `reward.preset`."""
 
 
-UNION_TAG = "preset"
-"""The field that picks the member of a tagged union of config models (the reward preset)."""
+UNION_TAGS = {"reward": "preset", "scenario": "name"}
+"""The field that picks the member of each tagged union of config models, by config key."""
 
 
-def _reward_tag(value: Any) -> str:
-    # A reward without a preset is the default preset's: composition leaves unset keys out.
-    if isinstance(value, dict):
-        return str(value.get(UNION_TAG, "delivery"))
-    return str(getattr(value, UNION_TAG, "delivery"))
+def _tag_of(field: str, default: str) -> Callable[[Any], str]:
+    """A discriminator reading ``field`` of a dict or a model; a value without it is the
+    default member's (composition leaves unset keys out)."""
+
+    def tag(value: Any) -> str:
+        if isinstance(value, dict):
+            return str(value.get(field, default))
+        return str(getattr(value, field, default))
+
+    return tag
 
 
 RewardConfig = Annotated[
     Annotated[PaperReward, Tag("paper")] | Annotated[DeliveryReward, Tag("delivery")],
-    Discriminator(_reward_tag),
+    Discriminator(_tag_of("preset", "delivery")),
 ]
 """The reward preset and its constants: `PaperReward` or `DeliveryReward`, chosen by
 `preset`; a key of the other preset is an error, not a silent no-op."""
+
+ScenarioConfig = Annotated[
+    Annotated[UniformScenario, Tag("uniform")]
+    | Annotated[CrossingScenario, Tag("crossing")]
+    | Annotated[CorridorScenario, Tag("corridor")]
+    | Annotated[NoflyScenario, Tag("nofly")]
+    | Annotated[CityScenario, Tag("city")],
+    Discriminator(_tag_of("name", "uniform")),
+]
+"""How starts, destinations and obstacles are sampled (docs/model.md §2.6, §11.1): one model
+per scenario, chosen by `name`; a key of another scenario (`scenario=uniform
+scenario.blocks=[4,4]`) is an error, not a silent no-op."""
 
 
 AgentParam = int | float | str | bool | None
@@ -412,7 +474,7 @@ class Config(Strict):
     """Base random seed [-]."""
     env: EnvConfig = Field(default_factory=EnvConfig)
     """The simulated world."""
-    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
+    scenario: ScenarioConfig = Field(default_factory=UniformScenario)
     """Start and destination sampling."""
     reward: RewardConfig = Field(default_factory=DeliveryReward)
     """Reward preset and constants."""

@@ -74,7 +74,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
     ) -> None:
         self.config = config if config is not None else load_config(conf, overrides)
         self.params = SimParams.from_config(self.config)
-        self.sim = FlockSim(self.params, batch=1, scenario=self.config.scenario)
+        self.sim = FlockSim(self.params, batch=1)
         n = self.params.n_drones
         lo, hi = self.params.gain_low, self.params.gain_high
         self.action_space = spaces.Box(

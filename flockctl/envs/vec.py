@@ -46,7 +46,7 @@ class FlockVecEnv(VecEnv):
     def __init__(self, cfg: Config, n_flocks: int, seed: int | None = None) -> None:
         self.cfg = cfg
         self.params = SimParams.from_config(cfg)
-        self.sim = FlockSim(self.params, batch=n_flocks, scenario=cfg.scenario)
+        self.sim = FlockSim(self.params, batch=n_flocks)
         self.n_flocks = n_flocks
         self.per_flock = slots_per_flock(self.control, cfg.env.n_drones)
         self.credit = cfg.reward.credit_lambda

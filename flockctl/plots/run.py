@@ -218,7 +218,7 @@ def plot_runs(run_dirs: Sequence[Path], warn: Warn | None = None) -> list[Path]:
     written: list[Path] = []
     for study in studies:
         from flockctl.plots.study import study_figures
-        from flockctl.study.report import build
+        from flockctl.study.gather import build
 
         written += study_figures(build([study]), study / "plots")
     for run in runs:

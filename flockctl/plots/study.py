@@ -13,13 +13,13 @@ from flockctl.plots._common import new_figure, save
 from flockctl.stats import CI_METHOD
 
 if TYPE_CHECKING:
-    from flockctl.study.report import Report
+    from flockctl.study.gather import Report
 
 
 def learning_curves(report: Report) -> Figure:
     """One panel per cell: the IQM across training seeds of the periodic evaluation return,
     a 95 % band across seeds, and each seed faint behind it."""
-    from flockctl.study.report import curve_band, curves
+    from flockctl.study.gather import curve_band, curves
 
     n = len(report.cells)
     fig = new_figure(5 * min(n, 3), 3.6 * -(-n // 3))

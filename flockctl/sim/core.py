@@ -14,14 +14,13 @@ from typing import Any
 import numba
 import numpy as np
 
-from flockctl.config import ScenarioConfig
 from flockctl.config.schema import GAIN_NAMES
 from flockctl.errors import UserError
 from flockctl.sim import kernels as K
 from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
-from flockctl.sim.world import AVO_NEAR, N_AVO
+from flockctl.sim.world import AVO_NEAR, N_AVO, N_OBST_COLS
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 THREADED_MIN_DRONES = 256
@@ -99,13 +98,11 @@ class FlockSim:
     the numbers do not depend on how many.
     """
 
-    def __init__(
-        self, params: SimParams, batch: int = 1, scenario: ScenarioConfig | None = None
-    ) -> None:
+    def __init__(self, params: SimParams, batch: int = 1) -> None:
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.params = params
-        self.scenario = scenario or params.scenario
+        self.scenario = params.scenario  # the world's one source: SimParams.from_config
         self.batch = b = batch
         self.n = n = params.n_drones
         self._prm = params.pack()
@@ -141,7 +138,7 @@ class FlockSim:
         # the current state and of the pre-step state (swapped like the guidance), the wind
         # state and the gusts' draws. All zero without obstacles or wind.
         m = max(max_obstacles(self.scenario), 1)
-        self.obstacles: FloatArray = np.zeros((b, m, 5))
+        self.obstacles: FloatArray = np.zeros((b, m, N_OBST_COLS))
         self.n_obstacles: IntArray = np.zeros(b, dtype=np.int64)
         self.avoidance: FloatArray = np.zeros((b, n, N_AVO))
         self.avoidance_prev: FloatArray = np.zeros((b, n, N_AVO))

@@ -13,7 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flockctl.config import Config, EnvConfig, PaperReward, RewardConfig, ScenarioConfig
+from flockctl.config import (
+    Config,
+    EnvConfig,
+    PaperReward,
+    RewardConfig,
+    ScenarioConfig,
+    UniformScenario,
+)
 from flockctl.config.derived import reward_constants
 from flockctl.sim.layout import observation_columns
 from flockctl.types import FloatArray
@@ -119,7 +126,7 @@ class SimParams:
             n_drones=env.n_drones,
             env=env,
             reward=reward,
-            scenario=scenario or ScenarioConfig(),
+            scenario=scenario or UniformScenario(),
             h=k.h,
             k_f=k.k_f,
             k_e=k.k_e,

@@ -19,8 +19,9 @@ import numba as nb
 import numpy as np
 
 from flockctl.config import EnvConfig, ScenarioConfig
+from flockctl.config.schema import CityScenario, NoflyScenario
 from flockctl.errors import UserError
-from flockctl.sim.world import BOX, CIRCLE, distances
+from flockctl.sim.world import BOX, CIRCLE, N_OBST_COLS, distances
 from flockctl.types import BoolArray, FloatArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
@@ -51,7 +52,7 @@ def _conflicts(pts: np.ndarray, min_sep: float) -> np.ndarray:
     return out
 
 
-def city_blocks(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
+def city_blocks(env: EnvConfig, scenario: CityScenario) -> FloatArray:
     """(nx·ny, 5) the city's equal blocks, filling the map inside ``env.margin`` with streets
     ``scenario.street`` wide between them."""
     nx, ny = scenario.blocks
@@ -65,7 +66,7 @@ def city_blocks(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
         )
     rows = [[BOX, m + k * (bw + st), m + j * (bh + st), m + k * (bw + st) + bw,
              m + j * (bh + st) + bh] for j in range(ny) for k in range(nx)]  # fmt: skip
-    return np.array(rows, dtype=np.float64).reshape(-1, 5)
+    return np.array(rows, dtype=np.float64).reshape(-1, N_OBST_COLS)
 
 
 def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
@@ -73,7 +74,7 @@ def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
     and the city's blocks."""
     rows = [[CIRCLE, x, y, r, 0.0] for x, y, r in scenario.circles]
     rows += [[BOX, x0, y0, x1, y1] for x0, y0, x1, y1 in scenario.boxes]
-    out = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    out = np.array(rows, dtype=np.float64).reshape(-1, N_OBST_COLS)
     if scenario.name == "city":
         out = np.vstack([out, city_blocks(env, scenario)])
     return out
@@ -94,17 +95,19 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
     cross. ``corridor``: every drone starts in one small box on the left and ends in one on
     the right, the route where flocking pays. Band and box sides are ``spread`` of the map.
     """
-    n, m, w, h, s = env.n_drones, env.margin, env.width, env.height, scenario.spread
+    n, m, w, h = env.n_drones, env.margin, env.width, env.height
     full = np.array([[m, m], [w - m, h - m]])
     start = np.repeat(full[None], n, axis=0)
     dest = start.copy()
     if scenario.name == "crossing":
+        s = scenario.spread
         even, odd = slice(0, None, 2), slice(1, None, 2)
         start[even, 1, 0] = m + s * (w - 2 * m)
         dest[even, 0, 0] = w - m - s * (w - 2 * m)
         start[odd, 1, 1] = m + s * (h - 2 * m)
         dest[odd, 0, 1] = h - m - s * (h - 2 * m)
     elif scenario.name == "corridor":
+        s = scenario.spread
         y_lo, y_hi = h / 2 - s * (h - 2 * m) / 2, h / 2 + s * (h - 2 * m) / 2
         start[:] = [[m, y_lo], [m + s * (w - 2 * m), y_hi]]
         dest[:] = [[w - m - s * (w - 2 * m), y_lo], [w - m, y_hi]]
@@ -151,12 +154,12 @@ def _place(
 
 
 def nofly_circles(
-    rng: np.random.Generator, env: EnvConfig, scenario: ScenarioConfig, points: FloatArray
+    rng: np.random.Generator, env: EnvConfig, scenario: NoflyScenario, points: FloatArray
 ) -> FloatArray:
     """(count, 5) random no-fly circles: centres uniform in the map inside ``env.margin``,
     radii uniform in ``scenario.radius``, each ``scenario.clearance`` from every point."""
     m = env.margin
-    out = np.zeros((scenario.count, 5))
+    out = np.zeros((scenario.count, N_OBST_COLS))
     lo, hi = scenario.radius
     span = np.array([env.width, env.height]) - 2 * m
     for k in range(scenario.count):

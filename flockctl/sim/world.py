@@ -21,7 +21,15 @@ import numpy as np
 from flockctl.sim.pairs import FAST
 
 CIRCLE, BOX = 0.0, 1.0
-"""Obstacle kinds (column 0 of an obstacle row)."""
+"""Obstacle kinds (column ``KIND`` of an obstacle row)."""
+KIND = 0
+"""Column of an obstacle row that holds its kind."""
+CX, CY, CR = 1, 2, 3
+"""Columns of a circle's centre and radius."""
+X0, Y0, X1, Y1 = 1, 2, 3, 4
+"""Columns of a box's lower-left and upper-right corners."""
+N_OBST_COLS = 5
+"""Columns of an obstacle row."""
 AVO_X, AVO_Y, AVO_NEAR, AVO_INSIDE = range(4)
 """Columns of the per-drone avoidance array."""
 N_AVO = 4
@@ -33,28 +41,28 @@ def nearest(row: np.ndarray, px: float, py: float) -> tuple[float, float, float]
     the unit vector from q to the point; inside or on the obstacle d = 0 and n is the
     outward normal of the nearest boundary (circle: from the centre, (1, 0) at the centre;
     box: the nearest face, the first of −x, +x, −y, +y on ties)."""
-    if row[0] == CIRCLE:
-        dx = px - row[1]
-        dy = py - row[2]
+    if row[KIND] == CIRCLE:
+        dx = px - row[CX]
+        dy = py - row[CY]
         rr = math.sqrt(dx * dx + dy * dy)
         if rr == 0.0:
             return 0.0, 1.0, 0.0
-        d = rr - row[3]
+        d = rr - row[CR]
         return (d if d > 0.0 else 0.0), dx / rr, dy / rr
-    qx = min(max(px, row[1]), row[3])
-    qy = min(max(py, row[2]), row[4])
+    qx = min(max(px, row[X0]), row[X1])
+    qy = min(max(py, row[Y0]), row[Y1])
     dx = px - qx
     dy = py - qy
     dd = math.sqrt(dx * dx + dy * dy)
     if dd > 0.0:
         return dd, dx / dd, dy / dd
     # Inside or on the boundary: the face with the least depth, in the order −x, +x, −y, +y.
-    best, nx, ny = px - row[1], -1.0, 0.0
-    if row[3] - px < best:
-        best, nx, ny = row[3] - px, 1.0, 0.0
-    if py - row[2] < best:
-        best, nx, ny = py - row[2], 0.0, -1.0
-    if row[4] - py < best:
+    best, nx, ny = px - row[X0], -1.0, 0.0
+    if row[X1] - px < best:
+        best, nx, ny = row[X1] - px, 1.0, 0.0
+    if py - row[Y0] < best:
+        best, nx, ny = py - row[Y0], 0.0, -1.0
+    if row[Y1] - py < best:
         nx, ny = 0.0, 1.0
     return 0.0, nx, ny
 

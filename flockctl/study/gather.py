@@ -1,0 +1,261 @@
+"""Reports across training seeds, the data: the learned schedule against each cell's tuned
+constant gains.
+
+``build(sources)`` reads studies (their done trials) or training run folders — each source
+once, each run once — and groups them into cells (runs that differ only by seed). Per cell,
+from each trial's final evaluation (``metrics.json``: its episodes, and the reference's — the
+tuned gains flown on the same seeds) it computes, over the (training seeds × episodes)
+matrices:
+
+- the learned return: mean and IQM, with a two-way bootstrap 95 % interval
+  (``stats.two_way``: whole training seeds and whole evaluation episodes resampled);
+- the tuned constant gains' return (the same for every seed: same seeds, same gains);
+- the paired difference learned − tuned per episode, with the same interval; a cell names a
+  winner only where that interval excludes 0, and a cell of one training seed none at all;
+- the probability of improvement: the share of paired episodes the learned schedule wins
+  (ties count ½), with its interval, inside [0, 1];
+- arrival fraction, steps, collisions and incursions of both, with intervals inside their
+  support.
+
+``flockctl.study.generalise`` adds other drone counts; ``flockctl.study.output`` writes the
+tables, ``flockctl.plots.study`` the figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flockctl.runs import RunError, Status, read_json, run_config, run_info, status
+from flockctl.stats import Summary, bootstrap, iqm_rows
+from flockctl.study.grid import SEED
+from flockctl.study.plan import STUDY_FILE, Study
+
+ONE_SEED = "one seed"
+"""The verdict of a cell of a single training seed."""
+EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursions")
+"""Per-episode metrics a report compares (one a run did not record summarises as empty)."""
+
+
+@dataclass(frozen=True)
+class SeedRun:
+    """One training seed of a cell: its folder and its final evaluation, paired."""
+
+    run: Path
+    seed: int
+    learned: dict[str, list[float]]
+    """Per-episode values of ``EPISODE_METRICS``, in evaluation-seed order."""
+    tuned: dict[str, list[float]]
+    episodes: list[int]
+    """The evaluation seeds."""
+    gains: tuple[float, ...]
+    source: str
+
+
+@dataclass
+class CellReport:
+    """Learned vs tuned in one cell, across training seeds."""
+
+    name: str
+    runs: list[SeedRun]
+    learned: dict[str, Summary] = field(default_factory=dict)
+    tuned: dict[str, Summary] = field(default_factory=dict)
+    difference: Summary | None = None
+    improvement: Summary | None = None
+    """Probability of improvement: share of paired episodes won (ties ½)."""
+
+    @property
+    def winner(self) -> str:
+        """``learned`` or ``tuned`` where the difference's interval excludes 0, else ``tie``;
+        ``one seed`` for a cell of one training seed, whose interval holds the episodes'
+        spread but not the seeds', so it cannot name a winner."""
+        d = self.difference
+        if len(self.runs) < 2:
+            return ONE_SEED
+        if d is None or not d.excludes_zero or d.low is None:
+            return "tie"
+        return "learned" if d.low > 0 else "tuned"
+
+
+@dataclass
+class GeneralisationRow:
+    """A cell's shared policies flown at N drones, beside gains re-tuned at that N."""
+
+    cell: str
+    n: int
+    learned: Summary
+    tuned: Summary
+    difference: Summary
+    tuned_gains: tuple[float, ...]
+
+    @property
+    def winner(self) -> str:
+        """As for ``CellReport.winner``."""
+        d = self.difference
+        if not d.excludes_zero or d.low is None:
+            return "tie"
+        return "learned" if d.low > 0 else "tuned"
+
+
+@dataclass
+class Report:
+    """Every cell of the sources, and the generalisation matrix if asked for."""
+
+    sources: list[Path]
+    cells: list[CellReport]
+    generalisation: list[GeneralisationRow] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    """Runs left out (not done, no metrics), one line each."""
+
+
+def _values(rows: Sequence[dict[str, Any]], key: str) -> list[float]:
+    return [float("nan") if r.get(key) is None else float(r[key]) for r in rows]
+
+
+def seed_run(run: Path) -> SeedRun:
+    """A finished training run's final evaluation and its reference, paired by seed."""
+    metrics_file = run / "metrics.json"
+    if not metrics_file.is_file():
+        raise RunError(f"{run} has no metrics.json (not finished?)")
+    m = read_json(metrics_file)
+    try:
+        ref = m.get("reference") or {}
+        learned, tuned = m.get("episodes", []), ref.get("episodes", [])
+        if not learned or [r["seed"] for r in learned] != [r["seed"] for r in tuned]:
+            raise RunError(f"{metrics_file} holds no paired reference episodes")
+        return SeedRun(
+            run=run,
+            seed=int(run_info(run).get("seed", 0)),
+            learned={k: _values(learned, k) for k in EPISODE_METRICS},
+            tuned={k: _values(tuned, k) for k in EPISODE_METRICS},
+            episodes=[int(r["seed"]) for r in learned],
+            gains=tuple(float(g) for g in ref.get("gains", ())),
+            source=str(ref.get("source", "")),
+        )
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None
+
+
+def _cell_of_run(run: Path) -> tuple[str, str]:
+    """(key, label) of a run given on its own: runs whose resolved configs differ only by the
+    seed share a key; the label is the experiment and the overrides but the seed."""
+    info = run_info(run)
+    cfg = run_config(run).model_dump(mode="json")
+    cfg.pop(SEED, None)
+    key = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:8]
+    rest = [o for o in info.get("overrides", []) if not o.startswith(f"{SEED}=")]
+    return key, " ".join([str(info.get("experiment", "")), *rest]).strip()
+
+
+def _study_label(study: Study, experiments: Sequence[str]) -> str:
+    """A study's name among several: its experiment, or its folder where two studies share one
+    (cells of different studies are never merged: each was paired with its own tuned gains)."""
+    return study.experiment if experiments.count(study.experiment) == 1 else study.path.name
+
+
+def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
+    """Runs by cell, from studies (done trials) and training run folders; and what was left
+    out, one line each."""
+    cells: dict[str, list[Path]] = {}
+    skipped: list[str] = []
+    loose: dict[str, tuple[str, list[Path]]] = {}
+    sources = list({src.resolve(): src for src in sources}.values())  # each source once
+    studies = {src: Study.load(src) for src in sources if (src / STUDY_FILE).is_file()}
+    in_studies = {(s.path / t.run).resolve() for s in studies.values() for t in s.trials}
+    sources = [s for s in sources if s in studies or s.resolve() not in in_studies]
+    experiments = [s.experiment for s in studies.values()]
+    for src in sources:
+        if src in studies:
+            study = studies[src]
+            study.refresh()
+            prefix = _study_label(study, experiments) if len(studies) > 1 else ""
+            for t in study.trials:
+                if t.status == Status.DONE:
+                    name = f"{prefix}: {t.cell}" if prefix and t.cell != "all" else prefix or t.cell
+                    cells.setdefault(name, []).append(study.path / t.run)
+                else:
+                    skipped.append(f"{study.path / t.run}: {t.status}")
+        else:
+            info = run_info(src)
+            if info.get("kind") != "train":
+                raise RunError(f"{src} is a {info.get('kind')} run, not a training run or study")
+            if status(src) != Status.DONE:
+                skipped.append(f"{src}: {status(src)}")
+                continue
+            key, label = _cell_of_run(src)
+            loose.setdefault(key, (label, []))[1].append(src)
+    labels = [label for label, _ in loose.values()]
+    for key, (label, runs) in loose.items():
+        name = f"{label} [{key}]" if labels.count(label) > 1 else label
+        cells.setdefault(name, []).extend(runs)
+    seen: set[Path] = set()  # a run given loose and inside a study given too counts once
+    unique: dict[str, list[Path]] = {}
+    for name, runs in cells.items():
+        for run in runs:
+            if run.resolve() not in seen:
+                seen.add(run.resolve())
+                unique.setdefault(name, []).append(run)
+    return unique, skipped
+
+
+def _matrix(runs: Sequence[SeedRun], side: str, key: str) -> np.ndarray:
+    return np.array([getattr(r, side)[key] for r in runs], dtype=np.float64)
+
+
+def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
+    """The statistics of one cell (see the module docstring)."""
+    episodes = {tuple(r.episodes) for r in runs}
+    if len(episodes) != 1:
+        raise RunError(f"cell {name!r}: its runs were evaluated on different seeds")
+    rep = CellReport(name, sorted(runs, key=lambda r: r.seed))
+    for key in EPISODE_METRICS:
+        learned_k, tuned_k = _matrix(rep.runs, "learned", key), _matrix(rep.runs[:1], "tuned", key)
+        recorded = np.isfinite(learned_k).all() and np.isfinite(tuned_k).all()
+        rep.learned[key] = Summary.of_matrix(learned_k) if recorded else Summary.of([])
+        rep.tuned[key] = Summary.of(list(tuned_k[0])) if recorded else Summary.of([])
+    learned, tuned = _matrix(rep.runs, "learned", "return"), _matrix(rep.runs, "tuned", "return")
+    rep.difference = Summary.of_matrix(learned - tuned)
+    rep.improvement = Summary.of_matrix((learned > tuned) + 0.5 * (learned == tuned))
+    return rep
+
+
+def build(sources: Sequence[Path]) -> Report:
+    """A report of every cell of ``sources`` (studies and training run folders)."""
+    cells, skipped = gather(sources)
+    if not cells:
+        raise RunError("nothing to report: no finished training run in " +
+                       ", ".join(str(s) for s in sources))  # fmt: skip
+    reports = [cell_report(name, [seed_run(r) for r in runs]) for name, runs in cells.items()]
+    return Report(list(sources), reports, skipped=skipped)
+
+
+def curves(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps, mean return) of a run's periodic evaluations (``evals.csv``)."""
+    f = run / "evals.csv"
+    if not f.is_file():
+        return np.zeros(0), np.zeros(0)
+    with f.open(newline="") as fh:
+        data = [(float(r["timesteps"]), float(r["return"])) for r in csv.DictReader(fh)]
+    arr = np.array(data, dtype=np.float64).reshape(-1, 2)
+    return arr[:, 0], arr[:, 1]
+
+
+def curve_band(runs: Sequence[SeedRun]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(timesteps, IQM, low, high) across seeds at the evaluation times they share."""
+    series = [curves(r.run) for r in runs]
+    common = sorted(set.intersection(*(set(t.tolist()) for t, _ in series))) if series else []
+    t = np.array(common)
+    vals = np.array([[dict(zip(ts.tolist(), ys.tolist(), strict=True))[x] for x in common]
+                     for ts, ys in series])  # fmt: skip
+    if not common:
+        return t, t, t, t
+    iqm = iqm_rows(vals.T)
+    band = [bootstrap(vals[:, k], iqm_rows) for k in range(len(common))]
+    return t, iqm, np.array([b[0] for b in band]), np.array([b[1] for b in band])

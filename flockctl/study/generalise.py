@@ -1,0 +1,97 @@
+"""A report's shared policies flown at other drone counts, without retraining, beside
+constant gains re-tuned at each N (tunes cached per world and N).
+
+``generalise(report, generalisation_worlds(report, ns), cache)``: the worlds are composed and
+checked (memory, a world that can be sampled) before the first tune starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from flockctl.config import Config, to_yaml
+from flockctl.runs import Status, run_config, stamp, status
+from flockctl.stats import Summary
+from flockctl.study.gather import GeneralisationRow, Report
+
+
+def _world_key(cfg: Config) -> str:
+    """What a tune depends on: the world, the reward and the tuner's settings."""
+    text = to_yaml({"env": cfg.env.model_dump(mode="json"),
+                    "scenario": cfg.scenario.model_dump(mode="json"),
+                    "reward": cfg.reward.model_dump(mode="json"),
+                    "baseline": cfg.baseline.model_dump(mode="json")})  # fmt: skip
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
+    """The best constant gains of ``cfg``'s world, tuned once and kept in ``cache``."""
+    from flockctl.baseline import new_run, tune_run, tuned_gains
+
+    folder = cache / f"n{cfg.env.n_drones}_{_world_key(cfg)}"
+    if (folder / "best_gains.json").is_file() and status(folder) == Status.DONE:
+        return tuned_gains(folder, cfg)[0]
+    if folder.exists():  # an unfinished tune: start it again, its files set aside
+        folder.rename(folder.with_name(f"{folder.name}.unfinished-{stamp()}"))
+    cache.mkdir(parents=True, exist_ok=True)
+    run, _ = new_run("tune", cfg, root=cache, name=folder.name)
+    return tune_run(cfg, run).search.best.gains
+
+
+def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[Config]]:
+    """Each shared-policy cell's config at every N of ``ns``, checked (composes, fits in
+    memory, the world can be sampled) before anything is tuned or flown."""
+    from flockctl.baseline import preflight
+
+    worlds: dict[str, list[Config]] = {}
+    if not ns:
+        return worlds
+    for cell in report.cells:
+        if run_config(cell.runs[0].run).env.control != "shared":
+            continue
+        worlds[cell.name] = [run_config(cell.runs[0].run, [f"env.n_drones={n}"]) for n in ns]
+        for cfg_n in worlds[cell.name]:
+            preflight(cfg_n, "tune")
+    return worlds
+
+
+def generalise(
+    report: Report, worlds: dict[str, list[Config]], cache: Path,
+    progress: Callable[[str], None] | None = None,
+) -> Report:  # fmt: skip
+    """Fly every shared policy of the report in its cell's ``worlds`` (its config at other
+    N, from ``generalisation_worlds``; no retraining), beside constant gains re-tuned at
+    that N, on the evaluation seeds; fills ``report.generalisation``. Cells of central
+    policies are left out (their network is sized for one N)."""
+    from flockctl.envs.vec import make_vec_env
+    from flockctl.evaluation import constant, eval_seeds, evaluate
+    from flockctl.learn.agents import build_model, controller, load_weights
+
+    for cell in report.cells:
+        if cell.name not in worlds:
+            report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
+            continue
+        for cfg_n in worlds[cell.name]:
+            n = cfg_n.env.n_drones
+            if progress is not None:
+                progress(f"{cell.name}: N = {n}")
+            gains = cached_tune(cfg_n, cache)
+            seeds = eval_seeds(cfg_n)
+            tuned = [r["return"] for r in evaluate(cfg_n, constant(gains), seeds).rows]
+            learned = []
+            for seed_run_ in cell.runs:
+                cfg = run_config(seed_run_.run, [f"env.n_drones={n}"])
+                weights = seed_run_.run / f"{cfg.train.final_checkpoint}.zip"
+                model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+                load_weights(model, weights, cfg)
+                rows = evaluate(cfg, controller(model, cfg), seeds).rows
+                learned.append([r["return"] for r in rows])
+            m, t = np.array(learned), np.array(tuned)
+            report.generalisation.append(GeneralisationRow(
+                cell.name, n, Summary.of_matrix(m), Summary.of(list(t)),
+                Summary.of_matrix(m - t[None, :]), gains))  # fmt: skip
+    return report

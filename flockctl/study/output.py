@@ -1,0 +1,161 @@
+"""A report written down: ``report.md`` (tables a paper could paste), ``results.csv``,
+``results.json`` and ``generalisation.csv``, in a folder checked writable before any work."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from flockctl.runs import RunError, stamp
+from flockctl.stats import CI_METHOD, Summary
+from flockctl.study.gather import EPISODE_METRICS, ONE_SEED, Report
+from flockctl.study.plan import STUDY_FILE
+
+
+def _num(x: float | None, fmt: str = ".1f") -> str:
+    return "—" if x is None else format(x, fmt)
+
+
+def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
+    if s is None or s.mean is None:
+        return "—"
+    f = ("+" if signed else "") + fmt
+    return f"{format(s.mean, f)} [{format(s.low or 0.0, f)}, {format(s.high or 0.0, f)}]"
+
+
+def _verdict(winner: str) -> str:
+    if winner == ONE_SEED:
+        return "none: one training seed (the interval holds no seed variance)"
+    return "tie (interval includes 0)" if winner == "tie" else f"**{winner}**"
+
+
+def markdown(report: Report) -> str:
+    """``report.md``: tables a paper could paste."""
+    lines = ["# Learned gain schedule vs tuned constant gains", "",
+             f"Intervals: {CI_METHOD}; over training seeds × evaluation episodes a two-way "
+             "bootstrap (whole seeds and whole episodes resampled), so an interval is about a "
+             "new training seed flying new scenes. A cell names a winner only where the "
+             "interval of the paired difference excludes 0.", "",
+             "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
+             "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
+             "| steps (learned / tuned) | collisions (learned / tuned) "
+             "| incursions (learned / tuned) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for c in report.cells:
+        lines.append(
+            f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
+            f"{_num(c.learned['return'].iqm)} | {_ci(c.tuned['return'])} | "
+            f"{_ci(c.difference, signed=True)} | {_ci(c.improvement, '.2f')} | "
+            f"{_verdict(c.winner)} | "
+            f"{_num(c.learned['arrival_fraction'].mean, '.2f')} / "
+            f"{_num(c.tuned['arrival_fraction'].mean, '.2f')} | "
+            f"{_num(c.learned['steps'].mean)} / {_num(c.tuned['steps'].mean)} | "
+            f"{_num(c.learned['collisions'].mean, '.2f')} / "
+            f"{_num(c.tuned['collisions'].mean, '.2f')} | "
+            f"{_num(c.learned['incursions'].mean, '.2f')} / "
+            f"{_num(c.tuned['incursions'].mean, '.2f')} |"
+        )
+    lines += ["", "Tuned constant gains per cell (K_a, K_s, K_al, K_c, K_d):", ""]
+    for c in report.cells:
+        r = c.runs[0]
+        lines.append(f"- {c.name}: [{', '.join(f'{g:.3g}' for g in r.gains)}] "
+                     f"({_relative(r.source, report.sources)})")  # fmt: skip
+    if report.generalisation:
+        lines += ["", "## Generalisation to other N (shared policies, no retraining)", "",
+                  "| cell | N | learned return | tuned at N | learned − tuned | winner |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
+        for g in report.generalisation:
+            lines.append(f"| {g.cell} | {g.n} | {_ci(g.learned)} | {_ci(g.tuned)} | "
+                         f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} |")  # fmt: skip
+    if report.skipped:
+        lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
+    return "\n".join(lines) + "\n"
+
+
+def _relative(path: str, sources: Sequence[Path]) -> str:
+    """``path`` relative to the source folder it lies in, if any."""
+    for src in sources:
+        try:
+            return str(Path(path).relative_to(src))
+        except ValueError:
+            continue
+    return path
+
+
+def rows(report: Report) -> list[dict[str, Any]]:
+    """One row per cell, as ``results.csv`` holds them."""
+    out = []
+    for c in report.cells:
+        row: dict[str, Any] = {"cell": c.name, "seeds": len(c.runs), "winner": c.winner}
+        for side in ("learned", "tuned"):
+            for key in EPISODE_METRICS:
+                s = getattr(c, side)[key]
+                row |= {f"{side}_{key}_{k}": v for k, v in s.as_dict().items() if k != "n"}
+        for name, s in (("difference", c.difference), ("improvement", c.improvement)):
+            row |= {f"{name}_{k}": v for k, v in (s.as_dict() if s else {}).items() if k != "n"}
+        row["tuned_gains"] = " ".join(f"{g:.6g}" for g in c.runs[0].gains)
+        out.append(row)
+    return out
+
+
+def as_json(report: Report) -> dict[str, Any]:
+    """``results.json``."""
+    return {
+        "ci": CI_METHOD,
+        "sources": [str(s) for s in report.sources],
+        "cells": rows(report),
+        "runs": {c.name: [str(r.run) for r in c.runs] for c in report.cells},
+        "generalisation": [{**asdict(g), "winner": g.winner} for g in report.generalisation],
+        "skipped": report.skipped,
+    }
+
+
+def output_folder(sources: Sequence[Path], out: Path | None = None) -> Path:
+    """Where a report of ``sources`` goes, made (and checked writable) now: ``out``, else
+    the first study's ``report/``, else a new ``<stamp>_report`` folder under the runs root."""
+    from flockctl.runs import make_folder, runs_root
+
+    if out is None:
+        study = next((s for s in sources if (s / STUDY_FILE).is_file()), None)
+        if study is None:
+            return make_folder(runs_root(), f"{stamp()}_report")
+        out = study / "report"
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".writable"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise RunError(f"cannot write the report to {out}: {exc.strerror or exc}") from None
+    return out
+
+
+def write(report: Report, out: Path) -> list[Path]:
+    """Write ``report.md``, ``results.csv``, ``results.json`` (and ``generalisation.csv``)
+    into ``out``; the figures are ``flockctl.plots.study.study_figures``'s."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.md").write_text(markdown(report))
+    table = rows(report)
+    with (out / "results.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w.writeheader()
+        w.writerows(table)
+    if report.generalisation:
+        with (out / "generalisation.csv").open("w", newline="") as f:
+            gen = [{"cell": g.cell, "n": g.n, **{f"learned_{k}": v for k, v in
+                    g.learned.as_dict().items()}, **{f"tuned_{k}": v for k, v in
+                    g.tuned.as_dict().items()}, **{f"difference_{k}": v for k, v in
+                    g.difference.as_dict().items()}, "winner": g.winner} for g in
+                   report.generalisation]  # fmt: skip
+            w = csv.DictWriter(f, fieldnames=list(gen[0]))
+            w.writeheader()
+            w.writerows(gen)
+    (out / "results.json").write_text(json.dumps(as_json(report), indent=2, allow_nan=False))
+    written = [out / "report.md", out / "results.csv", out / "results.json"]
+    return written + ([out / "generalisation.csv"] if report.generalisation else [])
