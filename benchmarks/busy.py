@@ -6,7 +6,7 @@ script times, in a fresh child process per measurement:
 
 - ``train``: PPO on the default experiment (shared policy, 8 flocks of 9), timesteps/s over
   ``--steps`` timesteps after a warm-up rollout;
-- ``evaluate``: ``flockctl.evaluation.evaluate`` of constant gains on 64 seeds, per second;
+- ``evaluate``: ``flockctl.measure.evaluation.evaluate`` of constant gains on 64 seeds, per second;
 - ``step``: ``FlockSim.step`` of 64 flocks of 9, env-steps/s;
 
 each with the machine idle and with a second process spinning (``while True: pass``) for the
@@ -59,7 +59,7 @@ def child(job: str, steps: int) -> float:
         return steps / (time.perf_counter() - t0)
     if job == "evaluate":
         from flockctl.config import load_config
-        from flockctl.evaluation import constant, evaluate
+        from flockctl.measure.evaluation import constant, evaluate
 
         cfg = load_config(None, [])
         seeds = list(range(64))

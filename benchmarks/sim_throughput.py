@@ -10,7 +10,7 @@ numbers). Every run flies the same steps from the same state, the start of an ep
 random gains flocks slowly bunch up and a step of N = 200 costs half as much again after
 1,500 steps, so runs that carried on from each other measured more and more work. The last
 row times what ``baseline tune`` and ``evaluate`` run: one whole
-``flockctl.evaluation.evaluate`` of constant gains on 64 seeds of the default world,
+``flockctl.measure.evaluation.evaluate`` of constant gains on 64 seeds of the default world,
 docs/model.md §7 metrics included, in evaluations per second.
 
 A second table prices the worlds of docs/model.md §11 at (N = 9, B = 64): ten no-fly
@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.evaluation import constant, evaluate, seeds_from
+from flockctl.measure.evaluation import constant, evaluate, seeds_from
 from flockctl.sim import FlockSim, SimParams
 
 CASES = ((9, 1), (9, 64), (9, 1024), (200, 16), (1000, 1))

@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from flockctl.baseline import score, tune
+from flockctl.baselines.tuner import score, tune
 from flockctl.config import load_config
-from flockctl.evaluation import constant, eval_seeds, evaluate, seeds_from
+from flockctl.measure.evaluation import constant, eval_seeds, evaluate, seeds_from
 
 
 def main() -> None:

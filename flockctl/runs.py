@@ -32,8 +32,8 @@ from typing import Any
 
 from flockctl.config import Config, ConfigSource, compose_saved, display_path, to_yaml
 from flockctl.errors import UserError
-from flockctl.evaluation import EvalResult
-from flockctl.stats import CI_METHOD
+from flockctl.measure.evaluation import EvalResult
+from flockctl.measure.stats import CI_METHOD
 from flockctl.status import Status
 
 RUNS_ENV = "FLOCKCTL_RUNS"
@@ -205,8 +205,19 @@ def _alive(info: dict[str, Any]) -> bool:
         return False
     except PermissionError:
         pass  # exists, owned by someone else
+    if _zombie(pid):  # dead, not yet reaped by its parent
+        return False
     start = info.get("pid_start")
     return start is None or _start_ticks(pid) in (None, start)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether the process has exited and waits to be reaped (Linux; False if unknown)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] == "Z"
 
 
 def status(run: Path) -> Status:

@@ -64,7 +64,9 @@ class StepFrame:
     inside: BoolArray  # (N,) airborne during the step and inside an obstacle after it
     incursion: FloatArray  # (N,) incursion penalty paid
     wind: FloatArray  # (2,) wind acceleration w(t) of the step [m/s²] (§11.2)
-    metrics: dict[str, float] = field(default_factory=dict)  # step metrics (flockctl.metrics)
+    metrics: dict[str, float] = field(
+        default_factory=dict
+    )  # step metrics (flockctl.measure.metrics)
 
     @classmethod
     def from_sim(cls, sim: FlockSim, b: int, metrics: dict[str, float]) -> StepFrame:

@@ -31,7 +31,7 @@ SMOKE = str(CONF / "smoke.yaml")
 def _warm_numba() -> None:
     """Compile (or load from cache) every simulator kernel once, before any test is timed."""
     from flockctl.config import load_config
-    from flockctl.evaluation import constant, evaluate
+    from flockctl.measure.evaluation import constant, evaluate
 
     cfg = load_config(SMOKE, ["env.n_drones=3", "env.t_max=3"])
     evaluate(cfg, constant(cfg.baseline.gains), [0])

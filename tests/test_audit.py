@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from flockctl.audit import AuditRow, audit
+from flockctl.baselines.audit import AuditRow, audit
 from flockctl.config import load_config
 
 

@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flockctl.baseline import score, tune
+from flockctl.baselines.tuner import score, tune
 from flockctl.config import load_config
-from flockctl.evaluation import seeds_from
+from flockctl.measure.evaluation import seeds_from
 
 SMALL_TUNE = ["baseline.tune_budget=24", "baseline.tune_population=12", "baseline.tune_seeds=2"]
 WEAK = ["baseline.gains=[1,20,1,0.1,0.25]", "env.t_max=300"]
@@ -80,7 +80,7 @@ def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path) -> None
 @pytest.mark.slow
 def test_default_tune_beats_baseline_gains_under_delivery() -> None:
     """The issue's claim on the default world and budget, on the evaluation seeds."""
-    from flockctl.evaluation import constant, eval_seeds, evaluate
+    from flockctl.measure.evaluation import constant, eval_seeds, evaluate
 
     cfg = load_config(None, ["reward=delivery"])
     best = tune(cfg).best

@@ -1,4 +1,5 @@
-"""flockctl/metrics.py: metrics on hand-made states (docs/model.md §7) and their aggregation."""
+"""flockctl/measure/metrics.py: metrics on hand-made states (docs/model.md §7) and their
+aggregation."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import numpy as np
 import pytest
 
 from flockctl.config import Config
-from flockctl.evaluation import constant, evaluate
-from flockctl.metrics import (
+from flockctl.measure.evaluation import constant, evaluate
+from flockctl.measure.metrics import (
     EpisodeMetrics,
     aggregate,
     cohesion_radius,
@@ -134,9 +135,9 @@ def test_path_length_ratio_of_a_straight_flight_is_one() -> None:
 
 
 def test_the_compiled_step_metrics_follow_the_numpy_definitions() -> None:
-    """flockctl/measure.py's kernel against polarisation, mean_flockmates and cohesion_radius
-    here (the definitions), on random flocks with random landed drones."""
-    from flockctl import measure
+    """flockctl/measure/kernels.py's kernel against polarisation, mean_flockmates and
+    cohesion_radius here (the definitions), on random flocks with random landed drones."""
+    from flockctl.measure import kernels as measure
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 3, 9, 40):

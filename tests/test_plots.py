@@ -41,7 +41,7 @@ def small_cfg(**reward: Any) -> Config:
 
 
 def _metrics(sim: FlockSim) -> dict[str, float]:
-    """Step metrics of flock 0 (enough for the panels; flockctl.metrics defines them)."""
+    """Step metrics of flock 0 (enough for the panels; flockctl.measure.metrics defines them)."""
     air = ~sim.landed[0]
     p, v = sim.positions[0][air], sim.velocities[0][air]
     speed = np.linalg.norm(v, axis=1).sum()

@@ -1,4 +1,4 @@
-"""flockctl/stats.py: bootstrap intervals stay inside their metric's support."""
+"""flockctl/measure/stats.py: bootstrap intervals stay inside their metric's support."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flockctl.stats import Summary, bootstrap, iqm_rows, two_way
+from flockctl.measure.stats import Summary, bootstrap, iqm_rows, two_way
 
 
 def test_summary_of_values() -> None:

@@ -19,8 +19,8 @@ from conftest import CONF, LEARNED, SMOKE, TUNED, fixture_study, run_json, spawn
 
 from flockctl.config import ConfigError
 from flockctl.learn.agents import checkpoints
+from flockctl.measure.stats import two_way
 from flockctl.plots.study import study_figures
-from flockctl.stats import two_way
 from flockctl.study import engines, plan
 from flockctl.study.gather import build
 from flockctl.study.grid import axes, cell_name, expand
@@ -150,7 +150,7 @@ def _first_checkpoints(folder: Path, proc: Any, n: int) -> None:
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
+@pytest.mark.parametrize("how", ["SIGKILL"])  # SIGINT: the Ctrl-C test below resumes too
 def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) -> None:
     proc = spawn(["sweep", STUDY_SMOKE, *LONG, "--jobs", "2"], tmp_path, start_new_session=True)
     folder = wait_for(lambda: next(iter(tmp_path.glob("*_sweep/study.json")), None), proc).parent
@@ -198,6 +198,7 @@ def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
     out, _ = proc.communicate(timeout=120)
     took = time.monotonic() - t0
     assert proc.returncode == 130, out
+    assert "flockctl sweep --resume" in out
     assert took < 60, f"{took:.0f} s to stop"
     study = plan.Study.load(folder)
     later = [study.path / t.run for t in study.trials[1:]]
@@ -206,6 +207,19 @@ def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
     assert [t.status for t in study.trials[1:]] == ["pending"] * 3
     stopped = ("interrupted",) if presses == 1 else ("interrupted", "stale")
     assert study.trials[0].status in stopped
+    if presses == 2:
+        return
+    # What was stopped resumes from its checkpoint; what never started runs from 0.
+    saved = max(s for s, _ in checkpoints(first / "checkpoints"))
+    resumed = spawn(["sweep", "--resume", str(folder), "--jobs", "2",
+                     f"train.total_timesteps={saved + 1024}"], tmp_path)  # fmt: skip
+    out, _ = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, out
+    assert [t.status for t in plan.Study.load(folder).trials] == ["done"] * 4
+    assert run_json(first)["resumes"][0]["from"] == saved
+    with (first / "logs" / "progress.csv").open() as f:
+        steps = [float(r["time/total_timesteps"]) for r in csv.DictReader(f)]
+    assert steps == sorted(steps) and len(steps) == len(set(steps))
 
 
 # --- the report, checked by hand -----------------------------------------------------------

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from reference import make_cfg
 
-from flockctl.metrics import EpisodeMetrics, pair_stats
+from flockctl.measure.metrics import EpisodeMetrics, pair_stats
 from flockctl.sim import FlockSim, SimParams
 from flockctl.sim import kernels as K
 from flockctl.sim.core import set_threads

@@ -17,10 +17,10 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from reference import make_sim
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from flockctl.audit import audit
+from flockctl.baselines.audit import audit
 from flockctl.config import load_config
 from flockctl.envs import FlockEnv, LearnerView
-from flockctl.evaluation import constant, evaluate
+from flockctl.measure.evaluation import constant, evaluate
 from flockctl.sim import FlockSim, SceneError, SimParams
 from flockctl.sim import kernels as K
 from flockctl.sim.scene import city_blocks, make_scene

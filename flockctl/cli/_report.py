@@ -25,8 +25,8 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.runs import Status
-from flockctl.stats import CI_METHOD, Summary
 
 console = Console()
 """stdout: results."""

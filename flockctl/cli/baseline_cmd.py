@@ -6,7 +6,8 @@ from typing import Annotated
 
 import typer
 
-from flockctl.baseline import constant_run, new_run, tune_rounds, tune_run
+from flockctl.baselines.constant import constant_run, new_run
+from flockctl.baselines.tuner import tune_rounds, tune_run
 from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,

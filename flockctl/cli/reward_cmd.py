@@ -7,7 +7,7 @@ from dataclasses import asdict
 import typer
 from rich.table import Table
 
-from flockctl.audit import audit as run_audit
+from flockctl.baselines.audit import audit as run_audit
 from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, announce_compilation, load
 from flockctl.cli._report import emit_json, note, show
 from flockctl.sim import budget

@@ -121,7 +121,7 @@ def _raw_schema(title: str, description: str, fields: tuple[str, ...]) -> JsonSc
 _METRICS = {
     "$schema": DRAFT,
     "title": METRICS_SCHEMA,
-    "description": "Step metrics of one flock (flockctl.metrics); one property per metric.",
+    "description": "Step metrics of one flock (flockctl.measure.metrics); one property per metric.",
     "type": "object",
     "properties": {"step": {"type": "integer", "minimum": 0, "description": _UNITS["step"]}},
     "required": ["step"],

@@ -38,7 +38,7 @@ from flockctl.config import Config, ConfigError
 from flockctl.envs.structure import slot_gains, slot_observations
 from flockctl.envs.wrappers import GainScale
 from flockctl.errors import UserError
-from flockctl.evaluation import Controller
+from flockctl.measure.evaluation import Controller
 from flockctl.sim import FlockSim
 from flockctl.sim.layout import layout_name
 from flockctl.sim.params import obstacle_features

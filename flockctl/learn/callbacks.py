@@ -31,8 +31,8 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemaining
 from stable_baselines3.common.callbacks import BaseCallback
 
 from flockctl.config import Config
-from flockctl.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.learn.agents import controller, save_checkpoint, save_state
+from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
 
 EVAL_FIELDS = ("timesteps", "return", "return_ci_low", "return_ci_high", "arrival_fraction",

@@ -12,11 +12,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from flockctl.baseline import tuned_gains
+from flockctl.baselines.constant import tuned_gains
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
-from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
+from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     RunError,
     Status,

@@ -35,10 +35,9 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from flockctl.baseline import tuned_gains
+from flockctl.baselines.constant import tuned_gains
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
-from flockctl.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.learn.agents import (
     build_model,
     check_params,
@@ -56,6 +55,7 @@ from flockctl.learn.callbacks import (
     StopOnSignal,
     StopRequest,
 )
+from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Interrupted,
     RunError,

@@ -29,7 +29,7 @@ METRIC_LABELS: dict[str, str] = {
     "min_distance": "min. pair distance [m]",
     "collisions": "collisions so far [-]",
 }
-"""Step metrics (flockctl.metrics.STEP_METRICS) with axis labels, in panel order."""
+"""Step metrics (flockctl.measure.metrics.STEP_METRICS) with axis labels, in panel order."""
 
 
 def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:

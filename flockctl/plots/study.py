@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
+from flockctl.measure.stats import CI_METHOD
 from flockctl.plots._common import new_figure, save
-from flockctl.stats import CI_METHOD
 
 if TYPE_CHECKING:
     from flockctl.study.gather import Report

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from flockctl.measure.stats import CI_METHOD, bootstrap
 from flockctl.plots._common import new_figure
-from flockctl.stats import CI_METHOD, bootstrap
 from flockctl.types import FloatArray
 
 MOVING = 5  # episodes in the moving average (the paper's figure 19)

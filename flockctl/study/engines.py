@@ -29,6 +29,7 @@ import os
 import re
 import signal
 import socket
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
@@ -40,6 +41,8 @@ from flockctl.study.worker import Outcome, Task, execute, init_local_worker
 
 INTERRUPT_GRACE = 300.0
 """Seconds to wait for running tasks to checkpoint after Ctrl-C [s]."""
+KILL_GRACE = 10.0
+"""Seconds to wait for the outcomes of killed tasks after a second Ctrl-C [s]."""
 CONNECT_TIMEOUT = 10.0
 """Seconds a Ray cluster's address has to answer before the sweep gives up [s]."""
 _ADDRESS = re.compile(r"^(ray://)?(?P<host>[A-Za-z0-9_.\-]+|\[[0-9A-Fa-f:]+\]):(?P<port>\d{1,5})$")
@@ -76,31 +79,33 @@ class LocalEngine:
     def __init__(self, jobs: int | None = None) -> None:
         self.jobs = jobs or os.cpu_count() or 1
         ctx = multiprocessing.get_context("spawn")
-        # Set on Ctrl-C: the executor hands a worker one task more than it runs, and a task
-        # that a worker takes after the stop must end before it starts.
+        # Set on Ctrl-C: a task that a worker takes from the queue after it ends at once, not
+        # started. (Cancelling the queued futures instead crashes the executor's manager
+        # thread when a worker is then killed: CPython sets an exception on a cancelled one.)
         self._stop = ctx.Event()
-        self._futures: list[Future[Outcome]] = []
+        self._killed = self._closed = False
         self._pool = ProcessPoolExecutor(
             self.jobs, mp_context=ctx, initializer=init_local_worker, initargs=(self._stop,)
         )
 
     def submit(self, task: Task) -> Future[Outcome]:
         """Queue ``task`` for the next free worker."""
-        future = self._pool.submit(execute, task)
-        self._futures.append(future)
-        return future
+        return self._pool.submit(execute, task)
 
     def interrupt(self) -> None:
-        """Cancel the queued tasks, and SIGINT every worker: a terminal's Ctrl-C reaches
-        them already, a signal sent to the sweep's pid alone does not."""
+        """Start no queued task, and SIGINT every worker: a terminal's Ctrl-C reaches them
+        already, a signal sent to the sweep's pid alone does not."""
         self._stop.set()
-        for future in self._futures:
-            future.cancel()
         self._signal(signal.SIGINT)
 
     def kill(self) -> None:
-        """SIGKILL every worker."""
+        """SIGKILL every worker, and reap it (until then its run would still read
+        ``running``: a zombie's pid exists)."""
+        self._killed = True
+        procs = list(getattr(self._pool, "_processes", {}).values())
         self._signal(signal.SIGKILL)
+        for proc in procs:
+            proc.join(timeout=5.0)
 
     def _signal(self, signum: int) -> None:
         for proc in list(getattr(self._pool, "_processes", {}).values()):
@@ -108,8 +113,11 @@ class LocalEngine:
                 os.kill(proc.pid, signum)
 
     def shutdown(self) -> None:
-        """Stop the workers, dropping tasks that have not started."""
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Stop the workers, dropping tasks that have not started (without waiting for a
+        pool whose workers were killed: its queues may be left locked). Once."""
+        if not self._closed:
+            self._closed = True
+            self._pool.shutdown(wait=not self._killed, cancel_futures=True)
 
 
 class RayEngine:
@@ -231,8 +239,6 @@ def run(
     def record(futures: set[Future[Outcome]]) -> None:
         for fut in futures:
             item = pending.pop(fut)
-            if fut.cancelled():
-                continue
             try:
                 out = fut.result()
             except Exception as exc:  # the worker itself died (not the task)
@@ -241,9 +247,16 @@ def run(
 
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     stopping = False
+    presses = 0
 
     def on_signal(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+        # The first Ctrl-C stops the loop below; a second kills the running tasks from here,
+        # wherever the stopping has got to (an exception raised mid-way could cut it short).
+        nonlocal presses
+        presses += 1
+        if presses == 1:
+            raise KeyboardInterrupt
+        engine.kill()
 
     for s in old:
         signal.signal(s, on_signal)
@@ -261,20 +274,21 @@ def run(
     except KeyboardInterrupt:
         stopping = True
         engine.interrupt()
-        try:  # the running tasks checkpoint; a second Ctrl-C stops them at once
-            done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
-        except KeyboardInterrupt:
-            for s in old:
-                signal.signal(s, signal.SIG_IGN)
-            engine.kill()
-            done, _ = wait(list(pending), timeout=INTERRUPT_GRACE)
-        record(done)
+        # The running tasks checkpoint; a second Ctrl-C kills them (``on_signal``).
+        end = time.monotonic() + INTERRUPT_GRACE
+        finished: set[Future[Outcome]] = set()
+        while len(finished) < len(pending) and time.monotonic() < end:
+            finished, _ = wait(list(pending), timeout=1.0)
+            if presses > 1:
+                finished, _ = wait(list(pending), timeout=KILL_GRACE)
+                break
+        record(finished)
         study.refresh()  # what each run folder says: a task that never started is pending
         study.save()
     finally:
+        engine.shutdown()  # still under on_signal: a Ctrl-C now kills, never cuts this short
         for s, handler in old.items():
             signal.signal(s, handler)
-        engine.shutdown()
     if stopping:
         raise Interrupted(
             f"sweep interrupted; running trials saved a checkpoint. Continue with: "

@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from flockctl.measure.stats import Summary, bootstrap, iqm_rows
 from flockctl.runs import RunError, Status, read_json, run_config, run_info, status
-from flockctl.stats import Summary, bootstrap, iqm_rows
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from flockctl.config import Config, to_yaml
+from flockctl.measure.stats import Summary
 from flockctl.runs import Status, run_config, stamp, status
-from flockctl.stats import Summary
 from flockctl.study.gather import GeneralisationRow, Report
 
 
@@ -30,7 +30,8 @@ def _world_key(cfg: Config) -> str:
 
 def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
     """The best constant gains of ``cfg``'s world, tuned once and kept in ``cache``."""
-    from flockctl.baseline import new_run, tune_run, tuned_gains
+    from flockctl.baselines.constant import new_run, tuned_gains
+    from flockctl.baselines.tuner import tune_run
 
     folder = cache / f"n{cfg.env.n_drones}_{_world_key(cfg)}"
     if (folder / "best_gains.json").is_file() and status(folder) == Status.DONE:
@@ -45,7 +46,7 @@ def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
 def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[Config]]:
     """Each shared-policy cell's config at every N of ``ns``, checked (composes, fits in
     memory, the world can be sampled) before anything is tuned or flown."""
-    from flockctl.baseline import preflight
+    from flockctl.baselines.constant import preflight
 
     worlds: dict[str, list[Config]] = {}
     if not ns:
@@ -68,8 +69,8 @@ def generalise(
     that N, on the evaluation seeds; fills ``report.generalisation``. Cells of central
     policies are left out (their network is sized for one N)."""
     from flockctl.envs.vec import make_vec_env
-    from flockctl.evaluation import constant, eval_seeds, evaluate
     from flockctl.learn.agents import build_model, controller, load_weights
+    from flockctl.measure.evaluation import constant, eval_seeds, evaluate
 
     for cell in report.cells:
         if cell.name not in worlds:

@@ -10,8 +10,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.runs import RunError, stamp
-from flockctl.stats import CI_METHOD, Summary
 from flockctl.study.gather import EPISODE_METRICS, ONE_SEED, Report
 from flockctl.study.plan import STUDY_FILE
 

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from flockctl.baseline import new_run as new_baseline_run
+from flockctl.baselines.constant import new_run as new_baseline_run
 from flockctl.config import ConfigSource, compose, display_path
 from flockctl.runs import (
     RunError,

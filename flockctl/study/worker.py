@@ -123,7 +123,7 @@ def _record_orphan(run: Path) -> None:
 
 
 def _run(task: Task) -> None:
-    from flockctl.baseline import tune_run
+    from flockctl.baselines.tuner import tune_run
     from flockctl.learn import training
     from flockctl.learn.agents import checkpoints
     from flockctl.runs import run_config

@@ -1,9 +1,10 @@
-"""Compiled accumulation of the episode metrics (``flockctl.metrics``), over flocks in parallel.
+"""Compiled accumulation of the episode metrics (``flockctl.measure.metrics``), over flocks
+in parallel.
 
 An evaluation steps B flocks and measures each after every step; done in numpy, the
 measuring took half an evaluation's time, all on one thread, more than the simulator. These
 kernels do the same work per flock, ``prange`` over the flocks. ``accumulate`` follows the
-definitions of ``flockctl.metrics`` (``polarisation``, ``mean_flockmates``,
+definitions of ``flockctl.measure.metrics`` (``polarisation``, ``mean_flockmates``,
 ``cohesion_radius`` there are the reference, and tests/test_metrics.py holds the two
 together); ``pair_stats`` finds the closest pair and the new collisions.
 """

@@ -2,7 +2,7 @@
 
 Every metric is defined once here. Step metrics take batched state ``(B, N, …)`` and return
 ``(B,)``; ``EpisodeMetrics`` accumulates them over an episode batch; ``aggregate`` turns
-per-episode rows into ``flockctl.stats.Summary`` s (mean, IQM, bootstrap 95 % interval).
+per-episode rows into ``flockctl.measure.stats.Summary`` s (mean, IQM, bootstrap 95 % interval).
 
 Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
 
@@ -40,11 +40,11 @@ from typing import Any
 
 import numpy as np
 
-from flockctl import measure as M
 from flockctl.config import Config
+from flockctl.measure import kernels as M
+from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
 from flockctl.sim.core import one_thread_below
-from flockctl.stats import CI_METHOD, Summary
 from flockctl.types import BoolArray, FloatArray
 
 __all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "pair_stats", "paired_difference"]

@@ -1,5 +1,4 @@
-"""Static controllers (docs/model.md §6): constant gains, and the search for the best constant
-gains.
+"""The search for the best constant gains (docs/model.md §6).
 
 The fair question for a learned schedule is whether it beats the *best* static gains, not an
 arbitrary vector: ``tune`` searches the 5-D gain box with the cross-entropy method — each round
@@ -11,34 +10,28 @@ Round 1 always contains ``baseline.gains``, so the winner is never worse on the 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from flockctl.config import Config, ConfigSource
-from flockctl.config.schema import gains_problem
-from flockctl.evaluation import (
+from flockctl.baselines.constant import evaluate_gains
+from flockctl.config import Config
+from flockctl.measure.evaluation import (
     EvalResult,
     Reference,
-    constant,
-    eval_seeds,
     evaluate,
     per_flock,
     reference,
     seeds_from,
 )
 from flockctl.runs import (
-    RunError,
-    create_run,
-    mcap_metadata,
-    read_json,
     running,
     save_metrics,
     write_json,
 )
-from flockctl.sim import GAIN_NAMES, N_GAINS, budget, scene
+from flockctl.sim import GAIN_NAMES, N_GAINS
 from flockctl.types import FloatArray
 
 
@@ -131,62 +124,6 @@ def save_tune(result: TuneResult, run: Path) -> None:
     write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
 
 
-def new_run(
-    kind: str, cfg: Config, source: ConfigSource | None = None,
-    argv: Sequence[str] | None = None, root: Path | None = None, name: str | None = None,
-    pending: bool = False,
-) -> tuple[Path, list[str]]:  # fmt: skip
-    """A run folder for a ``constant-gains`` or ``tune`` run, made after ``preflight``;
-    returns it and any warning about the run's cost."""
-    warnings = preflight(cfg, kind)
-    run = create_run(kind, cfg, source, argv, root, name, pending)
-    return run, warnings
-
-
-def preflight(cfg: Config, kind: str) -> list[str]:
-    """Refuse a ``constant-gains`` or ``tune`` run that cannot be done (too large for this
-    machine's memory, a world that cannot be sampled); returns warnings about its cost."""
-    b = cfg.baseline
-    batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
-    warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
-    scene.check(cfg.env, cfg.scenario)
-    return [warning] if warning else []
-
-
-def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
-    """The best gains of a tune run folder (or its ``best_gains.json``), and where they came
-    from, for ``Reference``; checked as config gains are (five finite numbers, inside
-    ``cfg.env.action``'s limits) before anything flies them."""
-    file = path / "best_gains.json" if path.is_dir() else path
-    data = read_json(file)
-    gains = data.get("gains") if isinstance(data, dict) else None
-    if not (isinstance(gains, list) and len(gains) == N_GAINS):
-        raise RunError(f"{file} holds no gains (a tune run's best_gains.json is needed)")
-    problem = gains_problem(gains, cfg.env.action)
-    if problem:
-        raise RunError(f"{file}: {problem}")
-    return tuple(float(g) for g in gains), str(file)
-
-
-def _evaluate(
-    cfg: Config, gains: Sequence[float], run: Path, on_episode: Callable[[int], None] | None
-) -> EvalResult:
-    record = run / "episodes" if cfg.eval.record_mcap else None
-    return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
-                    metadata=mcap_metadata(run, cfg), on_episode_end=on_episode)  # fmt: skip
-
-
-def constant_run(
-    cfg: Config, run: Path, on_episode: Callable[[int], None] | None = None
-) -> EvalResult:
-    """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
-    with running(run):
-        result = _evaluate(cfg, cfg.baseline.gains, run, on_episode)
-        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
-                     gains=list(cfg.baseline.gains))  # fmt: skip
-    return result
-
-
 @dataclass(frozen=True)
 class TuneOutcome:
     """A tune run: the search, its winner on the evaluation seeds, and ``baseline.gains``
@@ -208,7 +145,7 @@ def tune_run(
     with running(run):
         search = tune(cfg, on_round)
         save_tune(search, run)
-        won = _evaluate(cfg, search.best.gains, run, on_episode)
+        won = evaluate_gains(cfg, search.best.gains, run, on_episode)
         ref = reference(cfg, won, cfg.baseline.gains)
         save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(search.best.gains),
                      reference=ref.as_dict())  # fmt: skip

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.evaluation import Controller, EvalResult, constant, evaluate, seeds_from
+from flockctl.measure.evaluation import Controller, EvalResult, constant, evaluate, seeds_from
 from flockctl.sim import FlockSim
 from flockctl.sim.layout import K_D, K_S, N_GAINS
 from flockctl.sim.params import has_obstacles

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import Config
-from flockctl.metrics import EpisodeMetrics, aggregate, paired_difference
+from flockctl.measure.metrics import EpisodeMetrics, aggregate, paired_difference
+from flockctl.measure.stats import Summary
 from flockctl.sim import N_GAINS, FlockSim, SimParams
-from flockctl.stats import Summary
 from flockctl.trace import StepFrame
 from flockctl.types import FloatArray
 

@@ -1,0 +1,77 @@
+"""Constant gains (docs/model.md §6): the paper's "no agent" run, the run folders of the
+static controllers, and tuned gains read back from a tune run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from flockctl.config import Config, ConfigSource
+from flockctl.config.schema import gains_problem
+from flockctl.measure.evaluation import EvalResult, constant, eval_seeds, evaluate
+from flockctl.runs import (
+    RunError,
+    create_run,
+    mcap_metadata,
+    read_json,
+    running,
+    save_metrics,
+)
+from flockctl.sim import N_GAINS, budget, scene
+
+
+def new_run(
+    kind: str, cfg: Config, source: ConfigSource | None = None,
+    argv: Sequence[str] | None = None, root: Path | None = None, name: str | None = None,
+    pending: bool = False,
+) -> tuple[Path, list[str]]:  # fmt: skip
+    """A run folder for a ``constant-gains`` or ``tune`` run, made after ``preflight``;
+    returns it and any warning about the run's cost."""
+    warnings = preflight(cfg, kind)
+    run = create_run(kind, cfg, source, argv, root, name, pending)
+    return run, warnings
+
+
+def preflight(cfg: Config, kind: str) -> list[str]:
+    """Refuse a ``constant-gains`` or ``tune`` run that cannot be done (too large for this
+    machine's memory, a world that cannot be sampled); returns warnings about its cost."""
+    b = cfg.baseline
+    batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
+    warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
+    scene.check(cfg.env, cfg.scenario)
+    return [warning] if warning else []
+
+
+def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
+    """The best gains of a tune run folder (or its ``best_gains.json``), and where they came
+    from, for ``Reference``; checked as config gains are (five finite numbers, inside
+    ``cfg.env.action``'s limits) before anything flies them."""
+    file = path / "best_gains.json" if path.is_dir() else path
+    data = read_json(file)
+    gains = data.get("gains") if isinstance(data, dict) else None
+    if not (isinstance(gains, list) and len(gains) == N_GAINS):
+        raise RunError(f"{file} holds no gains (a tune run's best_gains.json is needed)")
+    problem = gains_problem(gains, cfg.env.action)
+    if problem:
+        raise RunError(f"{file}: {problem}")
+    return tuple(float(g) for g in gains), str(file)
+
+
+def evaluate_gains(
+    cfg: Config, gains: Sequence[float], run: Path, on_episode: Callable[[int], None] | None
+) -> EvalResult:
+    """``gains`` on the evaluation seeds, episodes recorded in ``run`` if the config asks."""
+    record = run / "episodes" if cfg.eval.record_mcap else None
+    return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
+                    metadata=mcap_metadata(run, cfg), on_episode_end=on_episode)  # fmt: skip
+
+
+def constant_run(
+    cfg: Config, run: Path, on_episode: Callable[[int], None] | None = None
+) -> EvalResult:
+    """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
+    with running(run):
+        result = evaluate_gains(cfg, cfg.baseline.gains, run, on_episode)
+        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
+                     gains=list(cfg.baseline.gains))  # fmt: skip
+    return result
