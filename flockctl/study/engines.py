@@ -286,9 +286,11 @@ def run(
         study.refresh()  # what each run folder says: a task that never started is pending
         study.save()
     finally:
-        engine.shutdown()  # still under on_signal: a Ctrl-C now kills, never cuts this short
-        for s, handler in old.items():
-            signal.signal(s, handler)
+        try:
+            engine.shutdown()  # still under on_signal: a Ctrl-C while stopping kills
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
     if stopping:
         raise Interrupted(
             f"sweep interrupted; running trials saved a checkpoint. Continue with: "
