@@ -87,8 +87,11 @@ def measure(job: str, policy: dict[str, str], busy: bool, steps: int) -> float:
     try:
         out = subprocess.run(
             [sys.executable, __file__, "--child", job, "--steps", str(steps)],
-            env=env, capture_output=True, text=True, check=True,
-        ).stdout  # fmt: skip
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
     finally:
         if spinner is not None:
             spinner.terminate()
@@ -116,9 +119,16 @@ def main() -> None:
                 for busy in (False, True):
                     rate = measure(job, policy, busy, args.steps)
                     rates.setdefault((job, name, busy), []).append(rate)
-    rows = [{"job": job, "policy": name, "state": "busy" if busy else "idle",
-             "median": statistics.median(r), "runs": r}
-            for (job, name, busy), r in rates.items()]  # fmt: skip
+    rows = [
+        {
+            "job": job,
+            "policy": name,
+            "state": "busy" if busy else "idle",
+            "median": statistics.median(r),
+            "runs": r,
+        }
+        for (job, name, busy), r in rates.items()
+    ]
     if args.json:
         print(json.dumps(rows, indent=2))
         return
@@ -130,8 +140,10 @@ def main() -> None:
             idle = statistics.median(rates[(job, name, False)])
             busy = statistics.median(rates[(job, name, True)])
             fmt = "{:>12,.0f}" if idle >= 100 else "{:>12.2f}"
-            print(f"{job:<14} {name:<16} {fmt.format(idle)} {fmt.format(busy)} "
-                  f"{busy / idle:>9.2f}x  {units[job]}")  # fmt: skip
+            print(
+                f"{job:<14} {name:<16} {fmt.format(idle)} {fmt.format(busy)} "
+                f"{busy / idle:>9.2f}x  {units[job]}"
+            )
 
 
 if __name__ == "__main__":

@@ -125,8 +125,10 @@ def time_worlds(threads: tuple[int, ...], repeats: int, seconds: float) -> list[
     """Median env-steps/s of every world of ``WORLDS`` at ``WORLD_CASE``, the worlds and
     thread counts taking turns run by run."""
     n, batch = WORLD_CASE
-    runs = {name: runner(make_sim(n, batch, cfg, WORLD_T_MAX), threads, seconds)
-            for name, (cfg, _) in WORLDS.items()}  # fmt: skip
+    runs = {
+        name: runner(make_sim(n, batch, cfg, WORLD_T_MAX), threads, seconds)
+        for name, (cfg, _) in WORLDS.items()
+    }
     rates: dict[tuple[str, int], list[float]] = {}
     gc.disable()
     try:
@@ -140,8 +142,16 @@ def time_worlds(threads: tuple[int, ...], repeats: int, seconds: float) -> list[
     rows = []
     for name, (_, target) in WORLDS.items():
         med = [statistics.median(rates[(name, t)]) for t in threads]
-        rows.append({"world": name, "n_drones": n, "batch": batch, "threads": list(threads),
-                     "env_steps_per_s": med, "target_cost": target})  # fmt: skip
+        rows.append(
+            {
+                "world": name,
+                "n_drones": n,
+                "batch": batch,
+                "threads": list(threads),
+                "env_steps_per_s": med,
+                "target_cost": target,
+            }
+        )
     open_rates = rows[0]["env_steps_per_s"]
     for r in rows:
         r["cost_vs_open"] = [o / x for o, x in zip(open_rates, r["env_steps_per_s"], strict=True)]
@@ -179,13 +189,25 @@ def main() -> None:
     rows = []
     for n, b in CASES:
         rates = time_case(n, b, threads, repeats, args.seconds)
-        rows.append({"n_drones": n, "batch": b, "threads": list(threads),
-                     "env_steps_per_s": rates, "drone_steps_per_s": [r * n for r in rates],
-                     "speedup": rates[-1] / rates[0]})  # fmt: skip
+        rows.append(
+            {
+                "n_drones": n,
+                "batch": b,
+                "threads": list(threads),
+                "env_steps_per_s": rates,
+                "drone_steps_per_s": [r * n for r in rates],
+                "speedup": rates[-1] / rates[0],
+            }
+        )
     rates = time_evaluation(threads, repeats)
-    rows.append({"evaluation": f"evaluate, constant gains, {EVAL_SEEDS} seeds, metrics",
-                 "threads": list(threads), "evaluations_per_s": rates,
-                 "speedup": rates[-1] / rates[0]})  # fmt: skip
+    rows.append(
+        {
+            "evaluation": f"evaluate, constant gains, {EVAL_SEEDS} seeds, metrics",
+            "threads": list(threads),
+            "evaluations_per_s": rates,
+            "speedup": rates[-1] / rates[0],
+        }
+    )
     worlds = time_worlds(threads, repeats, args.seconds)
     if args.json:
         print(json.dumps(rows + worlds, indent=2))

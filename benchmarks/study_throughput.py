@@ -23,9 +23,21 @@ REPO = Path(__file__).resolve().parents[1]
 
 def sweep(root: Path, jobs: int, engine: str, steps: int) -> dict[str, float]:
     """Run one sweep; return its wall time and its trials' and tune's own seconds."""
-    args = [sys.executable, "-m", "flockctl", "sweep", str(REPO / "conf" / "study" / "smoke.yaml"),
-            "seed=range(4)", f"train.total_timesteps={steps}", "train.eval_every=100000",
-            "train.checkpoint_every=100000", "--jobs", str(jobs), "--engine", engine]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "flockctl",
+        "sweep",
+        str(REPO / "conf" / "study" / "smoke.yaml"),
+        "seed=range(4)",
+        f"train.total_timesteps={steps}",
+        "train.eval_every=100000",
+        "train.checkpoint_every=100000",
+        "--jobs",
+        str(jobs),
+        "--engine",
+        engine,
+    ]
     env = {**os.environ, "FLOCKCTL_RUNS": str(root)}
     t0 = time.perf_counter()
     out = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, check=True)
@@ -39,8 +51,10 @@ def sweep(root: Path, jobs: int, engine: str, steps: int) -> dict[str, float]:
 
 def ray_startup() -> float:
     """Seconds for `ray.init(num_cpus=2)` to return, in a fresh process."""
-    code = "import time, ray; t = time.perf_counter(); ray.init(num_cpus=2, " \
-           "include_dashboard=False); print(time.perf_counter() - t); ray.shutdown()"  # fmt: skip
+    code = (
+        "import time, ray; t = time.perf_counter(); ray.init(num_cpus=2, "
+        "include_dashboard=False); print(time.perf_counter() - t); ray.shutdown()"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -60,19 +74,30 @@ def main() -> None:
             for jobs, r in ((1, one), (2, two)):
                 own = r["trials"] + r["tunes"]
                 overhead = (r["wall"] * jobs - own) / r["n"]
-                rows.append({"engine": engine, "jobs": jobs, "wall": r["wall"], "own": own,
-                             "overhead_per_trial": overhead,
-                             "ratio": r["wall"] / one["wall"]})  # fmt: skip
+                rows.append(
+                    {
+                        "engine": engine,
+                        "jobs": jobs,
+                        "wall": r["wall"],
+                        "own": own,
+                        "overhead_per_trial": overhead,
+                        "ratio": r["wall"] / one["wall"],
+                    }
+                )
         startup = ray_startup() if "ray" in args.engines else None
     if args.json:
         print(json.dumps({"rows": rows, "ray_startup": startup}, indent=2))
         return
-    print("| engine | jobs | wall [s] | trials' own [s] | sweep overhead per trial [s] | "
-          "wall / jobs=1 |")  # fmt: skip
+    print(
+        "| engine | jobs | wall [s] | trials' own [s] | sweep overhead per trial [s] | "
+        "wall / jobs=1 |"
+    )
     print("|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['engine']} | {r['jobs']} | {r['wall']:.1f} | {r['own']:.1f} | "
-              f"{r['overhead_per_trial']:.2f} | {r['ratio']:.2f} |")  # fmt: skip
+        print(
+            f"| {r['engine']} | {r['jobs']} | {r['wall']:.1f} | {r['own']:.1f} | "
+            f"{r['overhead_per_trial']:.2f} | {r['ratio']:.2f} |"
+        )
     if startup is not None:
         print(f"\nray.init(num_cpus=2) in a fresh process: {startup:.1f} s")
 

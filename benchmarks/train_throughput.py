@@ -48,15 +48,23 @@ def main() -> None:
         runs = [rate(control, args.drones, args.rollouts) for _ in range(max(1, args.repeats))]
         ts = statistics.median(r for r, _ in runs)
         slots = runs[0][1]
-        rows.append({"control": control, "n_drones": args.drones, "timesteps_per_s": ts,
-                     "flock_steps_per_s": ts / slots})  # fmt: skip
+        rows.append(
+            {
+                "control": control,
+                "n_drones": args.drones,
+                "timesteps_per_s": ts,
+                "flock_steps_per_s": ts / slots,
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
         return
     print(f"{'control':>8} {'N':>4} {'timesteps/s':>12} {'flock-steps/s':>14}")
     for r in rows:
-        print(f"{r['control']:>8} {r['n_drones']:>4} {r['timesteps_per_s']:>12,.0f} "
-              f"{r['flock_steps_per_s']:>14,.0f}")  # fmt: skip
+        print(
+            f"{r['control']:>8} {r['n_drones']:>4} {r['timesteps_per_s']:>12,.0f} "
+            f"{r['flock_steps_per_s']:>14,.0f}"
+        )
 
 
 if __name__ == "__main__":

@@ -30,26 +30,38 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for k in [int(x) for x in args.seeds.split(",")]:
-        cfg = load_config(None, [f"baseline.tune_seeds={k}", f"eval.episodes={args.fresh}",
-                                 *args.overrides])  # fmt: skip
+        cfg = load_config(
+            None, [f"baseline.tune_seeds={k}", f"eval.episodes={args.fresh}", *args.overrides]
+        )
         t0 = time.perf_counter()
         best = tune(cfg).best
         took = time.perf_counter() - t0
         own = seeds_from(cfg.baseline.tune_seed_offset, k)
         on_own = float(score(cfg, np.array([best.gains]), own)[0][0])
         fresh = evaluate(cfg, constant(best.gains), eval_seeds(cfg)).aggregates["return"]
-        rows.append({"tune_seeds": k, "own": on_own, "fresh": fresh.mean, "fresh_low": fresh.low,
-                     "fresh_high": fresh.high, "gap": on_own - (fresh.mean or 0.0),
-                     "seconds": took, "gains": [round(g, 3) for g in best.gains]})  # fmt: skip
+        rows.append(
+            {
+                "tune_seeds": k,
+                "own": on_own,
+                "fresh": fresh.mean,
+                "fresh_low": fresh.low,
+                "fresh_high": fresh.high,
+                "gap": on_own - (fresh.mean or 0.0),
+                "seconds": took,
+                "gains": [round(g, 3) for g in best.gains],
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
         return
     print(f"| tune seeds | on its seeds | on {args.fresh} fresh seeds [95 % CI] | gap | tune [s] |")
     print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['tune_seeds']} | {r['own']:.1f} | {r['fresh']:.1f} "
-              f"[{r['fresh_low']:.1f}, {r['fresh_high']:.1f}] | {r['gap']:+.1f} | "
-              f"{r['seconds']:.0f} |")  # fmt: skip
+        print(
+            f"| {r['tune_seeds']} | {r['own']:.1f} | {r['fresh']:.1f} "
+            f"[{r['fresh_low']:.1f}, {r['fresh_high']:.1f}] | {r['gap']:+.1f} | "
+            f"{r['seconds']:.0f} |"
+        )
 
 
 if __name__ == "__main__":

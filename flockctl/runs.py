@@ -37,8 +37,18 @@ from flockctl.measure.stats import CI_METHOD
 from flockctl.status import Status
 
 RUNS_ENV = "FLOCKCTL_RUNS"
-PACKAGES = ("flockctl", "numpy", "numba", "gymnasium", "stable-baselines3", "torch", "mcap",
-            "hydra-core", "pydantic", "foxglove-sdk")  # fmt: skip
+PACKAGES = (
+    "flockctl",
+    "numpy",
+    "numba",
+    "gymnasium",
+    "stable-baselines3",
+    "torch",
+    "mcap",
+    "hydra-core",
+    "pydantic",
+    "foxglove-sdk",
+)
 __all__ = ["Status"]  # re-exported: runs are where a status is read and written
 
 
@@ -85,8 +95,11 @@ def git_commit() -> str:
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here, capture_output=True, text=True, check=True,
-        ).stdout.strip()  # fmt: skip
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
@@ -384,13 +397,16 @@ def save_metrics(
     folder = run if folder is None else folder
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "metrics.json"
-    write_json(path, {
-        "kind": run_info(run)["kind"],
-        "label": label,
-        "ci": CI_METHOD,
-        "episodes": result.rows,
-        "aggregates": {k: v.as_dict() for k, v in result.aggregates.items()},
-        "files": [str(f.relative_to(folder)) for f in result.files],
-        **extra,
-    })  # fmt: skip
+    write_json(
+        path,
+        {
+            "kind": run_info(run)["kind"],
+            "label": label,
+            "ci": CI_METHOD,
+            "episodes": result.rows,
+            "aggregates": {k: v.as_dict() for k, v in result.aggregates.items()},
+            "files": [str(f.relative_to(folder)) for f in result.files],
+            **extra,
+        },
+    )
     return path

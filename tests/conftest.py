@@ -117,10 +117,14 @@ def spawn(args: list[str], root: Path, **kw: Any) -> subprocess.Popen[str]:
     """``python -m flockctl args…`` in a child process with ``$FLOCKCTL_RUNS=root``."""
     env = {**os.environ, "FLOCKCTL_RUNS": str(root)}
     return subprocess.Popen(
-        [sys.executable, "-m", "flockctl", *args], cwd=REPO, env=env, text=True,
-        stdout=kw.pop("stdout", subprocess.PIPE), stderr=kw.pop("stderr", subprocess.STDOUT),
+        [sys.executable, "-m", "flockctl", *args],
+        cwd=REPO,
+        env=env,
+        text=True,
+        stdout=kw.pop("stdout", subprocess.PIPE),
+        stderr=kw.pop("stderr", subprocess.STDOUT),
         **kw,
-    )  # fmt: skip
+    )
 
 
 def wait_for(
@@ -157,30 +161,67 @@ def fixture_study(root: Path) -> Path:
     for s, returns in enumerate(LEARNED):
         run = folder / "trials" / f"{s:03d}_all_s{s}"
         run.mkdir(parents=True)
-        info = {"kind": "train", "experiment": "fix", "seed": s, "status": "done",
-                "overrides": [f"seed={s}"]}  # fmt: skip
+        info = {
+            "kind": "train",
+            "experiment": "fix",
+            "seed": s,
+            "status": "done",
+            "overrides": [f"seed={s}"],
+        }
         (run / "run.json").write_text(json.dumps(info))
 
         def ep(seed: int, ret: float, arrived: float) -> dict[str, Any]:
-            return {"seed": seed, "return": ret, "arrival_fraction": arrived, "steps": 100,
-                    "collisions": 0}  # fmt: skip
+            return {
+                "seed": seed,
+                "return": ret,
+                "arrival_fraction": arrived,
+                "steps": 100,
+                "collisions": 0,
+            }
 
-        metrics = {"episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
-                   "reference": {"gains": [1, 2, 3, 4, 5], "source": str(root / "best.json"),
-                                 "episodes": [ep(10000 + k, r, 0.5) for k, r in
-                                              enumerate(TUNED)]}}  # fmt: skip
+        metrics = {
+            "episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
+            "reference": {
+                "gains": [1, 2, 3, 4, 5],
+                "source": str(root / "best.json"),
+                "episodes": [ep(10000 + k, r, 0.5) for k, r in enumerate(TUNED)],
+            },
+        }
         (run / "metrics.json").write_text(json.dumps(metrics))
         (run / "evals.csv").write_text(f"timesteps,return\n100,-150\n200,{returns[0]}\n")
-        trials.append({"id": s, "overrides": [f"seed={s}"], "cell": "all",
-                       "run": str(run.relative_to(folder)), "status": "done", "seconds": 1.0,
-                       "error": None})  # fmt: skip
+        trials.append(
+            {
+                "id": s,
+                "overrides": [f"seed={s}"],
+                "cell": "all",
+                "run": str(run.relative_to(folder)),
+                "status": "done",
+                "seconds": 1.0,
+                "error": None,
+            }
+        )
     tune = folder / "tunes" / "c00_all"
     tune.mkdir(parents=True)
     (tune / "run.json").write_text(json.dumps({"kind": "tune", "status": "done"}))
-    study = {"kind": "sweep", "experiment": "fix", "conf": "x", "base": [],
-             "grid": {"seed": ["0", "1", "2"]}, "engine": "local", "command": [],
-             "cells": [{"name": "all", "overrides": [], "tune": "tunes/c00_all",
-                        "status": "done", "seconds": 1.0, "error": None}],
-             "trials": trials}  # fmt: skip
+    study = {
+        "kind": "sweep",
+        "experiment": "fix",
+        "conf": "x",
+        "base": [],
+        "grid": {"seed": ["0", "1", "2"]},
+        "engine": "local",
+        "command": [],
+        "cells": [
+            {
+                "name": "all",
+                "overrides": [],
+                "tune": "tunes/c00_all",
+                "status": "done",
+                "seconds": 1.0,
+                "error": None,
+            }
+        ],
+        "trials": trials,
+    }
     (folder / "study.json").write_text(json.dumps(study))
     return folder

@@ -56,8 +56,9 @@ def test_build_learn_save_load(tmp_path: Path, algo: str, control: str) -> None:
     assert read_layout(path) == PolicyLayout.of(cfg)  # type: ignore[arg-type]
     fresh = build_model(cfg, make_vec_env(cfg))  # type: ignore[arg-type]
     load_weights(fresh, path, cfg)  # type: ignore[arg-type]
-    for a, b in zip(model.policy.state_dict().values(), fresh.policy.state_dict().values(),
-                    strict=True):  # fmt: skip
+    for a, b in zip(
+        model.policy.state_dict().values(), fresh.policy.state_dict().values(), strict=True
+    ):
         assert torch.equal(a, b)
 
 
@@ -101,8 +102,9 @@ def test_a_checkpoint_of_another_algorithm_is_refused_naming_both(tmp_path: Path
     assert "this config asks for ppo, central control, N = 9, observation paper-15" in msg
     shared = load_config(SMOKE, ["env.control=shared", "env.obs.frame=relative"])
     with pytest.raises(LayoutMismatch, match="shared control, observation relative-13"):
-        load_weights(build_model(shared, make_vec_env(shared, n_flocks=1)),
-                     tmp_path / "a2c.zip", shared)  # fmt: skip
+        load_weights(
+            build_model(shared, make_vec_env(shared, n_flocks=1)), tmp_path / "a2c.zip", shared
+        )
 
 
 def _with_member(src: Path, dst: Path, name: str, body: bytes) -> Path:
@@ -161,8 +163,9 @@ def test_checkpoints_are_pruned_to_the_newest_k(tmp_path: Path) -> None:
 
 
 def test_off_policy_resume_restores_the_replay_buffer(tmp_path: Path) -> None:
-    cfg = load_config(SMOKE, ["agent=sac", "agent.params.buffer_size=2000",
-                              "agent.params.learning_starts=50"])  # fmt: skip
+    cfg = load_config(
+        SMOKE, ["agent=sac", "agent.params.buffer_size=2000", "agent.params.learning_starts=50"]
+    )
     model = build_model(cfg, make_vec_env(cfg))
     model.learn(200)
     save_state(model, tmp_path, cfg)

@@ -30,8 +30,9 @@ def test_tune_finds_better_gains_than_a_poor_baseline() -> None:
     returns = [c.mean_return for c in result.leaderboard]
     assert returns == sorted(returns, reverse=True)
     lo, hi = np.array(cfg.env.action.low), np.array(cfg.env.action.high)
-    assert all((lo <= c.gains).all() and (np.array(c.gains) <= hi).all()
-               for c in result.leaderboard)  # fmt: skip
+    assert all(
+        (lo <= c.gains).all() and (np.array(c.gains) <= hi).all() for c in result.leaderboard
+    )
 
 
 def test_round_one_holds_the_baseline_so_tune_never_loses_on_its_seeds() -> None:
@@ -42,8 +43,16 @@ def test_round_one_holds_the_baseline_so_tune_never_loses_on_its_seeds() -> None
 
 
 def test_cli_constant_gains_writes_a_run_folder(cli: Any, runs: Path) -> None:
-    args = ["baseline", "constant-gains", "conf/smoke.yaml", "--episodes", "2",
-            "--gains", "5,20,1,0.1,0.25", "eval.record_mcap=false"]  # fmt: skip
+    args = [
+        "baseline",
+        "constant-gains",
+        "conf/smoke.yaml",
+        "--episodes",
+        "2",
+        "--gains",
+        "5,20,1,0.1,0.25",
+        "eval.record_mcap=false",
+    ]
     res = cli(*args)
     assert res.code == 0, res.output
     (run,) = runs.iterdir()
@@ -64,8 +73,15 @@ def test_cli_rejects_bad_gains_before_any_work(cli: Any, runs: Path) -> None:
 
 
 def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path) -> None:
-    args = ["baseline", "tune", "conf/smoke.yaml", *SMALL_TUNE, "--episodes", "2",
-            "eval.record_mcap=false"]  # fmt: skip
+    args = [
+        "baseline",
+        "tune",
+        "conf/smoke.yaml",
+        *SMALL_TUNE,
+        "--episodes",
+        "2",
+        "eval.record_mcap=false",
+    ]
     res = cli(*args)
     assert res.code == 0, res.output
     (run,) = runs.iterdir()

@@ -147,8 +147,13 @@ def test_every_usage_error_is_one_line_exit_2(cli: Cli, runs: Path) -> None:
     failures = []
     for args in cases:
         res = cli(*args)
-        ok = (res.code == 2 and res.out == "" and res.err.count("\n") == 1
-              and res.err.startswith("error: ") and "--help" in res.err)  # fmt: skip
+        ok = (
+            res.code == 2
+            and res.out == ""
+            and res.err.count("\n") == 1
+            and res.err.startswith("error: ")
+            and "--help" in res.err
+        )
         if not ok:
             failures.append((args, res.code, res.out[-200:], res.err[-300:]))
     assert not failures, failures
@@ -182,8 +187,9 @@ def test_a_piped_table_never_splits_a_number(cli: Cli, runs: Path) -> None:
 
 
 def test_json_documents(cli: Cli, runs: Path) -> None:
-    base = cli("baseline", "constant-gains", SMOKE, "--episodes", "2", "--json",
-               "eval.record_mcap=false")  # fmt: skip
+    base = cli(
+        "baseline", "constant-gains", SMOKE, "--episodes", "2", "--json", "eval.record_mcap=false"
+    )
     doc = json.loads(base.out)
     assert doc["gains"] == [5, 20, 1, 0.1, 0.25] and doc["metrics"]["return"]["n"] == 2
     assert base.err == ""  # no progress bar with --json
@@ -234,8 +240,9 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
     nockpt = Path(shutil.copytree(trained["central"], tmp / "nockpt", dirs_exist_ok=True))
     shutil.rmtree(nockpt / "checkpoints")
     tune_run = Path(shutil.copytree(trained["central"], tmp / "tune", dirs_exist_ok=True))
-    (tune_run / "run.json").write_text(json.dumps({**json.loads(
-        (tune_run / "run.json").read_text()), "kind": "tune"}))  # fmt: skip
+    (tune_run / "run.json").write_text(
+        json.dumps({**json.loads((tune_run / "run.json").read_text()), "kind": "tune"})
+    )
     pickled = _checkpoint_with(trained["central"], tmp, "policy.pth", _pickle_payload(tmp))
     cut = tmp / "cut.zip"
     cut.write_bytes((trained["central"] / "final.zip").read_bytes()[:300])
@@ -324,9 +331,14 @@ def test_every_bad_input_is_one_line_and_writes_nothing(
     failures = []
     for args, fragment in cases:
         res = cli(*args)
-        ok = (res.code == 2 and res.out == "" and res.err.count("\n") == 1
-              and res.err.startswith("error: ") and fragment in res.err
-              and "Traceback" not in res.err)  # fmt: skip
+        ok = (
+            res.code == 2
+            and res.out == ""
+            and res.err.count("\n") == 1
+            and res.err.startswith("error: ")
+            and fragment in res.err
+            and "Traceback" not in res.err
+        )
         if not ok:
             failures.append((args, res.code, res.out[-200:], res.err[-400:]))
     assert not failures, failures
@@ -340,8 +352,10 @@ def test_every_bad_input_is_one_line_and_writes_nothing(
 def test_the_runs_root_must_be_writable(cli: Cli, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("FLOCKCTL_RUNS", "/proc/x")
     res = cli("train", SMOKE)
-    assert res.code == 2 and res.err == "error: cannot create a folder under /proc/x: " \
-        "No such file or directory\n"  # fmt: skip
+    assert (
+        res.code == 2
+        and res.err == "error: cannot create a folder under /proc/x: No such file or directory\n"
+    )
 
 
 @pytest.mark.parametrize(

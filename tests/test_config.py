@@ -398,16 +398,22 @@ def test_dt_is_accepted_exactly_in_range(dt: float) -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["scenario=uniform", "scenario.blocks=[4,4]"],
-         "scenario.blocks: not a setting of scenario name 'uniform' (it belongs to city)"),
-        (["scenario=city", "scenario.count=3"],
-         "scenario.count: not a setting of scenario name 'city' (it belongs to nofly)"),
-        (["scenario.spread=0.2"],
-         "scenario.spread: not a setting of scenario name 'uniform' (it belongs to crossing, "
-         "corridor)"),
+        (
+            ["scenario=uniform", "scenario.blocks=[4,4]"],
+            "scenario.blocks: not a setting of scenario name 'uniform' (it belongs to city)",
+        ),
+        (
+            ["scenario=city", "scenario.count=3"],
+            "scenario.count: not a setting of scenario name 'city' (it belongs to nofly)",
+        ),
+        (
+            ["scenario.spread=0.2"],
+            "scenario.spread: not a setting of scenario name 'uniform' (it belongs to crossing, "
+            "corridor)",
+        ),
         (["scenario.name=ring"], "scenario.name: expected one of"),
     ],
-)  # fmt: skip
+)
 def test_a_key_of_another_scenario_is_refused(overrides: list[str], message: str) -> None:
     with pytest.raises(ConfigError) as err:
         load_config(None, overrides)

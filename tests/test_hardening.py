@@ -106,8 +106,13 @@ def test_every_bad_input_is_one_line_and_writes_nothing(
     failures = []
     for args, fragment in cases:
         res: CliResult = cli(*args)
-        ok = (res.code == 2 and res.out == "" and res.err.count("\n") == 1
-              and res.err.startswith("error: ") and fragment in res.err)  # fmt: skip
+        ok = (
+            res.code == 2
+            and res.out == ""
+            and res.err.count("\n") == 1
+            and res.err.startswith("error: ")
+            and fragment in res.err
+        )
         if not ok:
             failures.append((args, res.code, res.out[-200:], res.err[-400:]))
     assert not failures, failures
@@ -164,8 +169,9 @@ def test_a_second_process_is_refused_naming_the_holder(
     else:
         folder = _copy(trained["shared"], tmp_path / "run")
         args = ["train", "--resume", str(folder), "train.total_timesteps=4096"]
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), what], cwd=REPO,
-                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(folder), what], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
     try:
         assert holder.stdout is not None and holder.stdout.readline() == "held\n"
         before = {p: p.stat().st_mtime_ns for p in folder.rglob("*")}
@@ -181,8 +187,12 @@ def test_a_second_process_is_refused_naming_the_holder(
 def test_a_killed_holder_never_leaves_the_lock_taken(tmp_path: Path) -> None:
     from flockctl.runs import locked
 
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(tmp_path), "run"], cwd=REPO,
-                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tmp_path), "run"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert holder.stdout is not None and holder.stdout.readline() == "held\n"
     os.kill(holder.pid, signal.SIGKILL)
     holder.wait()
@@ -205,9 +215,13 @@ def test_a_full_disk_is_one_line_and_the_run_does_not_stay_running(tmp_path: Pat
     env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
     proc = subprocess.run(
         [sys.executable, "-m", "flockctl", "train", SMOKE, "train.progress=false"],
-        cwd=REPO, env=env, capture_output=True, text=True, preexec_fn=_limit_file_size,
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        preexec_fn=_limit_file_size,
         timeout=300,
-    )  # fmt: skip
+    )
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert lines[-1].startswith("error: cannot write") and "File too large" in lines[-1]

@@ -149,9 +149,16 @@ def assert_writer_follows_table(
     scales = scale_factors(sim.params)
     for b in range(sim.batch):
         expect = observation(
-            columns, scales, sim.positions[b], sim.velocities[b], sim.destinations[b],
-            sim.guidance[b], sim.flockmates[b], sim.avoidance[b], sim.wind[b],
-        )  # fmt: skip
+            columns,
+            scales,
+            sim.positions[b],
+            sim.velocities[b],
+            sim.destinations[b],
+            sim.guidance[b],
+            sim.flockmates[b],
+            sim.avoidance[b],
+            sim.wind[b],
+        )
         ok = np.isclose(sim.obs[b], expect, rtol=1e-6, atol=1e-7).all(axis=0)
         bad = [c.name for c, good in zip(columns, ok, strict=True) if not good]
         np.testing.assert_allclose(

@@ -43,8 +43,9 @@ def test_same_values_same_interval() -> None:
 def test_interval_covers_the_mean_of_a_known_distribution() -> None:
     """Over 200 samples of 40 normal values, the 95 % interval covers 0 about 95 % of times."""
     rng = np.random.default_rng(1)
-    hits = sum(lo <= 0.0 <= hi for lo, hi in (bootstrap(rng.normal(size=40), seed=k)
-                                              for k in range(200)))  # fmt: skip
+    hits = sum(
+        lo <= 0.0 <= hi for lo, hi in (bootstrap(rng.normal(size=40), seed=k) for k in range(200))
+    )
     assert 0.88 <= hits / 200 <= 0.99
 
 

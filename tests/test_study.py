@@ -32,8 +32,9 @@ STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
 
 
 def test_the_grid_is_the_cartesian_product_in_hydra_order() -> None:
-    points = expand(["seed=range(2)", "env.n_drones=9,25", "scenario=uniform,crossing",
-                     "reward=paper"])  # fmt: skip
+    points = expand(
+        ["seed=range(2)", "env.n_drones=9,25", "scenario=uniform,crossing", "reward=paper"]
+    )
     assert len(points) == 8
     assert points[0].overrides == ("seed=0", "env.n_drones=9", "scenario=uniform", "reward=paper")
     assert points[1].overrides[2] == "scenario=crossing"  # the last swept key varies fastest
@@ -111,12 +112,14 @@ def test_local_and_ray_give_the_same_numbers(cli: Any, runs: Path) -> None:
         folder = Path(res.out.splitlines()[0].removeprefix("study folder: "))
         study = plan.Study.load(folder)
         assert [t.status for t in study.trials] == ["done", "done"] and study.engine == engine
-        finals[engine] = [json.loads((folder / t.run / "metrics.json").read_text())
-                          for t in study.trials]  # fmt: skip
+        finals[engine] = [
+            json.loads((folder / t.run / "metrics.json").read_text()) for t in study.trials
+        ]
         for m in finals[engine]:  # paired with the cell's tuned gains, on the same seeds
             assert m["reference"]["source"].endswith("best_gains.json")
             assert [r["seed"] for r in m["reference"]["episodes"]] == [
-                r["seed"] for r in m["episodes"]]  # fmt: skip
+                r["seed"] for r in m["episodes"]
+            ]
         res = cli("report", str(folder))
         assert res.code == 0, res.output
         with (folder / "report" / "results.csv").open() as f:
@@ -137,8 +140,12 @@ def test_a_failing_trial_is_marked_and_the_others_go_on(runs: Path) -> None:
     assert [t["status"] for t in saved["trials"]] == ["done", "failed"]
 
 
-LONG = ["train.total_timesteps=400000", "train.checkpoint_every=512", "train.eval_every=100000",
-        "train.keep_checkpoints=50"]  # fmt: skip
+LONG = [
+    "train.total_timesteps=400000",
+    "train.checkpoint_every=512",
+    "train.eval_every=100000",
+    "train.keep_checkpoints=50",
+]
 
 
 def _first_checkpoints(folder: Path, proc: Any, n: int) -> None:
@@ -164,11 +171,21 @@ def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) 
         assert proc.returncode == 130, out
         assert "flockctl sweep --resume" in out
     # A killed sweep's workers are stopped by the kernel (SIGTERM): they checkpoint too.
-    wait_for(lambda: all(run_json(t)["status"] in ("interrupted", "stale") for t in trials),
-             timeout=120)  # fmt: skip
+    wait_for(
+        lambda: all(run_json(t)["status"] in ("interrupted", "stale") for t in trials), timeout=120
+    )
     saved = {t: max(s for s, _ in checkpoints(t / "checkpoints")) for t in trials}
-    resumed = spawn(["sweep", "--resume", str(folder), "--jobs", "2",
-                     f"train.total_timesteps={max(saved.values()) + 1024}"], tmp_path)  # fmt: skip
+    resumed = spawn(
+        [
+            "sweep",
+            "--resume",
+            str(folder),
+            "--jobs",
+            "2",
+            f"train.total_timesteps={max(saved.values()) + 1024}",
+        ],
+        tmp_path,
+    )
     out, _ = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, out
     study = plan.Study.load(folder)
@@ -186,8 +203,11 @@ def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) 
 def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
     tmp_path: Path, presses: int
 ) -> None:
-    proc = spawn(["sweep", STUDY_SMOKE, "seed=range(4)", *LONG, "--jobs", "1"], tmp_path,
-                 start_new_session=True)  # fmt: skip
+    proc = spawn(
+        ["sweep", STUDY_SMOKE, "seed=range(4)", *LONG, "--jobs", "1"],
+        tmp_path,
+        start_new_session=True,
+    )
     folder = wait_for(lambda: next(iter(tmp_path.glob("*_sweep/study.json")), None), proc).parent
     first = folder / "trials" / "000_all_s0"
     wait_for(lambda: checkpoints(first / "checkpoints"), proc, timeout=180)
@@ -211,8 +231,10 @@ def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
         return
     # What was stopped resumes from its checkpoint; what never started runs from 0.
     saved = max(s for s, _ in checkpoints(first / "checkpoints"))
-    resumed = spawn(["sweep", "--resume", str(folder), "--jobs", "2",
-                     f"train.total_timesteps={saved + 1024}"], tmp_path)  # fmt: skip
+    resumed = spawn(
+        ["sweep", "--resume", str(folder), "--jobs", "2", f"train.total_timesteps={saved + 1024}"],
+        tmp_path,
+    )
     out, _ = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, out
     assert [t.status for t in plan.Study.load(folder).trials] == ["done"] * 4
@@ -251,8 +273,13 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
     text = markdown(report)
     assert "| all | 3 |" in text and "tie" in text
     written = write(report, tmp_path / "out") + study_figures(report, tmp_path / "out")
-    assert {p.name for p in written} >= {"report.md", "results.csv", "results.json",
-                                         "curves.png", "differences.png"}  # fmt: skip
+    assert {p.name for p in written} >= {
+        "report.md",
+        "results.csv",
+        "results.json",
+        "curves.png",
+        "differences.png",
+    }
 
 
 def test_a_clear_winner_is_named(tmp_path: Path) -> None:
@@ -284,8 +311,9 @@ def test_cells_of_two_studies_are_never_merged(tmp_path: Path) -> None:
 def test_report_of_run_folders_groups_them_by_cell(
     cli: Any, trained: dict[str, Path], tmp_path: Path
 ) -> None:
-    res = cli("report", str(trained["central"]), str(trained["shared"]), "--out",
-              str(tmp_path / "rep"))  # fmt: skip
+    res = cli(
+        "report", str(trained["central"]), str(trained["shared"]), "--out", str(tmp_path / "rep")
+    )
     assert res.code == 0, res.output
     data = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert len(data["cells"]) == 2  # env.control differs: two cells of one seed each

@@ -26,9 +26,24 @@ from flockctl.sim.core import set_threads
 POOL = int(numba.config.NUMBA_NUM_THREADS)
 needs_two = pytest.mark.skipif(POOL < 2, reason="needs NUMBA_NUM_THREADS >= 2")
 
-STATE = ("positions", "velocities", "destinations", "landed", "t", "obs", "reward", "terms",
-         "penalty", "guidance", "flockmates", "gains", "u", "new_landed", "terminated",
-         "truncated")  # fmt: skip
+STATE = (
+    "positions",
+    "velocities",
+    "destinations",
+    "landed",
+    "t",
+    "obs",
+    "reward",
+    "terms",
+    "penalty",
+    "guidance",
+    "flockmates",
+    "gains",
+    "u",
+    "new_landed",
+    "terminated",
+    "truncated",
+)
 STEPS = 50
 
 # A busy world: a wide landing disc and a short episode, so that within 50 steps episodes
@@ -200,10 +215,18 @@ def test_openmp_workers_sleep_unless_told_otherwise() -> None:
 
     probe = "import flockctl, os; print(os.environ.get('OMP_WAIT_POLICY'))"
     clean = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
-    for extra, expected in (({}, "PASSIVE"), ({"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE"),
-                            ({"GOMP_SPINCOUNT": "1000"}, "None")):  # fmt: skip
-        out = subprocess.run([sys.executable, "-c", probe], env={**clean, **extra},
-                             capture_output=True, text=True, check=True).stdout  # fmt: skip
+    for extra, expected in (
+        ({}, "PASSIVE"),
+        ({"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE"),
+        ({"GOMP_SPINCOUNT": "1000"}, "None"),
+    ):
+        out = subprocess.run(
+            [sys.executable, "-c", probe],
+            env={**clean, **extra},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert out.strip() == expected
 
 

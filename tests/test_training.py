@@ -25,8 +25,13 @@ from flockctl.learn import training
 from flockctl.learn.agents import checkpoints
 from flockctl.runs import status
 
-LONG = [SMOKE, "train.total_timesteps=400000", "train.checkpoint_every=512",
-        "train.eval_every=100000", "train.keep_checkpoints=50"]  # fmt: skip
+LONG = [
+    SMOKE,
+    "train.total_timesteps=400000",
+    "train.checkpoint_every=512",
+    "train.eval_every=100000",
+    "train.keep_checkpoints=50",
+]
 
 
 def _rows(path: Path, column: str) -> list[float]:
@@ -36,8 +41,11 @@ def _rows(path: Path, column: str) -> list[float]:
 
 def _tree(run: Path) -> dict[str, str]:
     """Every file of a run folder with a hash of its content."""
-    return {str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(run.rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(run.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.mark.e2e
@@ -50,8 +58,15 @@ def test_smoke_train_eval_plot(cli: object, runs: Path, control: str) -> None:
     info = run_json(run)
     assert info["status"] == "done" and info["kind"] == "train" and info["pid"] == os.getpid()
     assert info["agent_arguments"]["algo"] == "PPO"
-    for name in ("config.yaml", "best.zip", "final.zip", "evals.csv", "episodes.csv",
-                 "logs/progress.csv", "metrics.json"):  # fmt: skip
+    for name in (
+        "config.yaml",
+        "best.zip",
+        "final.zip",
+        "evals.csv",
+        "episodes.csv",
+        "logs/progress.csv",
+        "metrics.json",
+    ):
         assert (run / name).exists(), name
     assert 1 <= len(checkpoints(run / "checkpoints")) <= 3  # train.keep_checkpoints
     assert len(list((run / "episodes").glob("*.mcap"))) == 2
@@ -68,8 +83,15 @@ def test_shared_policy_runs_at_another_n_and_in_another_scenario(
     cli: object, trained: dict[str, Path]
 ) -> None:
     run = trained["shared"]
-    res = cli("eval", str(run), "env.n_drones=5", "scenario=corridor", "--episodes", "1",  # type: ignore[operator]
-              "--json")  # fmt: skip
+    res = cli(
+        "eval",
+        str(run),
+        "env.n_drones=5",
+        "scenario=corridor",
+        "--episodes",
+        "1",  # type: ignore[operator]
+        "--json",
+    )
     assert res.code == 0, res.output
     doc = json.loads(res.out)
     assert doc["metrics"]["return"]["n"] == 1 and doc["status"] == "done"
@@ -193,16 +215,22 @@ def test_sigkill_leaves_a_stale_run_that_resumes_with_whole_curves(tmp_path: Pat
 @pytest.mark.e2e
 def test_interrupts_and_resumes_keep_every_curve_row_once(tmp_path: Path) -> None:
     proc, run = _start_long(tmp_path)
-    wait_for(lambda: (run / "logs" / "progress.csv").is_file() and len(
-        _rows(run / "logs" / "progress.csv", "time/total_timesteps")) >= 2, proc)  # fmt: skip
+    wait_for(
+        lambda: (
+            (run / "logs" / "progress.csv").is_file()
+            and len(_rows(run / "logs" / "progress.csv", "time/total_timesteps")) >= 2
+        ),
+        proc,
+    )
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out
     assert run_json(run)["status"] == "interrupted" and "--resume" in out
     first = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
     stopped = run_json(run)["timesteps"]
-    resumed = spawn(["train", "--resume", str(run), f"train.total_timesteps={stopped + 2048}"],
-                    tmp_path)  # fmt: skip
+    resumed = spawn(
+        ["train", "--resume", str(run), f"train.total_timesteps={stopped + 2048}"], tmp_path
+    )
     out, _ = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, out
     rows = _rows(run / "logs" / "progress.csv", "time/total_timesteps")
@@ -219,9 +247,14 @@ def test_ctrl_c_to_a_pipeline_ends_interrupted(tmp_path: Path) -> None:
     script = f"({train}; echo $? > {rc}) | tee {first} | tail -3"
     env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
     shell = subprocess.Popen(
-        ["bash", "-c", script], cwd=REPO, env=env, start_new_session=True,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
+        ["bash", "-c", script],
+        cwd=REPO,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     ckpt = wait_for(lambda: next(iter(tmp_path.glob("*/checkpoints/ckpt_*.zip")), None), shell)
     run = ckpt.parents[1]
     assert first.read_text().startswith(f"run folder: {run}")  # flushed at once

@@ -47,8 +47,9 @@ def test_vec_env_matches_gym_env(cls: type[CentralVecEnv]) -> None:
                 assert rew[b] == pytest.approx(r)
                 assert dones[b] == (term or trunc)
             else:
-                np.testing.assert_allclose(rew[b * n:(b + 1) * n], info["reward_terms"]["total"],
-                                           rtol=1e-6)  # fmt: skip
+                np.testing.assert_allclose(
+                    rew[b * n : (b + 1) * n], info["reward_terms"]["total"], rtol=1e-6
+                )
                 assert dones[b * n : (b + 1) * n].tolist() == [term or trunc] * n
         if dones.all():
             break
@@ -59,8 +60,9 @@ def test_vec_env_matches_gym_env(cls: type[CentralVecEnv]) -> None:
         final_obs, cut = last[b]
         assert first["TimeLimit.truncated"] is cut  # truncated at t_max, not all landed
         terminal = np.stack([infos[b * per + k]["terminal_observation"] for k in range(per)])
-        np.testing.assert_allclose(terminal.reshape(final_obs.shape), final_obs, rtol=1e-6,
-                                   atol=1e-7)  # fmt: skip
+        np.testing.assert_allclose(
+            terminal.reshape(final_obs.shape), final_obs, rtol=1e-6, atol=1e-7
+        )
         assert first["episode"]["l"] == cfg.env.t_max
         assert all("episode" not in infos[b * per + k] for k in range(1, per))  # counted once
 
@@ -99,5 +101,4 @@ def test_parallel_env_matches_gym_env() -> None:
     obs, rew, *_ = par.step({a: gains[i] for i, a in enumerate(par.agents)})
     o, _, _, _, info = env.step(gains)
     np.testing.assert_array_equal(np.stack([obs[a] for a in par.possible_agents]), o)
-    np.testing.assert_allclose([rew[a] for a in par.possible_agents],
-                               info["reward_terms"]["total"])  # fmt: skip
+    np.testing.assert_allclose([rew[a] for a in par.possible_agents], info["reward_terms"]["total"])

@@ -35,13 +35,23 @@ WORLDS = {
 }
 
 
-def field(p: tuple[float, float], g: tuple[float, float], rows: list[list[float]],
-          landed: bool = False) -> np.ndarray:  # fmt: skip
+def field(
+    p: tuple[float, float], g: tuple[float, float], rows: list[list[float]], landed: bool = False
+) -> np.ndarray:
     """[V_O,x, V_O,y, d_near, inside] of one drone at p flying to g."""
     out = np.zeros((1, 4))
     obst = np.array(rows, dtype=np.float64).reshape(-1, 5)
-    avoidance(np.array([p], float), np.array([g], float), np.array([landed]), obst, len(obst),
-              R_O, C, D_MIN, out)  # fmt: skip
+    avoidance(
+        np.array([p], float),
+        np.array([g], float),
+        np.array([landed]),
+        obst,
+        len(obst),
+        R_O,
+        C,
+        D_MIN,
+        out,
+    )
     return out[0]
 
 
@@ -125,10 +135,13 @@ def test_a_drone_inside_pays_the_incursion_penalty(preset: str) -> None:
 
 def test_k_s_carries_the_avoidance_field() -> None:
     """u = K_s (V_S + w_o V_O) with everything else zero: the drone is pushed off the circle."""
-    sim = make_sim(1, env={"a_max": None}, scenario={"circles": [[0.0, 0.0, 5.0]],
-                                                     "clearance": 0.0})  # fmt: skip
-    sim.reset([np.random.default_rng(0)],
-              options={"positions": [[10.0, 0.0]], "destinations": [[10.0, 50.0]]})  # fmt: skip
+    sim = make_sim(
+        1, env={"a_max": None}, scenario={"circles": [[0.0, 0.0, 5.0]], "clearance": 0.0}
+    )
+    sim.reset(
+        [np.random.default_rng(0)],
+        options={"positions": [[10.0, 0.0]], "destinations": [[10.0, 50.0]]},
+    )
     sim.step(np.array([[[0.0, 2.0, 0.0, 0.0, 0.0]]]))
     w_o = sim.params.env.obstacle_weight
     np.testing.assert_allclose(sim.u[0, 0], 2.0 * w_o * m(5.0) * np.array([1.0, C]))
@@ -155,8 +168,7 @@ def test_far_obstacles_and_no_obstacles_fly_alike() -> None:
 def test_nofly_circles_keep_their_clearance() -> None:
     cfg = load_config(None, ["scenario=nofly"])
     for seed in range(10):
-        pos, _, dest, obst = make_scene(np.random.default_rng(seed), cfg.env, cfg.scenario,
-                                        141.42)  # fmt: skip
+        pos, _, dest, obst = make_scene(np.random.default_rng(seed), cfg.env, cfg.scenario, 141.42)
         assert obst.shape == (4, 5) and (obst[:, 0] == CIRCLE).all()
         assert ((obst[:, 3] >= 5.0) & (obst[:, 3] <= 12.0)).all()
         pts = np.vstack([pos, dest])
@@ -187,8 +199,10 @@ def test_the_gusts_have_their_stationary_variance_and_correlation_time() -> None
     σ²/(1 − dt/2τ)) and their autocorrelation at lag τ is e^(−1) (here (1 − dt/τ)^(τ/dt))."""
     steps, sigma, tau, dt = 200_000, 1.5, 5.0, 0.1
     sim = make_sim(1, env={"t_max": steps, "wind": {"gust_std": sigma, "tau": tau}})
-    sim.reset([np.random.default_rng(7)], options={"positions": [[0.0, 0.0]],
-                                                    "destinations": [[1e6, 0.0]]})  # fmt: skip
+    sim.reset(
+        [np.random.default_rng(7)],
+        options={"positions": [[0.0, 0.0]], "destinations": [[1e6, 0.0]]},
+    )
     gusts = np.empty((steps, 2))
     zero = np.zeros((1, 1, 5))
     for k in range(steps):
@@ -206,8 +220,10 @@ def test_the_gusts_have_their_stationary_variance_and_correlation_time() -> None
 def test_wind_is_a_disturbance_after_saturation() -> None:
     """A hovering drone (zero gains) drifts with the mean wind: v = w t."""
     sim = make_sim(1, env={"wind": {"mean": [-2.0, 1.0]}})
-    sim.reset([np.random.default_rng(0)], options={"positions": [[50.0, 50.0]],
-                                                    "destinations": [[90.0, 90.0]]})  # fmt: skip
+    sim.reset(
+        [np.random.default_rng(0)],
+        options={"positions": [[50.0, 50.0]], "destinations": [[90.0, 90.0]]},
+    )
     for _ in range(10):
         sim.step(np.zeros((1, 1, 5)))
     np.testing.assert_allclose(sim.velocities[0, 0], [-2.0, 1.0])  # 10 steps × 0.1 s
@@ -276,8 +292,10 @@ def test_a_policy_with_obstacle_features_flies_an_open_world(
     from flockctl.learn.agents import LayoutMismatch
     from flockctl.learn.policy import evaluate_run
 
-    cfg = load_config(SMOKE, ["env.control=shared", "scenario=nofly", "train.progress=false",
-                              "eval.record_mcap=false"])  # fmt: skip
+    cfg = load_config(
+        SMOKE,
+        ["env.control=shared", "scenario=nofly", "train.progress=false", "eval.record_mcap=false"],
+    )
     run = training.new_run(cfg, root=tmp_path)
     training.start(cfg, run)
     ev = evaluate_run(run, ["scenario=uniform", "eval.episodes=1"])  # features read "none"

@@ -64,8 +64,11 @@ def never(sim: FlockSim) -> FloatArray:
 
 def controllers(cfg: Config) -> dict[str, Controller]:
     """The scripted strategies of the audit, by name (``through`` in worlds with obstacles)."""
-    out = {"straight": constant(np.asarray(cfg.baseline.gains)), "loiter": loiter(cfg),
-           "never": never}  # fmt: skip
+    out = {
+        "straight": constant(np.asarray(cfg.baseline.gains)),
+        "loiter": loiter(cfg),
+        "never": never,
+    }
     if has_obstacles(cfg.scenario):
         through = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
         through[K_S] = cfg.env.action.low[K_S]

@@ -21,10 +21,14 @@ from flockctl.sim import N_GAINS, budget, scene
 
 
 def new_run(
-    kind: str, cfg: Config, source: ConfigSource | None = None,
-    argv: Sequence[str] | None = None, root: Path | None = None, name: str | None = None,
+    kind: str,
+    cfg: Config,
+    source: ConfigSource | None = None,
+    argv: Sequence[str] | None = None,
+    root: Path | None = None,
+    name: str | None = None,
     pending: bool = False,
-) -> tuple[Path, list[str]]:  # fmt: skip
+) -> tuple[Path, list[str]]:
     """A run folder for a ``constant-gains`` or ``tune`` run, made after ``preflight``;
     returns it and any warning about the run's cost."""
     warnings = preflight(cfg, kind)
@@ -62,8 +66,14 @@ def evaluate_gains(
 ) -> EvalResult:
     """``gains`` on the evaluation seeds, episodes recorded in ``run`` if the config asks."""
     record = run / "episodes" if cfg.eval.record_mcap else None
-    return evaluate(cfg, constant(gains), eval_seeds(cfg), record_dir=record,
-                    metadata=mcap_metadata(run, cfg), on_episode_end=on_episode)  # fmt: skip
+    return evaluate(
+        cfg,
+        constant(gains),
+        eval_seeds(cfg),
+        record_dir=record,
+        metadata=mcap_metadata(run, cfg),
+        on_episode_end=on_episode,
+    )
 
 
 def constant_run(
@@ -72,6 +82,10 @@ def constant_run(
     """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
     with running(run):
         result = evaluate_gains(cfg, cfg.baseline.gains, run, on_episode)
-        save_metrics(run, f"{cfg.experiment}/constant {list(cfg.baseline.gains)}", result,
-                     gains=list(cfg.baseline.gains))  # fmt: skip
+        save_metrics(
+            run,
+            f"{cfg.experiment}/constant {list(cfg.baseline.gains)}",
+            result,
+            gains=list(cfg.baseline.gains),
+        )
     return result

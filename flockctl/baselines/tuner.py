@@ -46,8 +46,12 @@ class Candidate:
 
     def as_row(self) -> dict[str, float | int]:
         """A leaderboard row."""
-        return {"round": self.round, **dict(zip(GAIN_NAMES, self.gains, strict=True)),
-                "mean_return": self.mean_return, "arrival_fraction": self.arrival}  # fmt: skip
+        return {
+            "round": self.round,
+            **dict(zip(GAIN_NAMES, self.gains, strict=True)),
+            "mean_return": self.mean_return,
+            "arrival_fraction": self.arrival,
+        }
 
 
 @dataclass(frozen=True)
@@ -104,8 +108,10 @@ def tune(cfg: Config, on_round: Callable[[int, int, Candidate], None] | None = N
         if k == 0:
             cand[0] = mean
         ret, arr = score(cfg, cand, seeds)
-        board += [Candidate(k, tuple(map(float, c)), float(r), float(a))
-                  for c, r, a in zip(cand, ret, arr, strict=True)]  # fmt: skip
+        board += [
+            Candidate(k, tuple(map(float, c)), float(r), float(a))
+            for c, r, a in zip(cand, ret, arr, strict=True)
+        ]
         elite = cand[np.argsort(-ret)[:n_elite]]
         mean, std = elite.mean(axis=0), np.maximum(elite.std(axis=0), floor)
         if on_round is not None:
@@ -147,6 +153,11 @@ def tune_run(
         save_tune(search, run)
         won = evaluate_gains(cfg, search.best.gains, run, on_episode)
         ref = reference(cfg, won, cfg.baseline.gains)
-        save_metrics(run, f"{cfg.experiment}/tuned", won, gains=list(search.best.gains),
-                     reference=ref.as_dict())  # fmt: skip
+        save_metrics(
+            run,
+            f"{cfg.experiment}/tuned",
+            won,
+            gains=list(search.best.gains),
+            reference=ref.as_dict(),
+        )
     return TuneOutcome(search, won, ref)

@@ -63,8 +63,9 @@ def announce_compilation() -> None:
     from flockctl.sim.core import compiled
 
     if not compiled():
-        typer.echo("compiling the simulator (first run after an install or an update, ~10 s)…",
-                   err=True)  # fmt: skip
+        typer.echo(
+            "compiling the simulator (first run after an install or an update, ~10 s)…", err=True
+        )
 
 
 def episodes_override(episodes: int | None) -> list[str]:

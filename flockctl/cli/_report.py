@@ -33,9 +33,20 @@ console = Console()
 notes = Console(stderr=True)
 """stderr: progress bars and notes."""
 
-SUMMARY_KEYS = ("return", "arrival_fraction", "steps", "stragglers", "time_to_arrival_mean",
-                "collisions", "min_distance", "polarisation", "mean_flockmates",
-                "cohesion_radius", "path_length_ratio", "control_effort")  # fmt: skip
+SUMMARY_KEYS = (
+    "return",
+    "arrival_fraction",
+    "steps",
+    "stragglers",
+    "time_to_arrival_mean",
+    "collisions",
+    "min_distance",
+    "polarisation",
+    "mean_flockmates",
+    "cohesion_radius",
+    "path_length_ratio",
+    "control_effort",
+)
 
 JsonOpt = typer.Option("--json", help="Print the results as one JSON document instead.")
 
@@ -47,9 +58,10 @@ def _cell(stat: Summary) -> str:
 
 
 def metrics_table(
-    title: str, columns: Sequence[tuple[str, Mapping[str, Summary]]],
+    title: str,
+    columns: Sequence[tuple[str, Mapping[str, Summary]]],
     keys: Sequence[str] = SUMMARY_KEYS,
-) -> Table:  # fmt: skip
+) -> Table:
     """Summaries of several evaluations side by side: mean [95 % interval] and IQM."""
     table = Table(title=escape(title), caption=escape(f"mean [{CI_METHOD}], IQM over episodes"))
     table.add_column("metric", no_wrap=True)
@@ -92,8 +104,13 @@ class Bar:
         """Show the bar (idempotent)."""
         if self._bar is not None or self.quiet:
             return
-        self._bar = Progress(TextColumn(self.what), BarColumn(), MofNCompleteColumn(),
-                             TimeElapsedColumn(), console=notes)  # fmt: skip
+        self._bar = Progress(
+            TextColumn(self.what),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=notes,
+        )
         self._bar.start()
         self._task = self._bar.add_task(self.what, total=total)
 
@@ -125,8 +142,11 @@ def paired_line(what: str, diff: Summary) -> str:
     """One line for a paired difference: mean and 95 % interval, and whether it excludes 0."""
     if not diff.n or diff.mean is None or diff.low is None or diff.high is None:
         return f"{what}: no episodes"
-    verdict = ("better" if diff.low > 0 else "worse") if diff.excludes_zero else (
-        "no significant difference: the interval includes 0")  # fmt: skip
+    verdict = (
+        ("better" if diff.low > 0 else "worse")
+        if diff.excludes_zero
+        else ("no significant difference: the interval includes 0")
+    )
     return f"{what}: {diff.mean:+.4g} [{diff.low:+.4g}, {diff.high:+.4g}] per seed ({verdict})"
 
 
@@ -135,8 +155,14 @@ def note(message: str) -> None:
     typer.echo(message, err=True)
 
 
-SHOWN = (Status.DONE, Status.RUNNING, Status.PENDING, Status.FAILED, Status.INTERRUPTED,
-         Status.STALE)  # fmt: skip
+SHOWN = (
+    Status.DONE,
+    Status.RUNNING,
+    Status.PENDING,
+    Status.FAILED,
+    Status.INTERRUPTED,
+    Status.STALE,
+)
 """The columns of a sweep's live table."""
 
 

@@ -63,8 +63,13 @@ def constant_gains(
     with progress_bar("episodes", cfg.eval.episodes, quiet=as_json) as advance:
         result = constant_run(cfg, run, advance)
     if as_json:
-        emit_json({"run": str(run), "gains": list(cfg.baseline.gains),
-                   "metrics": summaries(result.aggregates)})  # fmt: skip
+        emit_json(
+            {
+                "run": str(run),
+                "gains": list(cfg.baseline.gains),
+                "metrics": summaries(result.aggregates),
+            }
+        )
         return
     show(metrics_table(f"constant gains {list(cfg.baseline.gains)}", [("", result.aggregates)]))
     typer.echo(f"run folder: {run}")
@@ -100,15 +105,25 @@ def tune(
         out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k))
     best = out.search.best
     if as_json:
-        emit_json({"run": str(run), "gains": list(best.gains),
-                   "tuning_return": best.mean_return, "metrics": summaries(out.winner.aggregates),
-                   "reference": out.reference.as_dict()})  # fmt: skip
+        emit_json(
+            {
+                "run": str(run),
+                "gains": list(best.gains),
+                "tuning_return": best.mean_return,
+                "metrics": summaries(out.winner.aggregates),
+                "reference": out.reference.as_dict(),
+            }
+        )
         return
-    show(metrics_table(
-        "tuned vs baseline.gains on the evaluation seeds",
-        [(f"tuned {[round(g, 3) for g in best.gains]}", out.winner.aggregates),
-         (f"baseline.gains {list(cfg.baseline.gains)}", out.reference.result.aggregates)],
-    ))  # fmt: skip
+    show(
+        metrics_table(
+            "tuned vs baseline.gains on the evaluation seeds",
+            [
+                (f"tuned {[round(g, 3) for g in best.gains]}", out.winner.aggregates),
+                (f"baseline.gains {list(cfg.baseline.gains)}", out.reference.result.aggregates),
+            ],
+        )
+    )
     typer.echo(paired_line("tuned − baseline.gains, return", out.reference.difference))
     typer.echo(f"run folder: {run}")
 

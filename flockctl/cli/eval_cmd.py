@@ -74,24 +74,40 @@ def command(
         bar.start(episodes)
 
     with progress_bar("episodes", quiet=as_json) as bar:
-        ev = evaluate_run(run, items, checkpoint, deterministic, on_start=started,
-                          on_episode=bar, against=against)  # fmt: skip
+        ev = evaluate_run(
+            run, items, checkpoint, deterministic, on_start=started, on_episode=bar, against=against
+        )
     if ev.status.unfinished:
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
     diff = ev.reference.difference
     if as_json:
-        emit_json({"run": str(ev.run), "status": ev.status, "checkpoint": str(ev.checkpoint),
-                   "deterministic": ev.deterministic, "metrics": summaries(ev.result.aggregates),
-                   "reference": ev.reference.as_dict(), "folder": str(ev.folder)})  # fmt: skip
+        emit_json(
+            {
+                "run": str(ev.run),
+                "status": ev.status,
+                "checkpoint": str(ev.checkpoint),
+                "deterministic": ev.deterministic,
+                "metrics": summaries(ev.result.aggregates),
+                "reference": ev.reference.as_dict(),
+                "folder": str(ev.folder),
+            }
+        )
         return
     seeds = [r["seed"] for r in ev.result.rows]
     what = "baseline.gains" if against is None else "tuned"
     gains = [round(g, 3) for g in ev.reference.gains]
-    show(metrics_table(
-        f"{ev.checkpoint.name} vs {what} gains, seeds {seeds[0]}–{seeds[-1]}",
-        [(f"agent ({'mean action' if ev.deterministic else 'sampled'})", ev.result.aggregates),
-         (f"{what} {gains}", ev.reference.result.aggregates)],
-    ))  # fmt: skip
+    show(
+        metrics_table(
+            f"{ev.checkpoint.name} vs {what} gains, seeds {seeds[0]}–{seeds[-1]}",
+            [
+                (
+                    f"agent ({'mean action' if ev.deterministic else 'sampled'})",
+                    ev.result.aggregates,
+                ),
+                (f"{what} {gains}", ev.reference.result.aggregates),
+            ],
+        )
+    )
     typer.echo(paired_line(f"return − {what}", diff))
     typer.echo(f"metrics: {ev.folder / 'metrics.json'}")
 

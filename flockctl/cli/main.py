@@ -71,8 +71,17 @@ def _root(
     """Learned gain scheduling for boids + potential-field UAV flocking."""
 
 
-for _module in (config_cmd, reward_cmd, baseline_cmd, train_cmd, sweep_cmd, eval_cmd, report_cmd,
-                plot_cmd, replay_cmd):  # fmt: skip
+for _module in (
+    config_cmd,
+    reward_cmd,
+    baseline_cmd,
+    train_cmd,
+    sweep_cmd,
+    eval_cmd,
+    report_cmd,
+    plot_cmd,
+    replay_cmd,
+):
     _module.register(app)
 
 
@@ -127,8 +136,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         if exc.errno not in DISK_ERRORS:
             raise
         where = f" {exc.filename}" if exc.filename else ""
-        typer.echo(f"error: cannot write{where}: {exc.strerror} (the work stopped there)",
-                   err=True)  # fmt: skip
+        typer.echo(f"error: cannot write{where}: {exc.strerror} (the work stopped there)", err=True)
         code = EXIT_FAILED
     sys.exit(code if isinstance(code, int) else 0)
 

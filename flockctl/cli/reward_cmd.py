@@ -39,8 +39,14 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
     if as_json:
         first = cfg.audit.seed_offset
         strategies = [{**asdict(r), "rank": ranked.index(r) + 1} for r in rows]
-        emit_json({"preset": cfg.reward.preset, "episodes": cfg.audit.episodes,
-                   "first_seed": first, "strategies": strategies})  # fmt: skip
+        emit_json(
+            {
+                "preset": cfg.reward.preset,
+                "episodes": cfg.audit.episodes,
+                "first_seed": first,
+                "strategies": strategies,
+            }
+        )
         return
     table = Table(
         title=f"reward audit: preset {cfg.reward.preset}, {cfg.env.n_drones} drones, "
@@ -49,8 +55,13 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
     for col in ("strategy", "return (mean ± std)", "arrival", "steps", "rank"):
         table.add_column(col, justify="left" if col == "strategy" else "right", no_wrap=True)
     for r in rows:
-        table.add_row(r.strategy, f"{r.mean_return:.1f} ± {r.std_return:.1f}",
-                      f"{r.arrival:.2f}", f"{r.steps:.0f}", str(ranked.index(r) + 1))  # fmt: skip
+        table.add_row(
+            r.strategy,
+            f"{r.mean_return:.1f} ± {r.std_return:.1f}",
+            f"{r.arrival:.2f}",
+            f"{r.steps:.0f}",
+            str(ranked.index(r) + 1),
+        )
     show(table)
 
 

@@ -54,9 +54,16 @@ def command(
     if engine not in ("local", "ray"):
         raise typer.BadParameter(f"--engine must be local or ray, got {engine!r}")
     with StudyTable() as table:
-        study = sweep(*split_args(conf, overrides), engine=engine, jobs=jobs, address=address,
-                      resume=resume, max_trials=max_trials, on_start=table.begin,
-                      on_update=table.update)  # fmt: skip
+        study = sweep(
+            *split_args(conf, overrides),
+            engine=engine,
+            jobs=jobs,
+            address=address,
+            resume=resume,
+            max_trials=max_trials,
+            on_start=table.begin,
+            on_update=table.update,
+        )
     counts = plan.summary(study)
     typer.echo(", ".join(f"{v} {k}" for k, v in counts.items() if v))
     if counts[Status.FAILED]:

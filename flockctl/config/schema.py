@@ -261,9 +261,12 @@ class CityScenario(_ScenarioBase):
 
 
 SCENARIOS: dict[str, type[_ScenarioBase]] = {
-    "uniform": UniformScenario, "crossing": CrossingScenario, "corridor": CorridorScenario,
-    "nofly": NoflyScenario, "city": CityScenario,
-}  # fmt: skip
+    "uniform": UniformScenario,
+    "crossing": CrossingScenario,
+    "corridor": CorridorScenario,
+    "nofly": NoflyScenario,
+    "city": CityScenario,
+}
 """Scenarios by name: the options of `scenario.name`."""
 
 
@@ -513,6 +516,8 @@ def gains_problem(gains: Sequence[object], action: ActionLimits) -> str | None:
         if not math.isfinite(g):
             return f"{name} = {g} is not finite"
         if not lo <= g <= hi:
-            return (f"{name} = {g:g} is outside env.action [{lo:g}, {hi:g}] "
-                    "(gains are not clipped; change the gain or the limits)")  # fmt: skip
+            return (
+                f"{name} = {g:g} is outside env.action [{lo:g}, {hi:g}] "
+                "(gains are not clipped; change the gain or the limits)"
+            )
     return None

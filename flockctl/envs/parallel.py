@@ -73,10 +73,15 @@ class FlockParallelEnv(ParallelEnv[AgentID, Float32Array, Float32Array]):
         infos = {a: {"landed": bool(info["landed"][i])} for i, a in enumerate(self.agents)}
         return {a: obs[i] for i, a in enumerate(self.agents)}, infos
 
-    def step(self, actions: dict[AgentID, Float32Array]) -> tuple[
-        dict[AgentID, Float32Array], dict[AgentID, float], dict[AgentID, bool],
-        dict[AgentID, bool], dict[AgentID, dict[str, Any]],
-    ]:  # fmt: skip
+    def step(
+        self, actions: dict[AgentID, Float32Array]
+    ) -> tuple[
+        dict[AgentID, Float32Array],
+        dict[AgentID, float],
+        dict[AgentID, bool],
+        dict[AgentID, bool],
+        dict[AgentID, dict[str, Any]],
+    ]:
         """Apply every agent's gains (missing agents: zero gains) for one step."""
         gains = np.zeros((len(self.possible_agents), N_GAINS), dtype=np.float32)
         for i, a in enumerate(self.possible_agents):
@@ -91,10 +96,16 @@ class FlockParallelEnv(ParallelEnv[AgentID, Float32Array, Float32Array]):
             {a: float(reward[i]) for i, a in enumerate(agents)},
             {a: terminated for a in agents},
             {a: truncated for a in agents},
-            {a: {"landed": bool(info["landed"][i]), "reward_terms": {
-                k: v if np.isscalar(v) else v[i] for k, v in info["reward_terms"].items()}}
-             for i, a in enumerate(agents)},
-        )  # fmt: skip
+            {
+                a: {
+                    "landed": bool(info["landed"][i]),
+                    "reward_terms": {
+                        k: v if np.isscalar(v) else v[i] for k, v in info["reward_terms"].items()
+                    },
+                }
+                for i, a in enumerate(agents)
+            },
+        )
         if terminated or truncated:
             self.agents = []
         return out

@@ -97,8 +97,10 @@ class FlockVecEnv(VecEnv):
                 infos[slot]["terminal_observation"] = obs[slot].copy()
                 infos[slot]["TimeLimit.truncated"] = cut
                 if k == 0:
-                    infos[slot]["episode"] = {"r": float(self._ep_return[b]),
-                                              "l": int(self._ep_length[b])}  # fmt: skip
+                    infos[slot]["episode"] = {
+                        "r": float(self._ep_return[b]),
+                        "l": int(self._ep_length[b]),
+                    }
                     infos[slot]["arrival_fraction"] = float(s.landed[b].mean())
         if ended.size:
             s.reset([self._rngs[b] for b in ended], which=ended.tolist())
@@ -120,9 +122,12 @@ class FlockVecEnv(VecEnv):
         setattr(self, attr_name, value)
 
     def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
         **method_kwargs: Any,
-    ) -> list[Any]:  # fmt: skip
+    ) -> list[Any]:
         """Call a method of this VecEnv once per requested slot."""
         fn = getattr(self, method_name)
         return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]

@@ -309,11 +309,20 @@ def obstacle_entities(rows: np.ndarray) -> list[SceneEntity]:
     for kind, a, b, c, d in np.asarray(rows, dtype=np.float64).tolist():
         if kind == 0.0:
             size = Vector3(x=2 * c, y=2 * c, z=OBSTACLE_HEIGHT)
-            cylinders.append(CylinderPrimitive(pose=_at(a, b), size=size, color=color,
-                                               bottom_scale=1.0, top_scale=1.0))  # fmt: skip
+            cylinders.append(
+                CylinderPrimitive(
+                    pose=_at(a, b), size=size, color=color, bottom_scale=1.0, top_scale=1.0
+                )
+            )
         else:
             size = Vector3(x=c - a, y=d - b, z=OBSTACLE_HEIGHT)
-            cubes.append(CubePrimitive(pose=_at((a + c) / 2, (b + d) / 2), size=size,
-                                       color=color))  # fmt: skip
-    return [SceneEntity(timestamp=Timestamp(sec=0, nsec=0), frame_id=FRAME_ID, id="obstacles",
-                        cylinders=cylinders, cubes=cubes)]  # fmt: skip
+            cubes.append(CubePrimitive(pose=_at((a + c) / 2, (b + d) / 2), size=size, color=color))
+    return [
+        SceneEntity(
+            timestamp=Timestamp(sec=0, nsec=0),
+            frame_id=FRAME_ID,
+            id="obstacles",
+            cylinders=cylinders,
+            cubes=cubes,
+        )
+    ]

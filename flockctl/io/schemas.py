@@ -103,8 +103,13 @@ def _raw_schema(title: str, description: str, fields: tuple[str, ...]) -> JsonSc
             props[name] = _per_drone(name)
         elif name in STEP_VECTORS:
             (k,) = STEP_VECTORS[name]
-            props[name] = {"type": "array", "items": _number(), "minItems": k, "maxItems": k,
-                           "description": _UNITS[name]}  # fmt: skip
+            props[name] = {
+                "type": "array",
+                "items": _number(),
+                "minItems": k,
+                "maxItems": k,
+                "description": _UNITS[name],
+            }
         else:
             props[name] = {**_number(), "description": _UNITS[name]}
     return {
@@ -131,11 +136,18 @@ _METRICS = {
 # --------------------------------------------------------------------------------------------
 # the channel list, in the order each step's messages are written
 
-_STATE_FIELDS = ("step", "time", "positions", "velocities", "destinations", "landed", "inside",
-                 "wind")  # fmt: skip
+_STATE_FIELDS = (
+    "step",
+    "time",
+    "positions",
+    "velocities",
+    "destinations",
+    "landed",
+    "inside",
+    "wind",
+)
 _CONTROL_FIELDS = ("step", "gains", "u", "guidance", "flockmates", "obstacle_vector")
-_REWARD_FIELDS = ("step", "flock", "endpoint", "arrival", "total", "incursion", "penalty",
-                  "reward")  # fmt: skip
+_REWARD_FIELDS = ("step", "flock", "endpoint", "arrival", "total", "incursion", "penalty", "reward")
 
 DATA_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(

@@ -76,10 +76,12 @@ class PolicyLayout:
     def of(cls, cfg: Config) -> PolicyLayout:
         """The layout a policy built from ``cfg`` has."""
         central = cfg.env.control == "central"
-        observation = layout_name(cfg.env.obs.frame, obstacle_features(cfg.env, cfg.scenario),
-                                  cfg.env.obs.wind)  # fmt: skip
-        return cls(cfg.agent.algo, cfg.env.control, observation,
-                   cfg.env.n_drones if central else None)  # fmt: skip
+        observation = layout_name(
+            cfg.env.obs.frame, obstacle_features(cfg.env, cfg.scenario), cfg.env.obs.wind
+        )
+        return cls(
+            cfg.agent.algo, cfg.env.control, observation, cfg.env.n_drones if central else None
+        )
 
     def describe(self) -> str:
         """E.g. ``a2c, central control, N = 9, observation paper-15``."""
@@ -88,15 +90,29 @@ class PolicyLayout:
 
 
 PARAM_RANGES: dict[str, tuple[float | None, float | None]] = {
-    "n_steps": (1, None), "batch_size": (1, None), "n_epochs": (1, None),
-    "gae_lambda": (0, 1), "clip_range": (0, None), "clip_range_vf": (0, None),
-    "ent_coef": (0, None), "vf_coef": (0, None), "max_grad_norm": (0, None),
-    "target_kl": (0, None), "rms_prop_eps": (0, None), "buffer_size": (1, None),
-    "learning_starts": (0, None), "tau": (0, 1), "train_freq": (1, None),
-    "gradient_steps": (-1, None), "policy_delay": (1, None), "target_policy_noise": (0, None),
-    "target_noise_clip": (0, None), "sde_sample_freq": (-1, None),
-    "target_update_interval": (1, None), "stats_window_size": (1, None),
-}  # fmt: skip
+    "n_steps": (1, None),
+    "batch_size": (1, None),
+    "n_epochs": (1, None),
+    "gae_lambda": (0, 1),
+    "clip_range": (0, None),
+    "clip_range_vf": (0, None),
+    "ent_coef": (0, None),
+    "vf_coef": (0, None),
+    "max_grad_norm": (0, None),
+    "target_kl": (0, None),
+    "rms_prop_eps": (0, None),
+    "buffer_size": (1, None),
+    "learning_starts": (0, None),
+    "tau": (0, 1),
+    "train_freq": (1, None),
+    "gradient_steps": (-1, None),
+    "policy_delay": (1, None),
+    "target_policy_noise": (0, None),
+    "target_noise_clip": (0, None),
+    "sde_sample_freq": (-1, None),
+    "target_update_interval": (1, None),
+    "stats_window_size": (1, None),
+}
 """Inclusive bounds of the SB3 arguments a config may set through ``agent.params``; ``0``
 is refused where SB3 divides by it or loops on it (``n_steps``, ``batch_size``, …): those
 start at 1."""
@@ -134,8 +150,15 @@ def check_params(cfg: Config) -> None:
     cls = ALGOS[cfg.agent.algo]
     params = inspect.signature(cls.__init__).parameters
     accepted = {p for p in params if not p.startswith("_")} - {"self", "policy", "env"}
-    reserved = {"learning_rate", "gamma", "seed", "device", "policy_kwargs", "verbose",
-                "tensorboard_log"}  # fmt: skip
+    reserved = {
+        "learning_rate",
+        "gamma",
+        "seed",
+        "device",
+        "policy_kwargs",
+        "verbose",
+        "tensorboard_log",
+    }
     for key in cfg.agent.params:
         if key in reserved:
             raise ConfigError(f"agent.params.{key}: set it through agent.* or the run, not params")
@@ -163,8 +186,14 @@ def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:
     if a.algo == "ppo" and "batch_size" in params:
         rollout = int(params.get("n_steps", 2048)) * num_envs
         params["batch_size"] = even_minibatch(rollout, int(params["batch_size"]))
-    return {"algo": ALGOS[a.algo].__name__, "learning_rate": a.learning_rate, "gamma": a.gamma,
-            "seed": cfg.seed, "policy_kwargs": policy_kwargs, **params}  # fmt: skip
+    return {
+        "algo": ALGOS[a.algo].__name__,
+        "learning_rate": a.learning_rate,
+        "gamma": a.gamma,
+        "seed": cfg.seed,
+        "policy_kwargs": policy_kwargs,
+        **params,
+    }
 
 
 def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) -> BaseAlgorithm:
@@ -173,8 +202,10 @@ def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) ->
     torch.set_num_threads(cfg.agent.torch_threads)
     args = model_arguments(cfg, env.num_envs)
     args.pop("algo")
-    args["policy_kwargs"] = {**args["policy_kwargs"],
-                             "activation_fn": ACTIVATIONS[cfg.agent.activation]}  # fmt: skip
+    args["policy_kwargs"] = {
+        **args["policy_kwargs"],
+        "activation_fn": ACTIVATIONS[cfg.agent.activation],
+    }
     model = ALGOS[cfg.agent.algo](
         "MlpPolicy", env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
     )
@@ -205,8 +236,9 @@ def start_at(model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale) -
     to ``|a| = 1``, where arctanh is infinite: ``SQUASH_LIMIT`` keeps it finite at a cost of
     1e-5 of the gain's range (a clip at 0.97 had put K_c = 0.1 at 0.3).
     """
-    a0 = np.clip(2.0 * (np.asarray(gains) - scale.low) / np.maximum(scale.span, 1e-12) - 1.0,
-                 -1.0, 1.0)  # fmt: skip
+    a0 = np.clip(
+        2.0 * (np.asarray(gains) - scale.low) / np.maximum(scale.span, 1e-12) - 1.0, -1.0, 1.0
+    )
     policy: Any = model.policy
     if isinstance(model, SAC | TD3):
         layer = policy.actor.mu if isinstance(model, SAC) else policy.actor.mu[-2]
@@ -227,8 +259,11 @@ def save_checkpoint(model: BaseAlgorithm, path: Path, cfg: Config) -> None:
     leaves half a zip under the final name."""
     tmp = path.with_name(path.stem + ".tmp.zip")
     model.save(tmp)
-    record = {**asdict(PolicyLayout.of(cfg)), "timesteps": int(model.num_timesteps),
-              "flockctl": __version__}  # fmt: skip
+    record = {
+        **asdict(PolicyLayout.of(cfg)),
+        "timesteps": int(model.num_timesteps),
+        "flockctl": __version__,
+    }
     with zipfile.ZipFile(tmp, "a") as z:
         z.writestr(LAYOUT_MEMBER, json.dumps(record, indent=2))
     os.replace(tmp, path)
@@ -241,8 +276,12 @@ def read_layout(path: Path) -> PolicyLayout | None:
             if LAYOUT_MEMBER not in z.namelist():
                 return None
             record = json.loads(z.read(LAYOUT_MEMBER))
-        return PolicyLayout(str(record["algo"]), str(record["control"]),
-                            str(record["observation"]), record.get("n_drones"))  # fmt: skip
+        return PolicyLayout(
+            str(record["algo"]),
+            str(record["control"]),
+            str(record["observation"]),
+            record.get("n_drones"),
+        )
     except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None
 
@@ -266,8 +305,17 @@ def fit_observation(cfg: Config, path: Path) -> Config:
 
 # What torch.load(weights_only=True) and zipfile raise on a file that is not a clean checkpoint
 # (a pickle payload in a .pth member raises UnpicklingError: refused, never run).
-_LOAD_ERRORS = (zipfile.BadZipFile, EOFError, RuntimeError, OSError, pickle.UnpicklingError,
-                ValueError, KeyError, TypeError, AttributeError)  # fmt: skip
+_LOAD_ERRORS = (
+    zipfile.BadZipFile,
+    EOFError,
+    RuntimeError,
+    OSError,
+    pickle.UnpicklingError,
+    ValueError,
+    KeyError,
+    TypeError,
+    AttributeError,
+)
 
 
 def load_weights(model: BaseAlgorithm, path: Path, cfg: Config) -> None:
@@ -290,8 +338,12 @@ def load_weights(model: BaseAlgorithm, path: Path, cfg: Config) -> None:
             # A foreign pickle protocol makes torch warn before it refuses the file.
             warnings.filterwarnings("ignore", message="Detected pickle protocol")
             names = [n for n in z.namelist() if n.endswith(".pth")]
-            params = {n[: -len(".pth")]: torch.load(io.BytesIO(z.read(n)), map_location="cpu",
-                                                    weights_only=True) for n in names}  # fmt: skip
+            params = {
+                n[: -len(".pth")]: torch.load(
+                    io.BytesIO(z.read(n)), map_location="cpu", weights_only=True
+                )
+                for n in names
+            }
     except _LOAD_ERRORS as exc:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({detail})") from None

@@ -35,8 +35,16 @@ from flockctl.learn.agents import controller, save_checkpoint, save_state
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
 
-EVAL_FIELDS = ("timesteps", "return", "return_ci_low", "return_ci_high", "arrival_fraction",
-               "steps", "collisions", "polarisation")  # fmt: skip
+EVAL_FIELDS = (
+    "timesteps",
+    "return",
+    "return_ci_low",
+    "return_ci_high",
+    "arrival_fraction",
+    "steps",
+    "collisions",
+    "polarisation",
+)
 
 
 def _append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
@@ -61,8 +69,12 @@ class EpisodeLog(BaseCallback):
         for info in self.locals.get("infos", ()):
             ep = info.get("episode")
             if ep is not None:
-                row = {"timesteps": self.num_timesteps, "return": ep["r"], "length": ep["l"],
-                       "arrival_fraction": info.get("arrival_fraction", "")}  # fmt: skip
+                row = {
+                    "timesteps": self.num_timesteps,
+                    "return": ep["r"],
+                    "length": ep["l"],
+                    "arrival_fraction": info.get("arrival_fraction", ""),
+                }
                 _append_csv(self.path, self.FIELDS, row)
         return True
 
@@ -101,13 +113,22 @@ class PeriodicEval(BaseCallback):
         """
         latest, best_dir = self.run / "evals" / "latest", self.run / "evals" / "best"
         shutil.rmtree(latest, ignore_errors=True)
-        res = evaluate(self.cfg, controller(self.model, self.cfg), self.seeds,
-                       record_dir=latest, metadata=self.metadata)  # fmt: skip
+        res = evaluate(
+            self.cfg,
+            controller(self.model, self.cfg),
+            self.seeds,
+            record_dir=latest,
+            metadata=self.metadata,
+        )
         ret = res.aggregates["return"]
         self.latest = {k: res.mean(k) for k in ("return", "arrival_fraction")}
-        row = {"timesteps": self.num_timesteps, "return": ret.mean, "return_ci_low": ret.low,
-               "return_ci_high": ret.high,
-               **{k: res.aggregates[k].mean for k in EVAL_FIELDS[4:]}}  # fmt: skip
+        row = {
+            "timesteps": self.num_timesteps,
+            "return": ret.mean,
+            "return_ci_low": ret.low,
+            "return_ci_high": ret.high,
+            **{k: res.aggregates[k].mean for k in EVAL_FIELDS[4:]},
+        }
         _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
         if self.latest["return"] > self.best:
             self.best = self.latest["return"]
@@ -212,24 +233,33 @@ class ProgressBar(BaseCallback):
         self._n0 = 0
 
     def _on_training_start(self) -> None:
-        self._bar = Progress(TextColumn("train"), BarColumn(),
-                             TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
-                             TextColumn("{task.fields[speed]}"), TimeRemainingColumn(),
-                             TextColumn("{task.fields[last]}"),
-                             console=Console(stderr=True))  # fmt: skip
+        self._bar = Progress(
+            TextColumn("train"),
+            BarColumn(),
+            TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+            TextColumn("{task.fields[speed]}"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[last]}"),
+            console=Console(stderr=True),
+        )
         self._bar.start()
-        self._task = self._bar.add_task("train", total=self.total, completed=self.num_timesteps,
-                                        speed="", last="")  # fmt: skip
+        self._task = self._bar.add_task(
+            "train", total=self.total, completed=self.num_timesteps, speed="", last=""
+        )
         self._t0, self._n0 = time.perf_counter(), self.num_timesteps
 
     def _on_step(self) -> bool:
         if self._bar is not None and self._task is not None and self.n_calls % 16 == 0:
             rate = (self.num_timesteps - self._n0) / max(time.perf_counter() - self._t0, 1e-9)
             last = self.evaluator.latest
-            text = (f"eval return {last['return']:.1f}, arrival {last['arrival_fraction']:.2f}"
-                    if last else "")  # fmt: skip
-            self._bar.update(self._task, completed=self.num_timesteps,
-                             speed=f"{rate:,.0f} steps/s", last=text)  # fmt: skip
+            text = (
+                f"eval return {last['return']:.1f}, arrival {last['arrival_fraction']:.2f}"
+                if last
+                else ""
+            )
+            self._bar.update(
+                self._task, completed=self.num_timesteps, speed=f"{rate:,.0f} steps/s", last=text
+            )
         return True
 
     def _on_training_end(self) -> None:

@@ -86,11 +86,23 @@ def evaluate_run(
     if on_start is not None:
         on_start(cfg.eval.episodes)
     record = folder / "episodes" if cfg.eval.record_mcap else None
-    result = evaluate(cfg, controller(model, cfg, mean_action), eval_seeds(cfg),
-                      record_dir=record, metadata=mcap_metadata(run, cfg),
-                      on_episode_end=on_episode)  # fmt: skip
+    result = evaluate(
+        cfg,
+        controller(model, cfg, mean_action),
+        eval_seeds(cfg),
+        record_dir=record,
+        metadata=mcap_metadata(run, cfg),
+        on_episode_end=on_episode,
+    )
     ref = reference(cfg, result, gains, source)
-    save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {path.name}", result, folder=folder,
-                 checkpoint=str(path), deterministic=mean_action, overrides=list(overrides),
-                 reference=ref.as_dict())  # fmt: skip
+    save_metrics(
+        run,
+        f"{cfg.experiment}/{cfg.agent.algo} {path.name}",
+        result,
+        folder=folder,
+        checkpoint=str(path),
+        deterministic=mean_action,
+        overrides=list(overrides),
+        reference=ref.as_dict(),
+    )
     return RunEvaluation(run, status(run), path, cfg, mean_action, result, ref, folder)

@@ -73,8 +73,11 @@ from flockctl.runs import (
 )
 from flockctl.sim import budget, scene
 
-CURVES = (("logs/progress.csv", "time/total_timesteps"), ("episodes.csv", "timesteps"),
-          ("evals.csv", "timesteps"))  # fmt: skip
+CURVES = (
+    ("logs/progress.csv", "time/total_timesteps"),
+    ("episodes.csv", "timesteps"),
+    ("evals.csv", "timesteps"),
+)
 """The curve files of a training run and the column that holds each row's timesteps."""
 
 
@@ -104,9 +107,13 @@ def preflight(cfg: Config) -> list[str]:
 
 
 def new_run(
-    cfg: Config, source: ConfigSource | None = None, argv: Sequence[str] | None = None,
-    root: Path | None = None, name: str | None = None, pending: bool = False,
-) -> Path:  # fmt: skip
+    cfg: Config,
+    source: ConfigSource | None = None,
+    argv: Sequence[str] | None = None,
+    root: Path | None = None,
+    name: str | None = None,
+    pending: bool = False,
+) -> Path:
     """The run folder of a training run of ``cfg``, made after ``preflight`` passed."""
     preflight(cfg)
     return create_run("train", cfg, source, argv, root, name, pending)
@@ -191,11 +198,17 @@ def resume(
             on_ready(plan)
         write_config(run, plan.cfg)
         trim_curves(run, plan.steps)
-        resumes = [*run_info(run).get("resumes", []),
-                   {"from": plan.steps, "overrides": list(overrides),
-                    "at": datetime.now().isoformat(timespec="seconds")}]  # fmt: skip
-        with running(run, resumes=resumes,
-                     agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))):  # fmt: skip
+        resumes = [
+            *run_info(run).get("resumes", []),
+            {
+                "from": plan.steps,
+                "overrides": list(overrides),
+                "at": datetime.now().isoformat(timespec="seconds"),
+            },
+        ]
+        with running(
+            run, resumes=resumes, agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))
+        ):
             return _learn(plan.cfg, run, plan.model, plan.steps, gains)
 
 
@@ -279,15 +292,20 @@ def _learn(
     evaluator = PeriodicEval(cfg, run, meta)
     ckpt = Checkpoints(cfg, run / "checkpoints")
     with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
-        cbs: list[BaseCallback] = [EpisodeLog(run / "episodes.csv"), evaluator, ckpt,
-                                   StopOnSignal(stop)]  # fmt: skip
+        cbs: list[BaseCallback] = [
+            EpisodeLog(run / "episodes.csv"),
+            evaluator,
+            ckpt,
+            StopOnSignal(stop),
+        ]
         if cfg.train.progress:
             cbs.append(ProgressBar(cfg.train.total_timesteps, evaluator))
         remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
         if remaining:
             with stop.soft():
-                model.learn(remaining, callback=CallbackList(cbs),
-                            reset_num_timesteps=resumed_from is None)  # fmt: skip
+                model.learn(
+                    remaining, callback=CallbackList(cbs), reset_num_timesteps=resumed_from is None
+                )
         # A second signal (a killed sweep's worker can get two) is only recorded while the
         # checkpoint the first one asked for is written: raised mid-write it cut the zip and
         # ended the run `failed`.
@@ -308,10 +326,21 @@ def _learn(
         if chosen != "final.zip":
             load_weights(model, run / chosen, cfg)
         record = run / "episodes" if cfg.eval.record_mcap else None
-        final = evaluate(cfg, controller(model, cfg, cfg.eval.deterministic), eval_seeds(cfg),
-                         record_dir=record, metadata=meta)  # fmt: skip
+        final = evaluate(
+            cfg,
+            controller(model, cfg, cfg.eval.deterministic),
+            eval_seeds(cfg),
+            record_dir=record,
+            metadata=meta,
+        )
         ref = reference(cfg, final, against[0], against[1])
-        save_metrics(run, f"{cfg.experiment}/{cfg.agent.algo} {chosen}", final,
-                     checkpoint=chosen, timesteps=model.num_timesteps,
-                     deterministic=cfg.eval.deterministic, reference=ref.as_dict())  # fmt: skip
+        save_metrics(
+            run,
+            f"{cfg.experiment}/{cfg.agent.algo} {chosen}",
+            final,
+            checkpoint=chosen,
+            timesteps=model.num_timesteps,
+            deterministic=cfg.eval.deterministic,
+            reference=ref.as_dict(),
+        )
     return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref)

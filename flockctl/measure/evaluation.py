@@ -99,10 +99,13 @@ class Reference:
     def as_dict(self) -> dict[str, Any]:
         """JSON form, as ``metrics.json`` stores it (the per-episode rows included, so a
         report across runs can pair episodes)."""
-        return {"gains": list(self.gains), "source": self.source,
-                "aggregates": {k: v.as_dict() for k, v in self.result.aggregates.items()},
-                "return_difference": self.difference.as_dict(),
-                "episodes": self.result.rows}  # fmt: skip
+        return {
+            "gains": list(self.gains),
+            "source": self.source,
+            "aggregates": {k: v.as_dict() for k, v in self.result.aggregates.items()},
+            "return_difference": self.difference.as_dict(),
+            "episodes": self.result.rows,
+        }
 
 
 def episode_path(folder: Path, seed: int) -> Path:
@@ -139,8 +142,11 @@ def evaluate(
             for b, (path, seed) in enumerate(zip(files, seeds, strict=True)):
                 path.parent.mkdir(parents=True, exist_ok=True)
                 rows = sim.obstacles[b, : sim.n_obstacles[b]]
-                meta = {**(metadata or {}), "seed": str(seed),
-                        "obstacles": json.dumps(rows.tolist())}  # fmt: skip
+                meta = {
+                    **(metadata or {}),
+                    "seed": str(seed),
+                    "obstacles": json.dumps(rows.tolist()),
+                }
                 writer = EpisodeWriter(path, meta, scene_static=obstacle_entities(rows))
                 writers.append(stack.enter_context(writer))
         for b, w in enumerate(writers):
@@ -174,5 +180,6 @@ def reference(
     """Constant ``gains`` on the seeds of ``result``, and the paired difference of returns
     (``result`` − reference)."""
     ref = evaluate(cfg, constant(gains), [r["seed"] for r in result.rows])
-    return Reference(tuple(float(g) for g in gains), ref,
-                     paired_difference(result.rows, ref.rows), source)  # fmt: skip
+    return Reference(
+        tuple(float(g) for g in gains), ref, paired_difference(result.rows, ref.rows), source
+    )

@@ -129,14 +129,16 @@ class EpisodeMetrics:
         self._prev_pos = s.positions.copy()
         live = np.ones(s.batch, dtype=np.bool_)
         for b in range(s.batch):  # step 0: the step metrics only, no sums
-            M._step_metrics(s.positions[b], s.velocities[b], s.landed[b], s.flockmates[b],
-                            self._last[b])  # fmt: skip
+            M._step_metrics(
+                s.positions[b], s.velocities[b], s.landed[b], s.flockmates[b], self._last[b]
+            )
         self._pairs(live)
 
     def _pairs(self, live: BoolArray) -> None:
         s = self.sim
-        d_min, events = M.pair_stats(s.positions, ~s.landed, self.cfg.env.collision_radius,
-                                     self._close)  # fmt: skip
+        d_min, events = M.pair_stats(
+            s.positions, ~s.landed, self.cfg.env.collision_radius, self._close
+        )
         self.last_step = {
             "polarisation": self._last[:, M.S_POLARISATION].copy(),
             "mean_flockmates": self._last[:, M.S_FLOCKMATES].copy(),
@@ -157,13 +159,41 @@ class EpisodeMetrics:
     def _accumulate(self, live: BoolArray) -> None:
         s = self.sim
         M.accumulate(
-            live, s.positions, s.velocities, s.landed, s.new_landed, s.t, s.reward, s.terms,
-            s.penalty, s.u, s.gains, s.flockmates, s.params.gain_low, s.params.gain_high,
-            self.cfg.env.dt, self._prev_pos, self.ret, self.term_sums, self.steps,
-            self.land_step, self.path, self.effort, self.sums, self.n_air_steps,
-            self.n_flock_steps, self.gain_sum, self.gain_sq, self.gain_limit, self.gain_count,
-            self._last, s.avoidance, self.incursions, self.ever_inside, self.clearance,
-        )  # fmt: skip
+            live,
+            s.positions,
+            s.velocities,
+            s.landed,
+            s.new_landed,
+            s.t,
+            s.reward,
+            s.terms,
+            s.penalty,
+            s.u,
+            s.gains,
+            s.flockmates,
+            s.params.gain_low,
+            s.params.gain_high,
+            self.cfg.env.dt,
+            self._prev_pos,
+            self.ret,
+            self.term_sums,
+            self.steps,
+            self.land_step,
+            self.path,
+            self.effort,
+            self.sums,
+            self.n_air_steps,
+            self.n_flock_steps,
+            self.gain_sum,
+            self.gain_sq,
+            self.gain_limit,
+            self.gain_count,
+            self._last,
+            s.avoidance,
+            self.incursions,
+            self.ever_inside,
+            self.clearance,
+        )
 
     def rows(self, seeds: Sequence[int]) -> list[dict[str, Any]]:
         """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""

@@ -136,14 +136,26 @@ class Summary:
 
     def as_dict(self) -> dict[str, float | int | None]:
         """JSON form, as ``metrics.json`` stores it."""
-        return {"mean": self.mean, "iqm": self.iqm, "std": self.std, "ci_low": self.low,
-                "ci_high": self.high, "n": self.n}  # fmt: skip
+        return {
+            "mean": self.mean,
+            "iqm": self.iqm,
+            "std": self.std,
+            "ci_low": self.low,
+            "ci_high": self.high,
+            "n": self.n,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Summary:
         """Inverse of ``as_dict``."""
-        return cls(d.get("mean"), d.get("iqm"), d.get("std"), d.get("ci_low"), d.get("ci_high"),
-                   int(d.get("n") or 0))  # fmt: skip
+        return cls(
+            d.get("mean"),
+            d.get("iqm"),
+            d.get("std"),
+            d.get("ci_low"),
+            d.get("ci_high"),
+            int(d.get("n") or 0),
+        )
 
 
 def finite_or_none(x: float) -> float | None:

@@ -85,8 +85,7 @@ def draw_obstacles(ax: Axes, rows: FloatArray) -> None:
     for k, (kind, a, b, c, d) in enumerate(np.asarray(rows, dtype=np.float64).tolist()):
         label = "obstacles" if k == 0 else None
         patch = Circle((a, b), c) if kind == 0.0 else Rectangle((a, b), c - a, d - b)
-        patch.set(facecolor=face, edgecolor=edge, hatch="//", linewidth=1.0, zorder=1,
-                  label=label)  # fmt: skip
+        patch.set(facecolor=face, edgecolor=edge, hatch="//", linewidth=1.0, zorder=1, label=label)
         ax.add_patch(patch)
 
 

@@ -121,10 +121,19 @@ class _Scene:
         self.wind = np.asarray(trace.wind, dtype=np.float64)  # (T, 2), zeros when calm
         self.windy = bool(np.abs(self.wind).max() > 0)
         # The wind (uniform over the map) as one arrow in the corner, 5 m per m/s².
-        self.wind_arrow = ax.quiver([0.08 * cfg.env.width], [0.92 * cfg.env.height],
-                                    [0.0], [0.0], angles="xy", scale_units="xy", scale=0.2,
-                                    color="tab:cyan", width=0.008, zorder=5,
-                                    visible=self.windy)  # fmt: skip
+        self.wind_arrow = ax.quiver(
+            [0.08 * cfg.env.width],
+            [0.92 * cfg.env.height],
+            [0.0],
+            [0.0],
+            angles="xy",
+            scale_units="xy",
+            scale=0.2,
+            color="tab:cyan",
+            width=0.008,
+            zorder=5,
+            visible=self.windy,
+        )
         fit_view(ax, cfg.env, self.pos)
         fig.suptitle(f"Episode replay, N = {n} (arrows: velocity × {ARROW_S:g} s)", fontsize=10)
 

@@ -144,8 +144,9 @@ def _reward_field(run: RunData) -> Figure:
         return reward_field(run.config, label=f"{run.label}, default scene (no episode)")
     others, dest = scene_from_trace(trace)
     label = f"{run.label}: drone 0 at the start of seed {_seed(run, trace)}"
-    return reward_field(run.config, others, dest, label=label,
-                        obstacles=obstacles_of(trace, run.config))  # fmt: skip
+    return reward_field(
+        run.config, others, dest, label=label, obstacles=obstacles_of(trace, run.config)
+    )
 
 
 def _is_training(run: RunData) -> bool:

@@ -50,8 +50,10 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     t = time_axis(trace)[1:]
     n = gains.shape[1]
     colors = drone_colors(n)
-    avoid = np.linalg.norm(np.asarray(trace.arrays.get("obstacle_vector", np.zeros((1, n, 2))),
-                                      dtype=np.float64), axis=-1)[1:]  # fmt: skip
+    avoid = np.linalg.norm(
+        np.asarray(trace.arrays.get("obstacle_vector", np.zeros((1, n, 2))), dtype=np.float64),
+        axis=-1,
+    )[1:]
     wind = np.asarray(trace.arrays.get("wind", np.zeros((1, 2))), dtype=np.float64)[1:]
     context = bool(np.any(avoid > 0) or np.any(wind != 0))
     rows = len(GAIN_NAMES) + context
@@ -76,8 +78,9 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     return fig
 
 
-def _context(ax: Axes, t: FloatArray, avoid: FloatArray, wind: FloatArray,
-             colors: FloatArray, alpha: float) -> None:  # fmt: skip
+def _context(
+    ax: Axes, t: FloatArray, avoid: FloatArray, wind: FloatArray, colors: FloatArray, alpha: float
+) -> None:
     """The last panel of ``gains_over_time``: ``|V_O|`` per drone, the wind on a twin axis."""
     if np.any(np.nan_to_num(avoid) > 0):
         ax.set_prop_cycle(color=colors)

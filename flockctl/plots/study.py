@@ -56,8 +56,14 @@ def differences(report: Report) -> Figure:
         if d is None or d.mean is None:
             continue
         color = {"learned": "C2", "tuned": "C3"}.get(c.winner, "0.4")
-        ax.errorbar([k], [d.mean], yerr=[[d.mean - (d.low or 0)], [(d.high or 0) - d.mean]],
-                    fmt="o", color=color, capsize=5)  # fmt: skip
+        ax.errorbar(
+            [k],
+            [d.mean],
+            yerr=[[d.mean - (d.low or 0)], [(d.high or 0) - d.mean]],
+            fmt="o",
+            color=color,
+            capsize=5,
+        )
     ax.axhline(0.0, color="k", ls="--", lw=1)
     ax.set_xticks(x, [c.name for c in cells], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("learned − tuned return per episode")
@@ -87,15 +93,18 @@ def generalisation(report: Report) -> Figure:
     ax.set_xlabel("drones N")
     ax.set_ylabel("evaluation return")
     ax.legend(fontsize=7)
-    ax.set_title("shared policies at other N (no retraining) vs constant gains re-tuned at N",
-                 fontsize=9)  # fmt: skip
+    ax.set_title(
+        "shared policies at other N (no retraining) vs constant gains re-tuned at N", fontsize=9
+    )
     return fig
 
 
 def study_figures(report: Report, out: Path) -> list[Path]:
     """Write the report's figures into ``out``; returns the files."""
-    written = [save(learning_curves(report), out / "curves.png"),
-               save(differences(report), out / "differences.png")]  # fmt: skip
+    written = [
+        save(learning_curves(report), out / "curves.png"),
+        save(differences(report), out / "differences.png"),
+    ]
     if report.generalisation:
         written.append(save(generalisation(report), out / "generalisation.png"))
     return written

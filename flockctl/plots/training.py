@@ -28,8 +28,10 @@ def read_csv(path: Path) -> dict[str, FloatArray]:
         rows = list(csv.DictReader(f))
     if not rows:
         return {}
-    return {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
-            for k in rows[0]}  # fmt: skip
+    return {
+        k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+        for k in rows[0]
+    }
 
 
 def moving_average(x: FloatArray, k: int = MOVING) -> FloatArray:
@@ -49,8 +51,9 @@ def training_curves(
     if episodes:
         t, r = episodes["timesteps"], episodes["return"]
         ax_ep.plot(t, r, ".", ms=2, alpha=0.35, color="tab:blue", label="episode return")
-        ax_ep.plot(t, moving_average(r), color="tab:blue", lw=1.5,
-                   label=f"{MOVING}-episode moving average")  # fmt: skip
+        ax_ep.plot(
+            t, moving_average(r), color="tab:blue", lw=1.5, label=f"{MOVING}-episode moving average"
+        )
         ax_ep.legend(loc="lower right", fontsize=8)
     else:
         ax_ep.text(0.5, 0.5, "no episodes.csv", ha="center", transform=ax_ep.transAxes)
@@ -58,11 +61,18 @@ def training_curves(
     if evals:
         t = evals["timesteps"]
         ax_ev.plot(t, evals["return"], "o-", color="tab:green", ms=3, label="mean eval return")
-        ax_ev.fill_between(t, evals["return_ci_low"], evals["return_ci_high"], alpha=0.2,
-                           color="tab:green", label="95 % CI")  # fmt: skip
+        ax_ev.fill_between(
+            t,
+            evals["return_ci_low"],
+            evals["return_ci_high"],
+            alpha=0.2,
+            color="tab:green",
+            label="95 % CI",
+        )
         best = int(np.nanargmax(evals["return"]))
-        ax_ev.plot(t[best], evals["return"][best], "*", ms=12, color="gold", mec="k",
-                   label="best.zip")  # fmt: skip
+        ax_ev.plot(
+            t[best], evals["return"][best], "*", ms=12, color="gold", mec="k", label="best.zip"
+        )
         ax_ev.legend(loc="lower right", fontsize=8)
         ax_arr.plot(t, evals["arrival_fraction"], "o-", color="tab:orange", ms=3)
     ax_ev.set_ylabel("eval return (deterministic)")

@@ -140,8 +140,11 @@ class RayEngine:
             if address:
                 ray.init(address=address, log_to_driver=False)
             elif self._started:
-                ray.init(num_cpus=jobs or os.cpu_count() or 1, include_dashboard=False,
-                         log_to_driver=False)  # fmt: skip
+                ray.init(
+                    num_cpus=jobs or os.cpu_count() or 1,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                )
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise EngineError(f"cannot reach the Ray cluster at {address}: {exc}") from None
         self._remote = ray.remote(num_cpus=1, max_retries=0)(execute)

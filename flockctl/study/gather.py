@@ -230,8 +230,9 @@ def build(sources: Sequence[Path]) -> Report:
     """A report of every cell of ``sources`` (studies and training run folders)."""
     cells, skipped = gather(sources)
     if not cells:
-        raise RunError("nothing to report: no finished training run in " +
-                       ", ".join(str(s) for s in sources))  # fmt: skip
+        raise RunError(
+            "nothing to report: no finished training run in " + ", ".join(str(s) for s in sources)
+        )
     reports = [cell_report(name, [seed_run(r) for r in runs]) for name, runs in cells.items()]
     return Report(list(sources), reports, skipped=skipped)
 
@@ -252,8 +253,9 @@ def curve_band(runs: Sequence[SeedRun]) -> tuple[np.ndarray, np.ndarray, np.ndar
     series = [curves(r.run) for r in runs]
     common = sorted(set.intersection(*(set(t.tolist()) for t, _ in series))) if series else []
     t = np.array(common)
-    vals = np.array([[dict(zip(ts.tolist(), ys.tolist(), strict=True))[x] for x in common]
-                     for ts, ys in series])  # fmt: skip
+    vals = np.array(
+        [[dict(zip(ts.tolist(), ys.tolist(), strict=True))[x] for x in common] for ts, ys in series]
+    )
     if not common:
         return t, t, t, t
     iqm = iqm_rows(vals.T)

@@ -21,10 +21,14 @@ from flockctl.study.gather import GeneralisationRow, Report
 
 def _world_key(cfg: Config) -> str:
     """What a tune depends on: the world, the reward and the tuner's settings."""
-    text = to_yaml({"env": cfg.env.model_dump(mode="json"),
-                    "scenario": cfg.scenario.model_dump(mode="json"),
-                    "reward": cfg.reward.model_dump(mode="json"),
-                    "baseline": cfg.baseline.model_dump(mode="json")})  # fmt: skip
+    text = to_yaml(
+        {
+            "env": cfg.env.model_dump(mode="json"),
+            "scenario": cfg.scenario.model_dump(mode="json"),
+            "reward": cfg.reward.model_dump(mode="json"),
+            "baseline": cfg.baseline.model_dump(mode="json"),
+        }
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -61,9 +65,11 @@ def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[C
 
 
 def generalise(
-    report: Report, worlds: dict[str, list[Config]], cache: Path,
+    report: Report,
+    worlds: dict[str, list[Config]],
+    cache: Path,
     progress: Callable[[str], None] | None = None,
-) -> Report:  # fmt: skip
+) -> Report:
     """Fly every shared policy of the report in its cell's ``worlds`` (its config at other
     N, from ``generalisation_worlds``; no retraining), beside constant gains re-tuned at
     that N, on the evaluation seeds; fills ``report.generalisation``. Cells of central
@@ -92,7 +98,14 @@ def generalise(
                 rows = evaluate(cfg, controller(model, cfg), seeds).rows
                 learned.append([r["return"] for r in rows])
             m, t = np.array(learned), np.array(tuned)
-            report.generalisation.append(GeneralisationRow(
-                cell.name, n, Summary.of_matrix(m), Summary.of(list(t)),
-                Summary.of_matrix(m - t[None, :]), gains))  # fmt: skip
+            report.generalisation.append(
+                GeneralisationRow(
+                    cell.name,
+                    n,
+                    Summary.of_matrix(m),
+                    Summary.of(list(t)),
+                    Summary.of_matrix(m - t[None, :]),
+                    gains,
+                )
+            )
     return report

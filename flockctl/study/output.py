@@ -35,16 +35,20 @@ def _verdict(winner: str) -> str:
 
 def markdown(report: Report) -> str:
     """``report.md``: tables a paper could paste."""
-    lines = ["# Learned gain schedule vs tuned constant gains", "",
-             f"Intervals: {CI_METHOD}; over training seeds × evaluation episodes a two-way "
-             "bootstrap (whole seeds and whole episodes resampled), so an interval is about a "
-             "new training seed flying new scenes. A cell names a winner only where the "
-             "interval of the paired difference excludes 0.", "",
-             "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
-             "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
-             "| steps (learned / tuned) | collisions (learned / tuned) "
-             "| incursions (learned / tuned) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# Learned gain schedule vs tuned constant gains",
+        "",
+        f"Intervals: {CI_METHOD}; over training seeds × evaluation episodes a two-way "
+        "bootstrap (whole seeds and whole episodes resampled), so an interval is about a "
+        "new training seed flying new scenes. A cell names a winner only where the "
+        "interval of the paired difference excludes 0.",
+        "",
+        "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
+        "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
+        "| steps (learned / tuned) | collisions (learned / tuned) "
+        "| incursions (learned / tuned) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in report.cells:
         lines.append(
             f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
@@ -62,15 +66,23 @@ def markdown(report: Report) -> str:
     lines += ["", "Tuned constant gains per cell (K_a, K_s, K_al, K_c, K_d):", ""]
     for c in report.cells:
         r = c.runs[0]
-        lines.append(f"- {c.name}: [{', '.join(f'{g:.3g}' for g in r.gains)}] "
-                     f"({_relative(r.source, report.sources)})")  # fmt: skip
+        lines.append(
+            f"- {c.name}: [{', '.join(f'{g:.3g}' for g in r.gains)}] "
+            f"({_relative(r.source, report.sources)})"
+        )
     if report.generalisation:
-        lines += ["", "## Generalisation to other N (shared policies, no retraining)", "",
-                  "| cell | N | learned return | tuned at N | learned − tuned | winner |",
-                  "|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "",
+            "## Generalisation to other N (shared policies, no retraining)",
+            "",
+            "| cell | N | learned return | tuned at N | learned − tuned | winner |",
+            "|---|---|---|---|---|---|",
+        ]
         for g in report.generalisation:
-            lines.append(f"| {g.cell} | {g.n} | {_ci(g.learned)} | {_ci(g.tuned)} | "
-                         f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} |")  # fmt: skip
+            lines.append(
+                f"| {g.cell} | {g.n} | {_ci(g.learned)} | {_ci(g.tuned)} | "
+                f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} |"
+            )
     if report.skipped:
         lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
     return "\n".join(lines) + "\n"
@@ -148,11 +160,17 @@ def write(report: Report, out: Path) -> list[Path]:
         w.writerows(table)
     if report.generalisation:
         with (out / "generalisation.csv").open("w", newline="") as f:
-            gen = [{"cell": g.cell, "n": g.n, **{f"learned_{k}": v for k, v in
-                    g.learned.as_dict().items()}, **{f"tuned_{k}": v for k, v in
-                    g.tuned.as_dict().items()}, **{f"difference_{k}": v for k, v in
-                    g.difference.as_dict().items()}, "winner": g.winner} for g in
-                   report.generalisation]  # fmt: skip
+            gen = [
+                {
+                    "cell": g.cell,
+                    "n": g.n,
+                    **{f"learned_{k}": v for k, v in g.learned.as_dict().items()},
+                    **{f"tuned_{k}": v for k, v in g.tuned.as_dict().items()},
+                    **{f"difference_{k}": v for k, v in g.difference.as_dict().items()},
+                    "winner": g.winner,
+                }
+                for g in report.generalisation
+            ]
             w = csv.DictWriter(f, fieldnames=list(gen[0]))
             w.writeheader()
             w.writerows(gen)

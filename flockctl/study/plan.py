@@ -103,9 +103,18 @@ class Study:
         try:
             cells = [Cell(**c) for c in data["cells"]]
             trials = [Trial(**t) for t in data["trials"]]
-            study = cls(path, data["experiment"], data["conf"], list(data["base"]),
-                        dict(data["grid"]), data["engine"], list(data["command"]), cells,
-                        trials, data.get("created", ""))  # fmt: skip
+            study = cls(
+                path,
+                data["experiment"],
+                data["conf"],
+                list(data["base"]),
+                dict(data["grid"]),
+                data["engine"],
+                list(data["command"]),
+                cells,
+                trials,
+                data.get("created", ""),
+            )
         except (KeyError, TypeError, AttributeError, ValueError) as exc:
             raise RunError(f"{path / STUDY_FILE} is malformed ({exc})") from None
         if not study.cells or not study.trials:
@@ -203,8 +212,9 @@ def create(
     for k, (key, p) in enumerate(cells.items()):
         cfg, src = compose(conf, [*p.overrides])
         name = cell_name(key)
-        tune_run, _ = new_baseline_run("tune", cfg, src, root=path / "tunes",
-                                       name=f"c{k:02d}_{_slug(name)}", pending=True)  # fmt: skip
+        tune_run, _ = new_baseline_run(
+            "tune", cfg, src, root=path / "tunes", name=f"c{k:02d}_{_slug(name)}", pending=True
+        )
         study.cells.append(Cell(name, list(key), str(tune_run.relative_to(path))))
     for i, (p, cfg) in enumerate(zip(points, configs, strict=True)):
         name = cell_name(p.cell)
