@@ -32,10 +32,6 @@ import sys
 import time
 
 POLICIES = {"sleep (shipped)": {}, "spin (before)": {"GOMP_SPINCOUNT": "300000"}}
-if os.environ.get("BUSY_EXTRA"):
-    POLICIES.update(
-        {"spin 30k": {"GOMP_SPINCOUNT": "30000"}, "1 thread": {"NUMBA_NUM_THREADS": "1"}}
-    )
 JOBS = ("train", "evaluate", "step")
 
 

@@ -184,17 +184,24 @@ def create_run(
     return path
 
 
+def _proc_stat(pid: int) -> list[str] | None:
+    """The fields of ``/proc/<pid>/stat`` after the command name (field 3 on), or None where
+    there is no such file (another OS, or the process is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()
+
+
 def _start_ticks(pid: int) -> int | None:
     """The process's start time in clock ticks since boot (Linux), or None if unknown.
 
     Together with the pid it names a process: a pid reused by a later process has another
     start time.
     """
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return int(stat.rsplit(")", 1)[1].split()[19])  # field 22, after the command name
+    fields = _proc_stat(pid)
+    return None if fields is None else int(fields[19])  # field 22
 
 
 def process() -> dict[str, Any]:
@@ -226,11 +233,8 @@ def _alive(info: dict[str, Any]) -> bool:
 
 def _zombie(pid: int) -> bool:
     """Whether the process has exited and waits to be reaped (Linux; False if unknown)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] == "Z"
+    fields = _proc_stat(pid)
+    return fields is not None and fields[0] == "Z"  # field 3, the state
 
 
 def status(run: Path) -> Status:

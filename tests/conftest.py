@@ -88,6 +88,25 @@ def only_run(root: Path, kind: str | None = None) -> Path:
     return found[0]
 
 
+def not_one_line_errors(cli: Any, cases: list[tuple[list[str], str]]) -> list[tuple[Any, ...]]:
+    """The cases of (arguments, fragment) whose run is not one ``error:`` line holding the
+    fragment on stderr, exit 2, nothing on stdout and no traceback: each with what it gave."""
+    failures = []
+    for args, fragment in cases:
+        res = cli(*args)
+        ok = (
+            res.code == 2
+            and res.out == ""
+            and res.err.count("\n") == 1
+            and res.err.startswith("error: ")
+            and fragment in res.err
+            and "Traceback" not in res.err
+        )
+        if not ok:
+            failures.append((args, res.code, res.out[-200:], res.err[-400:]))
+    return failures
+
+
 def run_json(run: Path) -> dict[str, Any]:
     """A run's ``run.json``."""
     return dict(json.loads((run / "run.json").read_text()))

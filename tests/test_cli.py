@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 import typer.main
 import yaml
-from conftest import CONF, REPO, SMOKE, CliResult
+from conftest import CONF, REPO, SMOKE, CliResult, not_one_line_errors
 from typer.testing import CliRunner
 
 from flockctl import __version__
@@ -143,19 +143,8 @@ def _usage_errors() -> Iterator[tuple[str, ...]]:
 
 
 def test_every_usage_error_is_one_line_exit_2(cli: Cli, runs: Path) -> None:
-    cases = list(_usage_errors())
-    failures = []
-    for args in cases:
-        res = cli(*args)
-        ok = (
-            res.code == 2
-            and res.out == ""
-            and res.err.count("\n") == 1
-            and res.err.startswith("error: ")
-            and "--help" in res.err
-        )
-        if not ok:
-            failures.append((args, res.code, res.out[-200:], res.err[-300:]))
+    cases = [(list(args), "--help") for args in _usage_errors()]
+    failures = not_one_line_errors(cli, cases)
     assert not failures, failures
     assert len(cases) >= 25
     assert not list(runs.iterdir())
@@ -328,19 +317,7 @@ def test_every_bad_input_is_one_line_and_writes_nothing(
     conf = Path(shutil.copytree(CONF, tmp_path / "conf"))
     cases = bad_inputs(tmp_path, trained, conf)
     before = {p: p.stat().st_mtime_ns for p in trained["central"].rglob("*")}
-    failures = []
-    for args, fragment in cases:
-        res = cli(*args)
-        ok = (
-            res.code == 2
-            and res.out == ""
-            and res.err.count("\n") == 1
-            and res.err.startswith("error: ")
-            and fragment in res.err
-            and "Traceback" not in res.err
-        )
-        if not ok:
-            failures.append((args, res.code, res.out[-200:], res.err[-400:]))
+    failures = not_one_line_errors(cli, cases)
     assert not failures, failures
     assert len(cases) >= 48
     assert not list(runs.iterdir())  # no run folder made

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import CONF, REPO, SMOKE, CliResult, fixture_study, run_json
+from conftest import CONF, REPO, SMOKE, fixture_study, not_one_line_errors, run_json
 
 from flockctl.study import plan
 from flockctl.study.gather import ONE_SEED, build
@@ -103,18 +103,7 @@ def test_every_bad_input_is_one_line_and_writes_nothing(
     cases = bad_inputs(tmp_path, trained)
     watched = [trained["central"], trained["shared"], tmp_path]
     before = {p: p.stat().st_mtime_ns for w in watched for p in w.rglob("*")}
-    failures = []
-    for args, fragment in cases:
-        res: CliResult = cli(*args)
-        ok = (
-            res.code == 2
-            and res.out == ""
-            and res.err.count("\n") == 1
-            and res.err.startswith("error: ")
-            and fragment in res.err
-        )
-        if not ok:
-            failures.append((args, res.code, res.out[-200:], res.err[-400:]))
+    failures = not_one_line_errors(cli, cases)
     assert not failures, failures
     assert not list(runs.iterdir())  # no run, study or report folder
     assert {p: p.stat().st_mtime_ns for w in watched for p in w.rglob("*")} == before

@@ -39,8 +39,9 @@ def sweep(
         if conf is not None:
             raise RunError(f"--resume continues the study it names; drop CONF ({conf})")
         study = Study.load(resume)
-        for trial in study.trials:  # a typo fails now, even when nothing will re-run
-            run_config(study.path / trial.run, overrides)
+        if overrides:  # a typo fails now, even when nothing will re-run
+            for trial in study.trials:
+                run_config(study.path / trial.run, overrides)
     runner = engines.make_engine(engine, jobs, address)
     with contextlib.ExitStack() as stack:
         stack.callback(runner.shutdown)  # also when the study cannot be made; twice is harmless
