@@ -149,8 +149,14 @@ class FlockSim:
         self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
 
     def _kernel(self, kernel: Any, *args: Any) -> Any:
-        """``kernel(*args)``, on one thread for a batch below ``THREADED_MIN_DRONES``."""
-        with one_thread_below(self.batch * self.n, THREADED_MIN_DRONES):
+        """``kernel(*args)``, on one thread for a batch below ``THREADED_MIN_DRONES``.
+
+        Below ``kernels.PARALLEL_MIN_DRONES`` the kernel runs no parallel region at all, and
+        the thread switch (~6 µs a step, a third of a (9, 1) step) is skipped."""
+        drones = self.batch * self.n
+        if drones < K.PARALLEL_MIN_DRONES:
+            return kernel(*args)
+        with one_thread_below(drones, THREADED_MIN_DRONES):
             return kernel(*args)
 
     @property
