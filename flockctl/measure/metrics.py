@@ -44,7 +44,7 @@ from flockctl.config import Config
 from flockctl.measure import kernels as M
 from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
-from flockctl.sim.core import one_thread_below
+from flockctl.sim.core import OneThreadBelow
 from flockctl.types import BoolArray, FloatArray
 
 __all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "pair_stats", "paired_difference"]
@@ -98,6 +98,7 @@ class EpisodeMetrics:
         b, n = sim.batch, sim.n
         self.sim = sim
         self.cfg = cfg
+        self._threads = OneThreadBelow(b * n, ACCUMULATE_MIN_DRONES)
         self._close = np.zeros((b, n, n), dtype=np.bool_)
         self.ret = np.zeros(b)
         self.term_sums = np.zeros((b, 4))  # flock, endpoint, arrival, penalty (measure.T_*)
@@ -151,8 +152,7 @@ class EpisodeMetrics:
 
     def update(self, live: BoolArray) -> None:
         """Add the step just taken for the flocks in ``live`` (B,)."""
-        s = self.sim
-        with one_thread_below(s.batch * s.n, ACCUMULATE_MIN_DRONES):
+        with self._threads:
             self._accumulate(live)
         self._pairs(live)
 

@@ -7,8 +7,7 @@ views into buffers that the next step overwrites: copy what you keep.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numba
@@ -30,20 +29,25 @@ idle machine and lost 12 % on a busy one; at (9, 64) it gains 25 % idle and brea
 Training's batches (8 flocks of 9) are below it."""
 
 
-@contextmanager
-def one_thread_below(drones: int, minimum: int) -> Iterator[None]:
-    """Run the block's kernels on one numba thread when the work, ``drones`` drones in all,
-    is below ``minimum``: there waking a second thread costs more than it saves (a sleeping
-    OpenMP worker takes tens of µs to wake). The caller's count is back afterwards."""
-    if drones >= minimum:
-        yield
-        return
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
+class OneThreadBelow:
+    """A reusable ``with`` block whose kernels run on one numba thread when the work,
+    ``drones`` drones in all, is below ``minimum``: there waking a second thread costs more
+    than it saves (a sleeping OpenMP worker takes tens of µs to wake). The caller's count is
+    back afterwards. Made once per batch, so a step pays nothing when it does not pin (the
+    switch itself, two ``numba.set_num_threads`` calls, costs ~6 µs)."""
+
+    def __init__(self, drones: int, minimum: int) -> None:
+        self.pins = drones < minimum
+        self._before = 1
+
+    def __enter__(self) -> None:
+        if self.pins:
+            self._before = numba.get_num_threads()
+            numba.set_num_threads(1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.pins:
+            numba.set_num_threads(self._before)
 
 
 def set_threads(n: int | None = None) -> int:
@@ -147,17 +151,9 @@ class FlockSim:
         self.wind: FloatArray = np.zeros((b, K.N_WIND))
         gusty = params.env.wind.gust_std > 0
         self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
-
-    def _kernel(self, kernel: Any, *args: Any) -> Any:
-        """``kernel(*args)``, on one thread for a batch below ``THREADED_MIN_DRONES``.
-
-        Below ``kernels.PARALLEL_MIN_DRONES`` the kernel runs no parallel region at all, and
-        the thread switch (~6 µs a step, a third of a (9, 1) step) is skipped."""
-        drones = self.batch * self.n
-        if drones < K.PARALLEL_MIN_DRONES:
-            return kernel(*args)
-        with one_thread_below(drones, THREADED_MIN_DRONES):
-            return kernel(*args)
+        # Below kernels.PARALLEL_MIN_DRONES the kernels run no parallel region: nothing to pin.
+        parallel = b * n >= K.PARALLEL_MIN_DRONES
+        self._threads = OneThreadBelow(b * n, THREADED_MIN_DRONES if parallel else 0)
 
     @property
     def drone_rewards(self) -> FloatArray:
@@ -202,12 +198,13 @@ class FlockSim:
         self.penalty[mask] = 0.0
         self.terminated[mask] = False
         self.truncated[mask] = False
-        self._kernel(
-            K.refresh_batch, self._prm, mask, self.positions, self.velocities,
-            self.destinations, self.landed, self._order, self.guidance, self.flockmates,
-            self._flock_all, self._flock_mates, self._scratch, self.obs, self.obstacles,
-            self.n_obstacles, self.avoidance, self.wind,
-        )  # fmt: skip
+        with self._threads:
+            K.refresh_batch(
+                self._prm, mask, self.positions, self.velocities, self.destinations,
+                self.landed, self._order, self.guidance, self.flockmates, self._flock_all,
+                self._flock_mates, self._scratch, self.obs, self.obstacles, self.n_obstacles,
+                self.avoidance, self.wind,
+            )  # fmt: skip
 
     def step(self, gains: FloatArray | Float32Array) -> None:
         """Advance every flock one step with ``gains`` (B, N, 5) in gain units (clipped).
@@ -223,15 +220,16 @@ class FlockSim:
             raise ValueError(
                 f"gains must have shape {(self.batch, self.n, N_GAINS)}, got {gains.shape}"
             )
-        flagged = self._kernel(
-            K.step_batch, self._prm, self._lo, self._hi, gains, self.positions,
-            self.velocities, self.destinations, self.landed, self.t, self._order, self.guidance,
-            self.flockmates, self.guidance_prev, self.flockmates_prev, self._flock_all,
-            self._flock_mates, self.gains, self.u, self.new_landed, self.terms, self.penalty,
-            self.reward, self.terminated, self.truncated, self._status, self._scratch, self.obs,
-            self.obstacles, self.n_obstacles, self.avoidance, self.avoidance_prev, self.wind,
-            self._noise,
-        )  # fmt: skip
+        with self._threads:
+            flagged = K.step_batch(
+                self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
+                self.destinations, self.landed, self.t, self._order, self.guidance,
+                self.flockmates, self.guidance_prev, self.flockmates_prev, self._flock_all,
+                self._flock_mates, self.gains, self.u, self.new_landed, self.terms,
+                self.penalty, self.reward, self.terminated, self.truncated, self._status,
+                self._scratch, self.obs, self.obstacles, self.n_obstacles, self.avoidance,
+                self.avoidance_prev, self.wind, self._noise,
+            )  # fmt: skip
         # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
         self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
         self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
