@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba as nb
 import numpy as np
 import pytest
 from reference import make_sim, pose, zero_gains
@@ -316,3 +317,47 @@ def test_every_caller_compiles_the_same_step() -> None:
     sim.step(np.ones((1, 3, 5), dtype=np.float32))
     sim.step(np.ones((1, 5, 3)).transpose(0, 2, 1))
     assert len(K.step_batch.signatures) == 1
+
+
+@nb.njit(inline="always", cache=True)
+def _bump_indexed(b: int, group: Any) -> None:
+    group[0][b] += 1.0
+    t = group[1]
+    t[b] += 1
+
+
+@nb.njit(inline="always", cache=True)
+def _bump_unpacked(b: int, group: Any) -> None:
+    x, t = group
+    x[b] += 1.0
+    t[b] += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def _bump_all(group: Any, unpacked: bool) -> None:
+    for b in nb.prange(group[0].shape[0]):
+        if unpacked:
+            _bump_unpacked(b, group)
+        else:
+            _bump_indexed(b, group)
+
+
+@pytest.mark.parametrize(
+    "unpacked",
+    [
+        False,
+        pytest.param(
+            True,
+            marks=pytest.mark.xfail(
+                strict=False, reason="numba 0.68 drops an unpacked tuple's writes under prange"
+            ),
+        ),
+    ],
+)
+def test_a_tuple_of_arrays_is_written_through_in_a_parallel_kernel(unpacked: bool) -> None:
+    """The kernels pass their arrays in tuples read by constant index (kernels.py, "the
+    argument groups"): the writes land. Unpacked, they do not on numba 0.68."""
+    group = (np.zeros(8), np.zeros(8, dtype=np.int64))
+    _bump_all(group, unpacked)
+    np.testing.assert_array_equal(group[0], 1.0)
+    np.testing.assert_array_equal(group[1], 1)

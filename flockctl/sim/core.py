@@ -151,6 +151,25 @@ class FlockSim:
         self.wind: FloatArray = np.zeros((b, K.N_WIND))
         gusty = params.env.wind.gust_std > 0
         self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
+        # The kernels' arguments after the gains, in their groups (kernels.py, "the argument
+        # groups"), for each of the two ways round the field buffers stand (they swap every
+        # step): built once, as a call unpacking 29 attributes cost a (9, 1) step 6 %.
+        state = (self.positions, self.velocities, self.destinations, self.landed, self.t)
+        work = (self._order, self._flock_all, self._flock_mates, self._scratch)
+        world = (self.obstacles, self.n_obstacles, self.wind, self._noise)
+        reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
+        out = (*reports, self.terminated, self.truncated, self._status, self.obs)
+        now = (self.guidance, self.flockmates, self.avoidance)
+        nxt = (self.guidance_prev, self.flockmates_prev, self.avoidance_prev)
+        self._step_args = (
+            (*state, *now, *nxt, *work, *world, *out),
+            (*state, *nxt, *now, *work, *world, *out),
+        )
+        self._refresh_args = (
+            (*state, *now, *work, *world, self.obs),
+            (*state, *nxt, *work, *world, self.obs),
+        )
+        self._parity = 0  # which way round the field buffers stand
         # Below kernels.PARALLEL_MIN_DRONES the kernels run no parallel region: nothing to pin.
         parallel = b * n >= K.PARALLEL_MIN_DRONES
         self._threads = OneThreadBelow(b * n, THREADED_MIN_DRONES if parallel else 0)
@@ -199,12 +218,7 @@ class FlockSim:
         self.terminated[mask] = False
         self.truncated[mask] = False
         with self._threads:
-            K.refresh_batch(
-                self._prm, mask, self.positions, self.velocities, self.destinations,
-                self.landed, self._order, self.guidance, self.flockmates, self._flock_all,
-                self._flock_mates, self._scratch, self.obs, self.obstacles, self.n_obstacles,
-                self.avoidance, self.wind,
-            )  # fmt: skip
+            K.refresh_batch(self._prm, mask, *self._refresh_args[self._parity])
 
     def step(self, gains: FloatArray | Float32Array) -> None:
         """Advance every flock one step with ``gains`` (B, N, 5) in gain units (clipped).
@@ -222,18 +236,13 @@ class FlockSim:
             )
         with self._threads:
             flagged = K.step_batch(
-                self._prm, self._lo, self._hi, gains, self.positions, self.velocities,
-                self.destinations, self.landed, self.t, self._order, self.guidance,
-                self.flockmates, self.guidance_prev, self.flockmates_prev, self._flock_all,
-                self._flock_mates, self.gains, self.u, self.new_landed, self.terms,
-                self.penalty, self.reward, self.terminated, self.truncated, self._status,
-                self._scratch, self.obs, self.obstacles, self.n_obstacles, self.avoidance,
-                self.avoidance_prev, self.wind, self._noise,
-            )  # fmt: skip
+                self._prm, self._lo, self._hi, gains, *self._step_args[self._parity]
+            )
         # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
         self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
         self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
         self.avoidance, self.avoidance_prev = self.avoidance_prev, self.avoidance
+        self._parity ^= 1
         if flagged:
             self._raise_status(gains)
 

@@ -140,138 +140,138 @@ def parallel_axis(batch: int, n: int) -> int:
     return AXIS_FLOCKS
 
 
+# --------------------------------------------------------------------------------------------
+# The argument groups
+#
+# Inside the kernels a batch's arrays travel in five tuples (numba passes a tuple of arrays
+# as a struct and unpacks it at no cost; every per-flock function is inlined or compiled
+# once for them):
+#
+#   state  (pos, vel, dest, landed, t)                 (B, N, 2) ×3, (B, N) bool, (B,) int
+#   fields (v, cnt, avo)                               guidance (B, N, 5, 2), flockmates
+#                                                      (B, N), obstacles' field (B, N, 4)
+#                                                      of one state: the current one, or
+#                                                      the new one a step computes
+#   work   (order, flock_all, flock_mates, scratch)    sort order, flocking sums, float32
+#                                                      positions (B, 2, N)
+#   world  (obst, n_obst, wind, noise)                 (B, M, 5), (B,), (B, 6), (B, T, 2)
+#   out    (gains, u, new, terms, penalty, team,       what a step reports, and
+#           terminated, truncated, status, obs)        the observation
+#
+# The two entry points (``step_batch``, ``refresh_batch``) take the arrays one by one and
+# build the tuples inside: from Python, six prebuilt tuples cost a call 1.2× the flat list's
+# overhead and tuples built per call 1.8× (benchmarks/dispatch.py: ~2 and ~6 µs more, where
+# a (9, 1) step takes ~15 µs).
+#
+# A tuple's arrays are read by constant index (``state[S_POS]``), never unpacked
+# (``pos, vel, ... = state``): in a parallel kernel (and what is inlined into one) numba
+# 0.68 compiles an unpacked tuple's writes to nothing, silently (tests/test_kernels.py
+# holds a probe of it). A tuple built inside a parallel kernel loses them too, which is why
+# the tuples are built in the serial entry points.
+S_POS, S_VEL, S_DEST, S_LANDED, S_T = range(5)
+F_V, F_CNT, F_AVO = range(3)
+K_ORDER, K_ALL, K_MATES, K_SCRATCH = range(4)
+W_OBST, W_N, W_WIND, W_NOISE = range(4)
+O_GAINS, O_U, O_NEW, O_TERMS, O_PENALTY = range(5)
+O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def _world(
-    prm: np.ndarray, pos: np.ndarray, dest: np.ndarray, landed: np.ndarray,
-    obst: np.ndarray, n_obst: int, avo: np.ndarray,
-) -> None:  # fmt: skip
-    """The obstacles' avoidance field of a flock's state, when it has obstacles."""
-    if n_obst > 0:
-        avoidance(pos, dest, landed, obst, n_obst, prm[P.OBST_RANGE], prm[P.OBST_CIRC],
-                  prm[P.OBST_DMIN], avo)  # fmt: skip
+def _world(prm: np.ndarray, b: int, state: Any, fields: Any, world: Any) -> None:
+    """The obstacles' avoidance field of flock b's state, when it has obstacles."""
+    n_obst = world[W_N]
+    if n_obst[b] > 0:
+        avoidance(
+            state[S_POS][b], state[S_DEST][b], state[S_LANDED][b], world[W_OBST][b], n_obst[b],
+            prm[P.OBST_RANGE], prm[P.OBST_CIRC], prm[P.OBST_DMIN], fields[F_AVO][b],
+        )  # fmt: skip
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _positions32(pos: np.ndarray, xy32: np.ndarray) -> None:
+    """A flock's positions as float32 rows x, y, for the flocking sums."""
+    for i in range(pos.shape[0]):
+        xy32[0, i] = pos[i, 0]
+        xy32[1, i] = pos[i, 1]
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _observe(prm: np.ndarray, b: int, state: Any, fields: Any, world: Any, obs: np.ndarray) -> None:
+    observe(
+        prm, state[S_POS][b], state[S_VEL][b], state[S_DEST][b], fields[F_V][b],
+        fields[F_CNT][b], obs[b], fields[F_AVO][b], world[W_WIND][b],
+    )  # fmt: skip
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _refresh_one(
-    prm: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    order: np.ndarray,
-    v: np.ndarray,
-    cnt: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    x32: np.ndarray,
-    y32: np.ndarray,
-    obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: int,
-    avo: np.ndarray,
-    wind: np.ndarray,
+    prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: Any, obs: np.ndarray
 ) -> None:
     """Guidance, flockmates, pairwise flocking sums, the obstacles' field and observation of
-    one flock's state."""
+    flock b's state, into ``fields``."""
+    pos = state[S_POS][b]
+    scratch = work[K_SCRATCH][b]
     by_mates = prm[P.FLOCK_NORM] == 1.0
-    guidance(pos, vel, dest, landed, prm[P.R_P], prm[P.K_F], by_mates, order, v, cnt, flock_mates)
+    guidance(
+        pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
+        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
+    )  # fmt: skip
     if not by_mates:
-        for i in range(pos.shape[0]):
-            x32[i] = pos[i, 0]
-            y32[i] = pos[i, 1]
-        flock_sums_all(x32, y32, prm[P.K_F], flock_all)
-    _world(prm, pos, dest, landed, obst, n_obst, avo)
-    observe(prm, pos, vel, dest, v, cnt, obs, avo, wind)
+        _positions32(pos, scratch)
+        flock_sums_all(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
+    _world(prm, b, state, fields, world)
+    _observe(prm, b, state, fields, world, obs)
 
 
 @nb.njit(fastmath=FAST, cache=True)
 def _refresh_alone(
-    prm: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    order: np.ndarray,
-    v: np.ndarray,
-    cnt: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    x32: np.ndarray,
-    y32: np.ndarray,
-    obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: int,
-    avo: np.ndarray,
-    wind: np.ndarray,
+    prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: Any, obs: np.ndarray
 ) -> None:
     """``_refresh_one`` compiled once as a function of its own, for the paths where a call
     costs nothing measurable (see "what is inlined where" at the top)."""
-    _refresh_one(prm, pos, vel, dest, landed, order, v, cnt, flock_all, flock_mates, x32, y32,
-                 obs, obst, n_obst, avo, wind)  # fmt: skip
+    _refresh_one(prm, b, state, fields, work, world, obs)
 
 
 @nb.njit(fastmath=FAST, cache=True)
 def _refresh_split(
     prm: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    order: np.ndarray,
-    v: np.ndarray,
-    cnt: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    x32: np.ndarray,
-    y32: np.ndarray,
+    b: int,
+    state: Any,
+    fields: Any,
+    work: Any,
+    world: Any,
     obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: int,
-    avo: np.ndarray,
-    wind: np.ndarray,
     parts: int,
 ) -> None:
     """``_refresh_one`` with the pair loops split over ``parts`` threads (one large flock)."""
+    pos = state[S_POS][b]
+    scratch = work[K_SCRATCH][b]
     by_mates = prm[P.FLOCK_NORM] == 1.0
-    guidance_split(pos, vel, dest, landed, prm[P.R_P], prm[P.K_F], by_mates, order, v, cnt,
-                   flock_mates, parts)  # fmt: skip
+    guidance_split(
+        pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
+        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b], parts,
+    )  # fmt: skip
     if not by_mates:
-        for i in range(pos.shape[0]):
-            x32[i] = pos[i, 0]
-            y32[i] = pos[i, 1]
-        flock_sums_all_split(x32, y32, prm[P.K_F], flock_all)
-    _world(prm, pos, dest, landed, obst, n_obst, avo)
-    observe(prm, pos, vel, dest, v, cnt, obs, avo, wind)
+        _positions32(pos, scratch)
+        flock_sums_all_split(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
+    _world(prm, b, state, fields, world)
+    _observe(prm, b, state, fields, world, obs)
 
 
 @nb.njit(parallel=True, fastmath=FAST, cache=True)
 def _refresh_flocks(
     prm: np.ndarray,
     which: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    order: np.ndarray,
-    v: np.ndarray,
-    cnt: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    scratch: np.ndarray,
+    state: Any,
+    fields: Any,
+    work: Any,
+    world: Any,
     obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: np.ndarray,
-    avo: np.ndarray,
-    wind: np.ndarray,
 ) -> None:
     """``refresh_batch`` with its flocks split over threads."""
-    for b in nb.prange(pos.shape[0]):
+    for b in nb.prange(which.shape[0]):
         if which[b]:
-            _refresh_alone(
-                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
-                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-                obst[b], n_obst[b], avo[b], wind[b],
-            )  # fmt: skip
+            _refresh_alone(prm, b, state, fields, work, world, obs)
 
 
 @nb.njit(fastmath=FAST, cache=True)
@@ -282,46 +282,42 @@ def refresh_batch(
     vel: np.ndarray,
     dest: np.ndarray,
     landed: np.ndarray,
-    order: np.ndarray,
+    t: np.ndarray,
     v: np.ndarray,
     cnt: np.ndarray,
+    avo: np.ndarray,
+    order: np.ndarray,
     flock_all: np.ndarray,
     flock_mates: np.ndarray,
     scratch: np.ndarray,
-    obs: np.ndarray,
     obst: np.ndarray,
     n_obst: np.ndarray,
-    avo: np.ndarray,
     wind: np.ndarray,
+    noise: np.ndarray,
+    obs: np.ndarray,
 ) -> None:
     """Recompute guidance and observation of the flocks with ``which[b]`` set (after a reset).
 
-    ``scratch`` (B, 2, N) float32 holds each flock's positions for the flocking sums;
-    ``obst`` (B, M, 5) and ``n_obst`` (B,) the obstacles, ``avo`` (B, N, 4) receives their
-    field (``flockctl.sim.world``), ``wind`` (B, 6) is each flock's wind state.
+    The arrays are those of the groups above, in their order: state, fields, work, world,
+    then the observation.
     """
+    state = (pos, vel, dest, landed, t)
+    fields = (v, cnt, avo)
+    work = (order, flock_all, flock_mates, scratch)
+    world = (obst, n_obst, wind, noise)
     n = pos.shape[1]
     axis = parallel_axis(which.sum(), n)
-    parts = min(num_threads(), n)
     if axis == AXIS_FLOCKS:
-        _refresh_flocks(prm, which, pos, vel, dest, landed, order, v, cnt, flock_all,
-                        flock_mates, scratch, obs, obst, n_obst, avo, wind)  # fmt: skip
+        _refresh_flocks(prm, which, state, fields, work, world, obs)
         return
-    for b in range(pos.shape[0]):
+    parts = min(num_threads(), n)
+    for b in range(which.shape[0]):
         if not which[b]:
             continue
         if axis == AXIS_DRONES:
-            _refresh_split(
-                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
-                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-                obst[b], n_obst[b], avo[b], wind[b], parts,
-            )  # fmt: skip
+            _refresh_split(prm, b, state, fields, work, world, obs, parts)
         else:
-            _refresh_alone(
-                prm, pos[b], vel[b], dest[b], landed[b], order[b], v[b], cnt[b],
-                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-                obst[b], n_obst[b], avo[b], wind[b],
-            )  # fmt: skip
+            _refresh_alone(prm, b, state, fields, work, world, obs)
 
 
 # Columns of a flock's wind state (B, 6): the gust g, the wind w = w̄ + g that acts on the
@@ -337,76 +333,63 @@ def _advance(
     lo: np.ndarray,
     hi: np.ndarray,
     gains: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    t: np.ndarray,
-    v: np.ndarray,
-    out_gains: np.ndarray,
-    out_u: np.ndarray,
-    new: np.ndarray,
-    status: np.ndarray,
-    n_obst: np.ndarray,
-    avo: np.ndarray,
-    wind: np.ndarray,
-    noise: np.ndarray,
+    state: Any,
+    now: Any,
+    world: Any,
+    out: Any,
 ) -> None:
-    """Control from the current guidance and obstacle field, dynamics with the wind, landing
-    and the next gust of flock b; sets its status."""
-    status[b, 0] = STATUS_OK
-    status[b, 1] = -1
-    bad = control(gains[b], v[b], landed[b], lo, hi, prm[P.A_MAX], out_gains[b], out_u[b],
-                  avo[b], prm[P.OBST_WEIGHT], n_obst[b] > 0)  # fmt: skip
+    """Control from the current guidance and obstacle field (``now``), dynamics with the
+    wind, landing and the next gust of flock b; sets its status."""
+    landed = state[S_LANDED][b]
+    t = state[S_T]
+    status = out[O_STATUS][b]
+    u = out[O_U][b]
+    noise = world[W_NOISE]
+    status[0] = STATUS_OK
+    status[1] = -1
+    bad = control(
+        gains[b], now[F_V][b], landed, lo, hi, prm[P.A_MAX], out[O_GAINS][b], u,
+        now[F_AVO][b], prm[P.OBST_WEIGHT], world[W_N][b] > 0,
+    )  # fmt: skip
     if bad >= 0:
-        status[b, 0] = STATUS_BAD_ACTION
-        status[b, 1] = bad
+        status[0] = STATUS_BAD_ACTION
+        status[1] = bad
     windy = prm[P.WINDY] == 1.0
-    w = wind[b]
+    w = world[W_WIND][b]
     bad = integrate(
-        pos[b], vel[b], dest[b], landed[b], out_u[b],
-        prm[P.DT], prm[P.V_MAX], prm[P.ARRIVAL], new[b], w[WIND_X], w[WIND_Y], windy,
+        state[S_POS][b], state[S_VEL][b], state[S_DEST][b], landed, u, prm[P.DT],
+        prm[P.V_MAX], prm[P.ARRIVAL], out[O_NEW][b], w[WIND_X], w[WIND_Y], windy,
     )  # fmt: skip
     if windy:
         w[WIND_USED_X], w[WIND_USED_Y] = w[WIND_X], w[WIND_Y]
         if prm[P.GUST_STD] > 0.0:  # past t_max (a flock stepped after it ended) keep the last
             k = min(t[b], noise.shape[1] - 1)
-            gust_step(w[WIND_GX : WIND_GY + 1], noise[b, k], prm[P.DT], prm[P.GUST_TAU],
-                      prm[P.GUST_STD])  # fmt: skip
+            gust = w[WIND_GX : WIND_GY + 1]
+            gust_step(gust, noise[b, k], prm[P.DT], prm[P.GUST_TAU], prm[P.GUST_STD])
         w[WIND_X] = prm[P.WIND_MX] + w[WIND_GX]
         w[WIND_Y] = prm[P.WIND_MY] + w[WIND_GY]
-    if bad >= 0 and status[b, 0] == STATUS_OK:
-        status[b, 0] = STATUS_DIVERGED
-        status[b, 1] = bad
+    if bad >= 0 and status[0] == STATUS_OK:
+        status[0] = STATUS_DIVERGED
+        status[1] = bad
     t[b] += 1
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _conclude(
-    b: int,
-    prm: np.ndarray,
-    pos: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    t: np.ndarray,
-    new: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    cnt: np.ndarray,
-    terms: np.ndarray,
-    penalty: np.ndarray,
-    team: np.ndarray,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
-    n_obst: np.ndarray,
-    avo: np.ndarray,
+    b: int, prm: np.ndarray, state: Any, fields: Any, work: Any, world: Any, out: Any
 ) -> None:
-    """End of flock b's step: termination, truncation and rewards of the new state."""
-    terminated[b] = landed[b].all()
-    truncated[b] = t[b] >= prm[P.T_MAX]  # docs/model.md §2.7; may coincide with terminated
-    penalty[b], team[b] = rewards(
-        prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b], cnt[b],
-        t[b], terminated[b] or truncated[b], terms[b], avo[b], n_obst[b] > 0,
+    """End of flock b's step: termination, truncation and rewards of the new state
+    (``fields``)."""
+    landed = state[S_LANDED][b]
+    t = state[S_T][b]
+    terminated = out[O_TERMINATED]
+    truncated = out[O_TRUNCATED]
+    terminated[b] = landed.all()
+    truncated[b] = t >= prm[P.T_MAX]  # docs/model.md §2.7; may coincide with terminated
+    out[O_PENALTY][b], out[O_TEAM][b] = rewards(
+        prm, state[S_POS][b], state[S_DEST][b], landed, out[O_NEW][b], work[K_ALL][b],
+        work[K_MATES][b], fields[F_CNT][b], t, terminated[b] or truncated[b],
+        out[O_TERMS][b], fields[F_AVO][b], world[W_N][b] > 0,
     )  # fmt: skip
 
 
@@ -416,47 +399,19 @@ def _step_flocks(
     lo: np.ndarray,
     hi: np.ndarray,
     gains: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    dest: np.ndarray,
-    landed: np.ndarray,
-    t: np.ndarray,
-    order: np.ndarray,
-    v: np.ndarray,
-    cnt: np.ndarray,
-    v_new: np.ndarray,
-    cnt_new: np.ndarray,
-    flock_all: np.ndarray,
-    flock_mates: np.ndarray,
-    out_gains: np.ndarray,
-    out_u: np.ndarray,
-    new: np.ndarray,
-    terms: np.ndarray,
-    penalty: np.ndarray,
-    team: np.ndarray,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
-    status: np.ndarray,
-    scratch: np.ndarray,
-    obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: np.ndarray,
-    avo: np.ndarray,
-    avo_new: np.ndarray,
-    wind: np.ndarray,
-    noise: np.ndarray,
+    state: Any,
+    now: Any,
+    nxt: Any,
+    work: Any,
+    world: Any,
+    out: Any,
 ) -> None:
     """``step_batch`` with its flocks split over threads: the serial loop's body under prange."""
-    for b in nb.prange(pos.shape[0]):
-        _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u, new,
-                 status, n_obst, avo, wind, noise)  # fmt: skip
-        _refresh_one(
-            prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
-            flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-            obst[b], n_obst[b], avo_new[b], wind[b],
-        )  # fmt: skip
-        _conclude(b, prm, pos, dest, landed, t, new, flock_all, flock_mates, cnt_new, terms,
-                  penalty, team, terminated, truncated, n_obst, avo_new)  # fmt: skip
+    obs = out[O_OBS]
+    for b in nb.prange(gains.shape[0]):
+        _advance(b, prm, lo, hi, gains, state, now, world, out)
+        _refresh_one(prm, b, state, nxt, work, world, obs)
+        _conclude(b, prm, state, nxt, work, world, out)
 
 
 @nb.njit(fastmath=FAST, cache=True)
@@ -470,13 +425,20 @@ def step_batch(
     dest: np.ndarray,
     landed: np.ndarray,
     t: np.ndarray,
-    order: np.ndarray,
     v: np.ndarray,
     cnt: np.ndarray,
+    avo: np.ndarray,
     v_new: np.ndarray,
     cnt_new: np.ndarray,
+    avo_new: np.ndarray,
+    order: np.ndarray,
     flock_all: np.ndarray,
     flock_mates: np.ndarray,
+    scratch: np.ndarray,
+    obst: np.ndarray,
+    n_obst: np.ndarray,
+    wind: np.ndarray,
+    noise: np.ndarray,
     out_gains: np.ndarray,
     out_u: np.ndarray,
     new: np.ndarray,
@@ -486,63 +448,45 @@ def step_batch(
     terminated: np.ndarray,
     truncated: np.ndarray,
     status: np.ndarray,
-    scratch: np.ndarray,
     obs: np.ndarray,
-    obst: np.ndarray,
-    n_obst: np.ndarray,
-    avo: np.ndarray,
-    avo_new: np.ndarray,
-    wind: np.ndarray,
-    noise: np.ndarray,
 ) -> bool:
     """One step of B flocks (B, N, ...): control, dynamics, landing, reward, observation.
 
-    ``v``/``cnt`` hold the guidance of the current state (it drives this step's control);
-    the guidance of the new state goes to ``v_new``/``cnt_new`` (the caller swaps the two
-    buffers, so nothing is copied); the obstacles' field likewise in ``avo``/``avo_new``.
-    The pairwise pass over the new state serves the reward of this step and the control of
-    the next, so it runs once per step. ``wind`` (B, 6) holds each flock's wind state and
-    ``noise`` (B, T, 2) the standard normal draws of its gusts (docs/model.md §11.2).
-    ``status[b] = (code, drone)`` flags a non-finite action or a diverged state; returns
-    whether any flock is flagged (the caller raises; cheaper than a numpy ``any`` at N = 9).
-    ``scratch`` (B, 2, N) float32 holds each flock's positions for the flocking sums (one
-    per flock, so that flocks can run on different threads).
+    The arrays after ``gains`` are those of the groups above, in their order: state, the
+    fields of the current state (they drive this step's control), the buffers for the fields
+    of the new state (the caller swaps the two, so nothing is copied), work, world, out. The
+    pairwise pass over the new state serves the reward of this step and the control of the
+    next, so it runs once per step. ``noise`` (B, T, 2) holds the standard normal draws of
+    each flock's gusts (docs/model.md §11.2). ``status[b] = (code, drone)`` flags a
+    non-finite action or a diverged state; returns whether any flock is flagged (the caller
+    raises; cheaper than a numpy ``any`` at N = 9).
 
     Runs on ``numba.get_num_threads()`` threads, split over flocks or over the drones of one
     flock as ``parallel_axis`` decides; the numbers do not depend on either.
     """
+    state = (pos, vel, dest, landed, t)
+    now = (v, cnt, avo)
+    nxt = (v_new, cnt_new, avo_new)
+    work = (order, flock_all, flock_mates, scratch)
+    world = (obst, n_obst, wind, noise)
+    out = (out_gains, out_u, new, terms, penalty, team, terminated, truncated, status, obs)
     n = pos.shape[1]
     axis = parallel_axis(pos.shape[0], n)
     if axis == AXIS_FLOCKS:
-        _step_flocks(
-            prm, lo, hi, gains, pos, vel, dest, landed, t, order, v, cnt, v_new, cnt_new,
-            flock_all, flock_mates, out_gains, out_u, new, terms, penalty, team, terminated,
-            truncated, status, scratch, obs, obst, n_obst, avo, avo_new, wind, noise,
-        )  # fmt: skip
+        _step_flocks(prm, lo, hi, gains, state, now, nxt, work, world, out)
     elif axis == AXIS_DRONES:
         parts = min(num_threads(), n)
         for b in range(pos.shape[0]):
-            _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u,
-                     new, status, n_obst, avo, wind, noise)  # fmt: skip
-            _refresh_split(
-                prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
-                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-                obst[b], n_obst[b], avo_new[b], wind[b], parts,
-            )  # fmt: skip
-            _conclude(b, prm, pos, dest, landed, t, new, flock_all, flock_mates, cnt_new,
-                      terms, penalty, team, terminated, truncated, n_obst, avo_new)  # fmt: skip
+            _advance(b, prm, lo, hi, gains, state, now, world, out)
+            _refresh_split(prm, b, state, nxt, work, world, obs, parts)
+            _conclude(b, prm, state, nxt, work, world, out)
     else:
         # _conclude spelled out: through it this loop ran 10 % slower per flock, for no
         # reason found in the generated code (in the prange kernel it costs nothing).
         n_max = prm[P.T_MAX]
         for b in range(pos.shape[0]):
-            _advance(b, prm, lo, hi, gains, pos, vel, dest, landed, t, v, out_gains, out_u,
-                     new, status, n_obst, avo, wind, noise)  # fmt: skip
-            _refresh_alone(
-                prm, pos[b], vel[b], dest[b], landed[b], order[b], v_new[b], cnt_new[b],
-                flock_all[b], flock_mates[b], scratch[b, 0], scratch[b, 1], obs[b],
-                obst[b], n_obst[b], avo_new[b], wind[b],
-            )  # fmt: skip
+            _advance(b, prm, lo, hi, gains, state, now, world, out)
+            _refresh_alone(prm, b, state, nxt, work, world, obs)
             terminated[b] = landed[b].all()
             truncated[b] = t[b] >= n_max  # docs/model.md §2.7; may coincide with terminated
             penalty[b], team[b] = rewards(
