@@ -1,9 +1,9 @@
 """SB3 callbacks: the extensions of training (STYLE §5).
 
 - ``EpisodeLog``: one CSV row per finished training episode (one per flock, not per drone).
-- ``PeriodicEval``: deterministic evaluation on fixed seeds through the evaluation path,
-  logged to CSV; keeps ``best.zip`` by mean eval return (the guard against the collapse the
-  paper saw in §5.2) and the best evaluation's MCAP episodes.
+- ``PeriodicEval``: every ``train.eval_every`` timesteps, one of the run's ``Evaluations``
+  (deterministic, on fixed seeds, keeping ``best.zip``), which training also calls outside
+  the loop.
 - ``Checkpoints``: atomic ``checkpoints/ckpt_<timesteps>.zip`` every ``checkpoint_every``,
   the newest ``keep_checkpoints`` kept.
 - ``StopOnSignal``: ends training cleanly at the next step once a ``StopRequest`` caught
@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from flockctl.config import Config
@@ -79,35 +80,26 @@ class EpisodeLog(BaseCallback):
         return True
 
 
-class PeriodicEval(BaseCallback):
-    """Every ``train.eval_every`` timesteps: evaluate deterministically, keep the best model."""
+class Evaluations:
+    """The periodic evaluation of a training run: deterministic, on fixed seeds, through the
+    evaluation path; logged to ``evals.csv``; keeps ``best.zip`` by mean eval return (the
+    guard against the collapse the paper saw in §5.2) and the best evaluation's MCAP
+    episodes. Called by ``PeriodicEval`` inside SB3's loop, and by training itself outside it.
+    """
 
     def __init__(self, cfg: Config, run: Path, metadata: dict[str, str]) -> None:
-        super().__init__()
         self.cfg = cfg
         self.run = run
         self.metadata = metadata
         self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
         self.best = -np.inf
-        self._next = cfg.train.eval_every
         self.latest: dict[str, float] = {}
         best_file = run / "best.json"
         if best_file.exists():  # resumed: keep beating the best so far
             self.best = float(read_json(best_file)["return"])
 
-    def _on_training_start(self) -> None:
-        every = self.cfg.train.eval_every
-        self._next = (self.num_timesteps // every + 1) * every
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            while self._next <= self.num_timesteps:
-                self._next += self.cfg.train.eval_every
-            self.evaluate_now()
-        return True
-
-    def evaluate_now(self) -> EvalResult:
-        """Evaluate the current policy on the periodic seeds; log it; keep it if best.
+    def evaluate(self, model: BaseAlgorithm) -> EvalResult:
+        """Evaluate ``model``'s policy on the periodic seeds; log it; keep it if best.
 
         Episodes are recorded into ``evals/latest``; a new best moves them to ``evals/best``.
         """
@@ -115,7 +107,7 @@ class PeriodicEval(BaseCallback):
         shutil.rmtree(latest, ignore_errors=True)
         res = evaluate(
             self.cfg,
-            controller(self.model, self.cfg),
+            controller(model, self.cfg),
             self.seeds,
             record_dir=latest,
             metadata=self.metadata,
@@ -123,7 +115,7 @@ class PeriodicEval(BaseCallback):
         ret = res.aggregates["return"]
         self.latest = {k: res.mean(k) for k in ("return", "arrival_fraction")}
         row = {
-            "timesteps": self.num_timesteps,
+            "timesteps": model.num_timesteps,
             "return": ret.mean,
             "return_ci_low": ret.low,
             "return_ci_high": ret.high,
@@ -132,15 +124,35 @@ class PeriodicEval(BaseCallback):
         _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
         if self.latest["return"] > self.best:
             self.best = self.latest["return"]
-            save_checkpoint(self.model, self.run / "best.zip", self.cfg)
-            write_json(self.run / "best.json", {"timesteps": self.num_timesteps, **self.latest})
+            save_checkpoint(model, self.run / "best.zip", self.cfg)
+            write_json(self.run / "best.json", {"timesteps": model.num_timesteps, **self.latest})
             shutil.rmtree(best_dir, ignore_errors=True)
             latest.rename(best_dir)
         return res
 
 
+class PeriodicEval(BaseCallback):
+    """Every ``train.eval_every`` timesteps, one of ``evaluations``."""
+
+    def __init__(self, evaluations: Evaluations) -> None:
+        super().__init__()
+        self.evaluations = evaluations
+        self.every = evaluations.cfg.train.eval_every
+        self._next = self.every
+
+    def _on_training_start(self) -> None:
+        self._next = (self.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            while self._next <= self.num_timesteps:
+                self._next += self.every
+            self.evaluations.evaluate(self.model)
+        return True
+
+
 class Checkpoints(BaseCallback):
-    """Atomic checkpoints every ``train.checkpoint_every`` timesteps (and on demand)."""
+    """Atomic checkpoints (``agents.save_state``) every ``train.checkpoint_every`` timesteps."""
 
     def __init__(self, cfg: Config, folder: Path) -> None:
         super().__init__()
@@ -155,12 +167,8 @@ class Checkpoints(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
             self._next += self.every
-            self.save()
+            save_state(self.model, self.folder, self.cfg)
         return True
-
-    def save(self) -> Path:
-        """Write ``ckpt_<timesteps>.zip`` (and the replay buffer of off-policy agents)."""
-        return save_state(self.model, self.folder, self.cfg)
 
 
 class StopRequest:
@@ -223,10 +231,10 @@ class StopOnSignal(BaseCallback):
 class ProgressBar(BaseCallback):
     """Rich progress bar: timesteps, speed, ETA, latest eval return and arrival fraction."""
 
-    def __init__(self, total: int, evaluator: PeriodicEval) -> None:
+    def __init__(self, total: int, evaluations: Evaluations) -> None:
         super().__init__()
         self.total = total
-        self.evaluator = evaluator
+        self.evaluations = evaluations
         self._bar: Progress | None = None
         self._task: TaskID | None = None
         self._t0 = 0.0
@@ -251,7 +259,7 @@ class ProgressBar(BaseCallback):
     def _on_step(self) -> bool:
         if self._bar is not None and self._task is not None and self.n_calls % 16 == 0:
             rate = (self.num_timesteps - self._n0) / max(time.perf_counter() - self._t0, 1e-9)
-            last = self.evaluator.latest
+            last = self.evaluations.latest
             text = (
                 f"eval return {last['return']:.1f}, arrival {last['arrival_fraction']:.2f}"
                 if last

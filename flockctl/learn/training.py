@@ -46,10 +46,12 @@ from flockctl.learn.agents import (
     model_arguments,
     restore,
     save_checkpoint,
+    save_state,
 )
 from flockctl.learn.callbacks import (
     Checkpoints,
     EpisodeLog,
+    Evaluations,
     PeriodicEval,
     ProgressBar,
     StopOnSignal,
@@ -58,16 +60,14 @@ from flockctl.learn.callbacks import (
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Interrupted,
+    Run,
     RunError,
     Status,
     create_run,
     locked,
     mcap_metadata,
-    run_config,
-    run_info,
     running,
     save_metrics,
-    status,
     update_info,
     write_config,
 )
@@ -159,18 +159,16 @@ class ResumePlan:
 
 def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
     """Every check of a resume, writing nothing: raises a ``UserError`` naming what is wrong."""
-    info = run_info(run)
-    if info.get("kind") != "train":
-        raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
-    now = status(run)
+    handle = Run.open(run, kind="train")
+    info, now = handle.info, handle.status
     if now == Status.RUNNING:
         raise RunError(
-            f"{run} is being trained by process {info.get('pid')} on {info.get('host')}; "
+            f"{run} is being trained by process {info.pid} on {info.host}; "
             "stop it first (or wait: a dead process makes the run stale)"
         )
-    cfg = run_config(run, overrides)
+    cfg = handle.config(overrides)
     preflight(cfg)
-    done_at = int(info.get("timesteps") or 0)
+    done_at = info.timesteps
     if now == Status.DONE and cfg.train.total_timesteps <= done_at:
         raise RunError(
             f"{run} is done at {done_at:,} timesteps (train.total_timesteps="
@@ -190,7 +188,7 @@ def resume(
     """Continue ``run`` from its newest loadable checkpoint, ``overrides`` applied to its
     config; ``on_ready(plan)`` runs once every check passed, before anything is written;
     ``against`` as for ``start``."""
-    run_info(run)  # a folder that is a run, before its lock is taken
+    Run.open(run)  # a folder that is a run, before its lock is taken
     with locked(run):  # taken before the checks: a second resume writes nothing
         plan = plan_resume(run, overrides)
         gains = _reference_gains(plan.cfg, against)
@@ -199,7 +197,7 @@ def resume(
         write_config(run, plan.cfg)
         trim_curves(run, plan.steps)
         resumes = [
-            *run_info(run).get("resumes", []),
+            *Run.open(run).info.resumes,
             {
                 "from": plan.steps,
                 "overrides": list(overrides),
@@ -216,7 +214,7 @@ def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = Non
     """Train ``run`` again from step 0 (a trial that never reached a checkpoint): its config
     with ``overrides``, the curves it wrote set aside, under its lock."""
     with locked(run):
-        cfg = run_config(run, overrides)
+        cfg = Run.open(run).config(overrides)
         write_config(run, cfg)
         trim_curves(run, 0)
         return start(cfg, run, against=against)
@@ -289,17 +287,16 @@ def _learn(
     logger = _logger(cfg, run)
     model.set_logger(logger)
     meta = mcap_metadata(run, cfg)
-    evaluator = PeriodicEval(cfg, run, meta)
-    ckpt = Checkpoints(cfg, run / "checkpoints")
+    evaluations = Evaluations(cfg, run, meta)
     with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
         cbs: list[BaseCallback] = [
             EpisodeLog(run / "episodes.csv"),
-            evaluator,
-            ckpt,
+            PeriodicEval(evaluations),
+            Checkpoints(cfg, run / "checkpoints"),
             StopOnSignal(stop),
         ]
         if cfg.train.progress:
-            cbs.append(ProgressBar(cfg.train.total_timesteps, evaluator))
+            cbs.append(ProgressBar(cfg.train.total_timesteps, evaluations))
         remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
         if remaining:
             with stop.soft():
@@ -310,8 +307,7 @@ def _learn(
         # checkpoint the first one asked for is written: raised mid-write it cut the zip and
         # ended the run `failed`.
         with stop.soft():
-            ckpt.init_callback(model)
-            ckpt.save()
+            save_state(model, run / "checkpoints", cfg)
             update_info(run, timesteps=int(model.num_timesteps))
         if stop.requested:
             raise Interrupted(
@@ -320,8 +316,7 @@ def _learn(
             )
         save_checkpoint(model, run / "final.zip", cfg)
         if not (run / "best.zip").exists():  # budget below one evaluation period
-            evaluator.init_callback(model)
-            evaluator.evaluate_now()
+            evaluations.evaluate(model)
         chosen = f"{cfg.train.final_checkpoint}.zip"
         if chosen != "final.zip":
             load_weights(model, run / chosen, cfg)
