@@ -9,7 +9,7 @@ here ever lies outside it.
 
 Status: ``running`` while a process works on the run (``running()`` sets it, and the end
 state), then ``done``, ``failed`` or ``interrupted``. A run whose process died without saying
-so (SIGKILL, power loss) still reads ``running`` in ``run.json``; ``status()`` reports it as
+so (SIGKILL, power loss) still reads ``running`` in ``run.json``; ``Run.status`` reports it as
 ``stale`` when that process is gone from this host.
 """
 
@@ -25,6 +25,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
@@ -213,39 +214,10 @@ def process() -> dict[str, Any]:
     }
 
 
-def _alive(info: dict[str, Any]) -> bool:
-    """Whether the process ``info`` names still runs; True when it cannot be told (another
-    host, or a run.json without a pid)."""
-    pid, host = info.get("pid"), info.get("host")
-    if not isinstance(pid, int) or host != socket.gethostname():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass  # exists, owned by someone else
-    if _zombie(pid):  # dead, not yet reaped by its parent
-        return False
-    start = info.get("pid_start")
-    return start is None or _start_ticks(pid) in (None, start)
-
-
 def _zombie(pid: int) -> bool:
     """Whether the process has exited and waits to be reaped (Linux; False if unknown)."""
     fields = _proc_stat(pid)
     return fields is not None and fields[0] == "Z"  # field 3, the state
-
-
-def status(run: Path) -> Status:
-    """The run's status: ``run.json``'s, or ``stale`` when it says running and its process is
-    gone."""
-    info = run_info(run)
-    try:
-        recorded = Status(str(info.get("status")))
-    except ValueError:
-        raise RunError(f"{run / 'run.json'}: unknown status {info.get('status')!r}") from None
-    return Status.STALE if recorded == Status.RUNNING and not _alive(info) else recorded
 
 
 def set_status(run: Path, status: Status, **extra: Any) -> None:
@@ -271,19 +243,128 @@ def write_config(run: Path, cfg: Config) -> None:
     tmp.replace(run / "config.yaml")
 
 
-def run_info(run: Path) -> dict[str, Any]:
-    """The run's ``run.json``, checked to be a run folder."""
-    if not run.is_dir():
-        raise RunError(f"run folder not found: {run}")
-    info = read_json(run / "run.json")
-    if not isinstance(info, dict) or "kind" not in info:
-        raise RunError(f"{run / 'run.json'} does not describe a run")
-    return info
+KIND_NAMES = {"train": "training", "tune": "tune", "baseline": "baseline"}
+"""How an error names a run of each kind."""
 
 
-def run_config(run: Path, overrides: Sequence[str] = ()) -> Config:
-    """The resolved config the run was made with, with ``overrides`` (group swaps too)."""
-    return compose_saved(run / "config.yaml", overrides)[0]
+_TYPE_NAMES = {int: "an integer", str: "a string", list: "a list"}
+
+
+def _field(data: dict[str, Any], key: str, kind: type, source: Path) -> Any:
+    """``data[key]`` (None if absent), refused naming the key unless it is a ``kind``."""
+    value = data.get(key)
+    if value is not None and (not isinstance(value, kind) or isinstance(value, bool)):
+        raise RunError(f"{source}: {key} is {value!r}, not {_TYPE_NAMES[kind]}")
+    return value
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """A run's ``run.json``, read and checked once: the keys the tool relies on, typed, and
+    the whole record (``raw``) for what is only shown."""
+
+    kind: str
+    experiment: str
+    seed: int
+    status: Status | None
+    """As recorded (None in a hand-made run.json without one); ``Run.status`` tells a dead
+    process's ``running`` run as ``stale``."""
+    label: str
+    overrides: tuple[str, ...]
+    pid: int | None
+    host: str | None
+    pid_start: int | None
+    timesteps: int
+    resumes: tuple[dict[str, Any], ...]
+    raw: dict[str, Any] = field(repr=False)
+
+    @classmethod
+    def parse(cls, data: Any, source: Path) -> RunInfo:
+        """``data`` read from ``source``; ``RunError`` naming the key that is wrong."""
+        if not isinstance(data, dict) or not isinstance(data.get("kind"), str):
+            raise RunError(f"{source} does not describe a run")
+        try:
+            recorded = None if data.get("status") is None else Status(str(data["status"]))
+        except ValueError:
+            raise RunError(f"{source}: unknown status {data['status']!r}") from None
+        overrides = _field(data, "overrides", list, source) or []
+        resumes = _field(data, "resumes", list, source) or []
+        if not all(isinstance(o, str) for o in overrides):
+            raise RunError(f"{source}: overrides must be strings, got {overrides!r}")
+        if not all(isinstance(r, dict) for r in resumes):
+            raise RunError(f"{source}: resumes must be records, got {resumes!r}")
+        return cls(
+            kind=data["kind"],
+            experiment=str(_field(data, "experiment", str, source) or ""),
+            seed=int(_field(data, "seed", int, source) or 0),
+            status=recorded,
+            label=str(_field(data, "label", str, source) or ""),
+            overrides=tuple(overrides),
+            pid=_field(data, "pid", int, source),
+            host=_field(data, "host", str, source),
+            pid_start=_field(data, "pid_start", int, source),
+            timesteps=int(_field(data, "timesteps", int, source) or 0),
+            resumes=tuple(resumes),
+            raw=data,
+        )
+
+
+@dataclass(frozen=True)
+class Run:
+    """A run folder and its ``run.json``, read once (``Run.open``)."""
+
+    path: Path
+    info: RunInfo
+
+    @classmethod
+    def open(cls, path: Path, kind: str | None = None) -> Run:
+        """The run at ``path``; ``RunError`` if it is not a run folder (or not of ``kind``)."""
+        if not path.is_dir():
+            raise RunError(f"run folder not found: {path}")
+        source = path / "run.json"
+        run = cls(path, RunInfo.parse(read_json(source), source))
+        if kind is not None and run.info.kind != kind:
+            have, want = (KIND_NAMES.get(k, k) for k in (run.info.kind, kind))
+            raise RunError(f"{path} is a {have} run, not a {want} run")
+        return run
+
+    @property
+    def status(self) -> Status:
+        """The recorded status, or ``stale`` when it says running and its process is gone."""
+        recorded = self.info.status
+        if recorded is None:
+            raise RunError(f"{self.path / 'run.json'} records no status")
+        return Status.STALE if recorded == Status.RUNNING and not self._alive() else recorded
+
+    def _alive(self) -> bool:
+        """Whether the process ``run.json`` names still runs; True when it cannot be told
+        (another host, or a run.json without a pid)."""
+        pid, host = self.info.pid, self.info.host
+        if pid is None or host != socket.gethostname():
+            return True
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            pass  # exists, owned by someone else
+        if _zombie(pid):  # dead, not yet reaped by its parent
+            return False
+        start = self.info.pid_start
+        return start is None or _start_ticks(pid) in (None, start)
+
+    def config(self, overrides: Sequence[str] = ()) -> Config:
+        """The resolved config the run was made with, with ``overrides`` (group swaps too)."""
+        return compose_saved(self.path / "config.yaml", overrides)[0]
+
+    def reread(self) -> Run:
+        """The run with ``run.json`` as it is now (after a write)."""
+        return Run.open(self.path)
+
+
+def status(run: Path) -> Status:
+    """``Run.open(run).status``: for a caller that needs nothing else."""
+    return Run.open(run).status
 
 
 def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> Path:
@@ -303,14 +384,14 @@ def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> 
 
 def mcap_metadata(run: Path, cfg: Config) -> dict[str, str]:
     """MCAP metadata of the run's episodes: resolved config, run description, versions."""
-    info = run_info(run)
+    raw = Run.open(run).info.raw
     return {
         "config": to_yaml(cfg),
         "experiment": cfg.experiment,
-        "kind": str(info["kind"]),
+        "kind": str(raw["kind"]),
         "run": run.name,
-        "versions": json.dumps(info["versions"], sort_keys=True),
-        "git_commit": str(info["git_commit"]),
+        "versions": json.dumps(raw.get("versions", {}), sort_keys=True),
+        "git_commit": str(raw.get("git_commit", "")),
     }
 
 
@@ -404,7 +485,7 @@ def save_metrics(
     write_json(
         path,
         {
-            "kind": run_info(run)["kind"],
+            "kind": Run.open(run).info.kind,
             "label": label,
             "ci": CI_METHOD,
             "episodes": result.rows,

@@ -62,6 +62,10 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
     afile.write_text("not a folder")
     episode = next(trained["central"].rglob("*.mcap"))
     (tmp / "dir.gif").mkdir()
+    edited = {}  # hand-edited run.json of a copy of the central run
+    for key, value in (("seed", "zero"), ("status", "finished"), ("overrides", "seed=1")):
+        edited[key] = _copy(trained["central"], tmp / f"edited_{key}")
+        _edit_json(edited[key] / "run.json", **{key: value})
     return [
         (["sweep", STUDY_SMOKE, "seed=range(100000)"], "100,000 trials, more than the limit"),
         (["sweep", STUDY_SMOKE, "seed=range(5)", "--max-trials", "4"], "raise --max-trials"),
@@ -93,6 +97,10 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["train", SMOKE, "env.wind.mean=[1e308,0]"], "env.wind.mean"),
         (["train", SMOKE, "env.wind.gust_std=1", "env.wind.tau=0.01"], "wind.tau = 0.01 s"),
         (["replay", str(episode), "--out", str(tmp / "dir.gif")], "it is a folder"),
+        (["eval", str(edited["seed"])], "seed is 'zero', not an integer"),
+        (["eval", str(edited["status"])], "unknown status 'finished'"),
+        (["report", str(edited["overrides"])], "overrides is 'seed=1', not a list"),
+        (["train", "--resume", str(edited["status"])], "unknown status 'finished'"),
     ]
 
 

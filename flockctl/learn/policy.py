@@ -18,16 +18,13 @@ from flockctl.envs.vec import make_vec_env
 from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
-    RunError,
+    Run,
     Status,
     latest_run,
     make_folder,
     mcap_metadata,
-    run_config,
-    run_info,
     save_metrics,
     stamp,
-    status,
 )
 
 
@@ -70,10 +67,8 @@ def evaluate_run(
     number of finished episodes.
     """
     run = latest_run(kinds=("train",)) if run is None else run
-    info = run_info(run)
-    if info.get("kind") != "train":
-        raise RunError(f"{run} is a {info.get('kind')} run, not a training run")
-    cfg = run_config(run, overrides)
+    handle = Run.open(run, kind="train")
+    cfg = handle.config(overrides)
     mean_action = cfg.eval.deterministic if deterministic is None else deterministic
     gains, source = (
         tuned_gains(against, cfg) if against is not None else (cfg.baseline.gains, "baseline.gains")
@@ -105,4 +100,4 @@ def evaluate_run(
         overrides=list(overrides),
         reference=ref.as_dict(),
     )
-    return RunEvaluation(run, status(run), path, cfg, mean_action, result, ref, folder)
+    return RunEvaluation(run, handle.status, path, cfg, mean_action, result, ref, folder)

@@ -26,7 +26,7 @@ from flockctl.plots.reward import penalty_curve, reward_field, scene_from_trace
 from flockctl.plots.series import gains_over_time, metric_series
 from flockctl.plots.training import read_csv, training_band, training_curves
 from flockctl.plots.trajectories import trajectories
-from flockctl.runs import RunError, read_json, run_config, run_info
+from flockctl.runs import Run, RunError, read_json
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -60,15 +60,15 @@ class RunData:
 
         Raises ``RunError`` naming the file when the folder is not a readable run.
         """
-        info = run_info(path)
+        run = Run.open(path)
         try:
-            config = run_config(path)
+            config = run.config()
         except ConfigError as exc:
             raise RunError(f"{path / 'config.yaml'}: {exc}") from None
         metrics_file = path / "metrics.json"
         metrics = read_json(metrics_file) if metrics_file.is_file() else None
         episodes = sorted((path / "episodes").glob("*.mcap"))
-        return cls(path, config, info, metrics, episodes)
+        return cls(path, config, run.info.raw, metrics, episodes)
 
     @property
     def label(self) -> str:

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from flockctl.measure.stats import Summary, bootstrap, iqm_rows
-from flockctl.runs import RunError, Status, read_json, run_config, run_info, status
+from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 
@@ -132,7 +132,7 @@ def seed_run(run: Path) -> SeedRun:
             raise RunError(f"{metrics_file} holds no paired reference episodes")
         return SeedRun(
             run=run,
-            seed=int(run_info(run).get("seed", 0)),
+            seed=Run.open(run).info.seed,
             learned={k: _values(learned, k) for k in EPISODE_METRICS},
             tuned={k: _values(tuned, k) for k in EPISODE_METRICS},
             episodes=[int(r["seed"]) for r in learned],
@@ -146,12 +146,12 @@ def seed_run(run: Path) -> SeedRun:
 def _cell_of_run(run: Path) -> tuple[str, str]:
     """(key, label) of a run given on its own: runs whose resolved configs differ only by the
     seed share a key; the label is the experiment and the overrides but the seed."""
-    info = run_info(run)
-    cfg = run_config(run).model_dump(mode="json")
+    handle = Run.open(run)
+    cfg = handle.config().model_dump(mode="json")
     cfg.pop(SEED, None)
     key = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:8]
-    rest = [o for o in info.get("overrides", []) if not o.startswith(f"{SEED}=")]
-    return key, " ".join([str(info.get("experiment", "")), *rest]).strip()
+    rest = [o for o in handle.info.overrides if not o.startswith(f"{SEED}=")]
+    return key, " ".join([handle.info.experiment, *rest]).strip()
 
 
 def _study_label(study: Study, experiments: Sequence[str]) -> str:
@@ -183,11 +183,11 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
                 else:
                     skipped.append(f"{study.path / t.run}: {t.status}")
         else:
-            info = run_info(src)
-            if info.get("kind") != "train":
-                raise RunError(f"{src} is a {info.get('kind')} run, not a training run or study")
-            if status(src) != Status.DONE:
-                skipped.append(f"{src}: {status(src)}")
+            loose_run = Run.open(src)
+            if loose_run.info.kind != "train":
+                raise RunError(f"{src} is a {loose_run.info.kind} run, not a training run or study")
+            if (now := loose_run.status) != Status.DONE:
+                skipped.append(f"{src}: {now}")
                 continue
             key, label = _cell_of_run(src)
             loose.setdefault(key, (label, []))[1].append(src)

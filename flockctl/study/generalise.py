@@ -15,7 +15,7 @@ import numpy as np
 
 from flockctl.config import Config, to_yaml
 from flockctl.measure.stats import Summary
-from flockctl.runs import Status, run_config, stamp, status
+from flockctl.runs import Run, Status, stamp, status
 from flockctl.study.gather import GeneralisationRow, Report
 
 
@@ -56,9 +56,10 @@ def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[C
     if not ns:
         return worlds
     for cell in report.cells:
-        if run_config(cell.runs[0].run).env.control != "shared":
+        first = Run.open(cell.runs[0].run)
+        if first.config().env.control != "shared":
             continue
-        worlds[cell.name] = [run_config(cell.runs[0].run, [f"env.n_drones={n}"]) for n in ns]
+        worlds[cell.name] = [first.config([f"env.n_drones={n}"]) for n in ns]
         for cfg_n in worlds[cell.name]:
             preflight(cfg_n, "tune")
     return worlds
@@ -91,7 +92,7 @@ def generalise(
             tuned = [r["return"] for r in evaluate(cfg_n, constant(gains), seeds).rows]
             learned = []
             for seed_run_ in cell.runs:
-                cfg = run_config(seed_run_.run, [f"env.n_drones={n}"])
+                cfg = Run.open(seed_run_.run).config([f"env.n_drones={n}"])
                 weights = seed_run_.run / f"{cfg.train.final_checkpoint}.zip"
                 model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
                 load_weights(model, weights, cfg)

@@ -13,7 +13,7 @@ import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from flockctl.runs import locked, run_config
+from flockctl.runs import Run, locked
 from flockctl.study import engines, plan
 from flockctl.study.plan import MAX_TRIALS, RunError, Study
 
@@ -41,7 +41,7 @@ def sweep(
         study = Study.load(resume)
         if overrides:  # a typo fails now, even when nothing will re-run
             for trial in study.trials:
-                run_config(study.path / trial.run, overrides)
+                Run.open(study.path / trial.run).config(overrides)
     runner = engines.make_engine(engine, jobs, address)
     with contextlib.ExitStack() as stack:
         stack.callback(runner.shutdown)  # also when the study cannot be made; twice is harmless

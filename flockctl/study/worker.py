@@ -126,10 +126,10 @@ def _run(task: Task) -> None:
     from flockctl.baselines.tuner import tune_run
     from flockctl.learn import training
     from flockctl.learn.agents import checkpoints
-    from flockctl.runs import run_config
+    from flockctl.runs import Run
 
     if task.kind == "tune":
-        tune_run(run_config(task.run), task.run)
+        tune_run(Run.open(task.run).config(), task.run)
     elif checkpoints(task.run / "checkpoints"):
         training.resume(task.run, task.overrides, against=task.against)
     else:  # never got to a checkpoint: start again from 0
