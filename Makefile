@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup train audit study study-worlds test test-slow lint format type bench bench-train \
+.PHONY: setup warm train audit study study-worlds test test-slow lint format type bench bench-train \
 	bench-study bench-busy clean
 
 setup: $(STAMP)
@@ -18,8 +18,13 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The simulator's kernels, compiled in two processes (a few seconds once they are cached;
+# the first time about a minute and a quarter, against two minutes in the first command).
+warm: $(STAMP)
+	@$(PY) -m flockctl.sim.warm
+
 # The main job: train the default experiment (shared PPO under the delivery reward).
-train: $(STAMP)
+train: warm
 	$(VENV)/bin/flockctl train
 
 audit: $(STAMP)
@@ -44,8 +49,8 @@ study-worlds: $(STAMP)
 # runs them in this process.
 TEST_WORKERS ?= 2
 
-test: lint type
-	@$(PY) -m pytest -q -n $(TEST_WORKERS); rc=$$?; \
+test: lint type warm
+	@$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
 
 test-slow: $(STAMP)

@@ -361,3 +361,15 @@ def test_a_tuple_of_arrays_is_written_through_in_a_parallel_kernel(unpacked: boo
     _bump_all(group, unpacked)
     np.testing.assert_array_equal(group[0], 1.0)
     np.testing.assert_array_equal(group[1], 1)
+
+
+def test_the_kernels_compile_ahead_in_two_processes() -> None:
+    """``python -m flockctl.sim.warm`` leaves the fused step in the cache (here it was
+    already: the run is two processes loading it), and refuses a part it does not know."""
+    from flockctl.sim import warm
+    from flockctl.sim.core import compiled
+
+    assert warm.warm(quiet=True) >= 0.0
+    assert compiled()
+    with pytest.raises(SystemExit, match=r"usage: python -m flockctl\.sim\.warm"):
+        warm.main(["bogus"])

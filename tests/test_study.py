@@ -103,6 +103,28 @@ def test_a_study_is_written_before_any_trial_and_a_bad_grid_leaves_nothing(runs:
 
 
 @pytest.mark.e2e
+def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(
+    cli: Any, runs: Path, trained: dict[str, Path]
+) -> None:
+    """Two trials on a real local Ray instance, done and paired with the cell's tuned gains;
+    seed 0's episodes are those of the same config trained in this process (the session's
+    smoke run). ``test_local_and_ray_give_the_same_numbers`` (slow) runs both engines."""
+    res = cli("sweep", SMOKE, "seed=range(2)", "--jobs", "2", "--engine", "ray")
+    assert res.code == 0, res.output
+    folder = Path(res.out.splitlines()[0].removeprefix("study folder: "))
+    study = plan.Study.load(folder)
+    assert [t.status for t in study.trials] == ["done", "done"] and study.engine == "ray"
+    first = json.loads((folder / study.trials[0].run / "metrics.json").read_text())
+    assert first["reference"]["source"].endswith("best_gains.json")
+    assert [r["seed"] for r in first["reference"]["episodes"]] == [
+        r["seed"] for r in first["episodes"]
+    ]
+    here = json.loads((trained["central"] / "metrics.json").read_text())
+    assert first["episodes"] == here["episodes"]
+
+
+@pytest.mark.e2e
+@pytest.mark.slow  # a minute: a sweep on each engine
 def test_local_and_ray_give_the_same_numbers(cli: Any, runs: Path) -> None:
     """The issue's done-means: two done trials on each engine, identical metrics."""
     finals = {}
@@ -157,6 +179,7 @@ def _first_checkpoints(folder: Path, proc: Any, n: int) -> None:
 
 
 @pytest.mark.e2e
+@pytest.mark.slow  # a minute; a killed run's resume is in the default suite (test_training)
 @pytest.mark.parametrize("how", ["SIGKILL"])  # SIGINT: the Ctrl-C test below resumes too
 def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) -> None:
     proc = spawn(["sweep", STUDY_SMOKE, *LONG, "--jobs", "2"], tmp_path, start_new_session=True)
@@ -199,7 +222,10 @@ def test_a_stopped_sweep_resumes_from_its_checkpoints(tmp_path: Path, how: str) 
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("presses", [1, 2])
+@pytest.mark.parametrize(
+    "presses",
+    [pytest.param(1, marks=pytest.mark.slow), 2],  # one press resumes too: 45 s
+)
 def test_ctrl_c_starts_no_queued_trial_and_a_second_stops_at_once(
     tmp_path: Path, presses: int
 ) -> None:

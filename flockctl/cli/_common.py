@@ -59,13 +59,17 @@ def load(
 
 
 def announce_compilation() -> None:
-    """Say on stderr that the simulator compiles, when its first step will (a long start)."""
+    """When the simulator's kernels are not in numba's cache (the first run after an install
+    or an update), say so on stderr and compile them in two processes (``sim.warm``)."""
     from flockctl.sim.core import compiled
+    from flockctl.sim.warm import warm
 
     if not compiled():
         typer.echo(
-            "compiling the simulator (first run after an install or an update, ~10 s)…", err=True
+            "compiling the simulator (first run after an install or an update, about a minute)…",
+            err=True,
         )
+        warm(quiet=True)
 
 
 def episodes_override(episodes: int | None) -> list[str]:

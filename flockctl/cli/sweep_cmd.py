@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import ConfArg, OverridesArg, split_args
+from flockctl.cli._common import ConfArg, OverridesArg, announce_compilation, split_args
 from flockctl.cli._report import StudyTable, note
 from flockctl.runs import Status
 
@@ -54,6 +54,11 @@ def command(
     if engine not in ("local", "ray"):
         raise typer.BadParameter(f"--engine must be local or ray, got {engine!r}")
     with StudyTable() as table:
+
+        def begin(study: plan.Study, jobs: int) -> None:  # every check passed
+            announce_compilation()  # once here, not in every worker
+            table.begin(study, jobs)
+
         study = sweep(
             *split_args(conf, overrides),
             engine=engine,
@@ -61,7 +66,7 @@ def command(
             address=address,
             resume=resume,
             max_trials=max_trials,
-            on_start=table.begin,
+            on_start=begin,
             on_update=table.update,
         )
     counts = plan.summary(study)

@@ -72,7 +72,7 @@ def set_threads(n: int | None = None) -> int:
 
 def compiled() -> bool:
     """Whether the fused step's machine code is in numba's cache on disk. When it is not (a
-    fresh install, or the kernels changed), the first step compiles them, ~10 s."""
+    fresh install, or the kernels changed), the first step compiles them (``sim.warm``)."""
     dispatcher: Any = K.step_batch
     try:
         return bool(dispatcher._cache._cache_file._load_index())
@@ -161,6 +161,7 @@ class FlockSim:
         out = (*reports, self.terminated, self.truncated, self._status, self.obs)
         now = (self.guidance, self.flockmates, self.avoidance)
         nxt = (self.guidance_prev, self.flockmates_prev, self.avoidance_prev)
+        self._groups = (state, now, nxt, work, world, out)  # parity 0 (sim.warm reads them)
         self._step_args = (
             (*state, *now, *nxt, *work, *world, *out),
             (*state, *nxt, *now, *work, *world, *out),
