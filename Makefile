@@ -43,13 +43,15 @@ study-worlds: $(STAMP)
 	$(VENV)/bin/flockctl sweep conf/study/windy.yaml
 	$(VENV)/bin/flockctl report $(call newest,study-worlds) $(call newest,study-windy)
 
-# What CI runs: lint, types, then the tests (the e2e ones included, the slow ones not).
+# What CI runs: lint, types and the kernels' compilation side by side, then the tests (the
+# e2e ones included, the slow ones not).
 # pytest exits 5 when it collects nothing; say so instead of failing with a bare code.
 # The tests run on both cores (pytest-xdist, TEST_WORKERS of them); `make test TEST_WORKERS=0`
 # runs them in this process.
 TEST_WORKERS ?= 2
 
-test: lint type warm
+test: $(STAMP)
+	@$(MAKE) --no-print-directory -j3 lint type warm
 	@$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
 
