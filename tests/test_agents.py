@@ -79,6 +79,22 @@ def test_an_untrained_policy_flies_baseline_gains(algo: str, control: str) -> No
         sim.step(gains)
 
 
+@pytest.mark.parametrize("algo", ["ppo", "a2c"])
+def test_a_reference_start_is_the_given_gains_for_every_observation(algo: str) -> None:
+    """agent.init_gains=reference: the mean action is the reference gains, to rounding, for
+    any observation (the output layer's weights are zero), inside the box at its edges."""
+    cfg = load_config(SMOKE, [f"agent={algo}", "agent.init_gains=reference"])
+    gains = (0.0, 20.0, 1.0, 0.3, 0.25)  # K_a at its lower limit, K_s at its upper
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1), reference=gains)
+    obs = np.random.default_rng(0).normal(0.0, 50.0, (64, *model.observation_space.shape))
+    act = controller(model, cfg)  # type: ignore[arg-type]
+    sim = FlockSim(SimParams.from_config(cfg), batch=4)  # type: ignore[arg-type]
+    sim.reset([np.random.default_rng(k) for k in range(4)])
+    np.testing.assert_allclose(act(sim), np.broadcast_to(gains, (4, 9, 5)), atol=1e-5)
+    mean, _ = model.predict(obs.astype(np.float32), deterministic=True)
+    assert np.ptp(mean, axis=0).max() == 0.0  # the same action whatever the observation
+
+
 def test_model_arguments_record_the_batch_size_sb3_gets() -> None:
     cfg = load_config(None, ["agent.params.batch_size=1100"])
     args = model_arguments(cfg, num_envs=72)  # 8 flocks × 9 drones

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from conftest import CONF, LEARNED, SMOKE, TUNED, fixture_study, run_json, spawn, wait_for
 
-from flockctl.config import ConfigError
+from flockctl.config import ConfigError, load_config
+from flockctl.learn import training
 from flockctl.learn.agents import checkpoints
 from flockctl.measure.stats import two_way
 from flockctl.plots.study import study_figures
@@ -103,12 +104,11 @@ def test_a_study_is_written_before_any_trial_and_a_bad_grid_leaves_nothing(runs:
 
 
 @pytest.mark.e2e
-def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(
-    cli: Any, runs: Path, trained: dict[str, Path]
-) -> None:
+def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(cli: Any, runs: Path) -> None:
     """Two trials on a real local Ray instance, done and paired with the cell's tuned gains;
-    seed 0's episodes are those of the same config trained in this process (the session's
-    smoke run). ``test_local_and_ray_give_the_same_numbers`` (slow) runs both engines."""
+    seed 0's episodes are those of the same config trained in this process against (and so
+    started at) that tune. ``test_local_and_ray_give_the_same_numbers`` (slow) runs both
+    engines."""
     res = cli("sweep", SMOKE, "seed=range(2)", "--jobs", "2", "--engine", "ray")
     assert res.code == 0, res.output
     folder = Path(res.out.splitlines()[0].removeprefix("study folder: "))
@@ -119,8 +119,11 @@ def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(
     assert [r["seed"] for r in first["reference"]["episodes"]] == [
         r["seed"] for r in first["episodes"]
     ]
-    here = json.loads((trained["central"] / "metrics.json").read_text())
-    assert first["episodes"] == here["episodes"]
+    cfg = load_config(SMOKE, ["train.progress=false", "eval.record_mcap=false"])
+    run = training.new_run(cfg, root=runs / "here")
+    tune = folder / study.cells[0].tune
+    here = training.start(cfg, run, against=tune)
+    assert first["episodes"] == here.final.rows
 
 
 @pytest.mark.e2e
@@ -306,6 +309,27 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
         "curves.png",
         "differences.png",
     }
+
+
+def test_the_tail_beside_the_mean(tmp_path: Path) -> None:
+    """Median and IQM of the paired differences, and the stranded episodes per side, by hand:
+    the fixture's tuned side strands a drone in all 3 of its episodes (arrival 0.5), the
+    learned side in one of its 9 once one is edited to arrive at 0.9."""
+    folder = fixture_study(tmp_path)
+    metrics = folder / "trials" / "001_all_s1" / "metrics.json"
+    m = json.loads(metrics.read_text())
+    m["episodes"][2]["arrival_fraction"] = 0.9
+    metrics.write_text(json.dumps(m))
+    (cell,) = build([folder]).cells
+    diff = np.sort((np.array(LEARNED) - np.array(TUNED)).ravel())
+    assert cell.median_difference == pytest.approx(np.median(diff))  # +2.0
+    assert cell.difference is not None and cell.difference.iqm == pytest.approx(diff[2:7].mean())
+    assert cell.stranded == {"learned": (1, 9), "tuned": (3, 3)}
+    (row,) = rows(build([folder]))
+    assert row["learned_stranded_episodes"] == 1 and row["tuned_episodes"] == 3
+    text = markdown(build([folder]))
+    assert "| all | +2.44 | +2.00 |" in text and "1 / 9 (11 %) | 3 / 3 (100 %) |" in text
+    assert "with probability 14%" in text  # 1 − 0.95³: three episodes per seed
 
 
 def test_a_clear_winner_is_named(tmp_path: Path) -> None:

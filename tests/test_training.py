@@ -73,10 +73,37 @@ def test_smoke_train_eval_plot(cli: object, runs: Path, control: str) -> None:
     res = cli("eval", str(run), "--deterministic", "--episodes", "2")  # type: ignore[operator]
     assert res.code == 0, res.output
     assert "baseline.gains" in res.out and "return − baseline.gains" in res.out
+    assert "(sampled, not compared)" in res.out  # the law training flew, beside
     (out,) = (run / "evals").glob("2*/metrics.json")
-    assert len(json.loads(out.read_text())["episodes"]) == 2
+    saved = json.loads(out.read_text())
+    assert len(saved["episodes"]) == 2 and saved["other"]["deterministic"] is False
+    if control == "central":  # sampled, yet the same draws each time
+        res = cli("eval", str(run), "--episodes", "2", "--json")  # type: ignore[operator]
+        assert json.loads(res.out)["other"]["metrics"] == saved["other"]["aggregates"]
     res = cli("plot", str(run))  # type: ignore[operator]
     assert res.code == 0, res.output
+
+
+@pytest.mark.e2e
+def test_with_nothing_learned_the_start_is_selected(runs: Path) -> None:
+    """A step-0 evaluation makes the start a candidate: with a learning rate too small to
+    move it, best.zip is the start, and the final evaluation flies exactly the reference
+    law (agent.init_gains=reference) on its seeds; metrics.json says what was selected."""
+    cfg = load_config(
+        SMOKE, ["agent.init_gains=reference", "agent.learning_rate=1e-12", "train.eval_episodes=3"]
+    )
+    run = training.new_run(cfg, root=runs)
+    out = training.start(cfg, run)
+    assert _rows(run / "evals.csv", "timesteps")[0] == 0.0  # the step-0 evaluation
+    best = json.loads((run / "best.json").read_text())
+    assert best["timesteps"] == 0
+    sel = json.loads((run / "metrics.json").read_text())["selection"]
+    assert sel["checkpoint"] == "best.zip" and sel["timesteps"] == 0
+    assert sel["selection_episodes"] == 3 and sel["selection_return"] == best["return"]
+    assert sel["fresh_return"] == pytest.approx(out.final.mean("return"))
+    learned = [r["return"] for r in out.final.rows]
+    static = [r["return"] for r in out.reference.result.rows]
+    assert learned == pytest.approx(static, rel=1e-6)  # float32 actions
 
 
 def test_shared_policy_runs_at_another_n_and_in_another_scenario(

@@ -55,7 +55,8 @@ def command(
     as_json: JsonFlag = False,
 ) -> None:
     """Evaluate a trained policy on the evaluation seeds, beside baseline.gains (or the best
-    gains of a tune run, --against TUNE_RUN) on the same seeds.
+    gains of a tune run, --against TUNE_RUN) on the same seeds, and the same policy flown the
+    other way (sampled beside the mean action) as a third column.
 
     Writes evals/<stamp>/metrics.json and episodes/*.mcap into the run folder. Overrides
     apply to the run's config, group swaps too: a shared policy runs at any N
@@ -89,6 +90,10 @@ def command(
                 "deterministic": ev.deterministic,
                 "metrics": summaries(ev.result.aggregates),
                 "reference": ev.reference.as_dict(),
+                "other": {
+                    "deterministic": not ev.deterministic,
+                    "metrics": summaries(ev.other.aggregates),
+                },
                 "folder": str(ev.folder),
             }
         )
@@ -105,6 +110,10 @@ def command(
                     ev.result.aggregates,
                 ),
                 (f"{what} {gains}", ev.reference.result.aggregates),
+                (
+                    f"agent ({'sampled' if ev.deterministic else 'mean action'}, not compared)",
+                    ev.other.aggregates,
+                ),
             ],
         )
     )

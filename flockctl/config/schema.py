@@ -379,9 +379,12 @@ class AgentConfig(Strict):
     """Torch intra-op threads [-]."""
     params: dict[str, AgentParam] = Field(default_factory=dict)
     """Extra keyword arguments of the SB3 algorithm constructor (e.g. n_steps)."""
-    init_gains: Literal["baseline", "center"] = "baseline"
-    """Initial mean action: baseline.gains (a schedule that starts at the classical law) or
-    the centre of the gain box."""
+    init_gains: Literal["baseline", "center", "reference"] = "baseline"
+    """Initial mean action: baseline.gains (a schedule that starts at the classical law, the
+    output layer's weights at 1 %), the centre of the gain box, or ``reference``: exactly the
+    gains the run is compared with (the tune given by ``train --against``, a sweep cell's
+    tune, else baseline.gains), the output layer's weights at zero, so the start is the
+    static law itself for every observation."""
     log_std_init: float | None = Field(default=-1.0, ge=-10, le=2)
     """Initial log standard deviation of the Gaussian policy (PPO, A2C, SAC) [-]; null keeps
     the algorithm's default."""
@@ -396,8 +399,8 @@ class TrainConfig(Strict):
     """Parallel flocks B [-]."""
     eval_every: Int = Field(default=20_000, ge=1)
     """Evaluation period [timesteps]."""
-    eval_episodes: Int = Field(default=5, ge=1)
-    """Episodes per periodic evaluation [-]."""
+    eval_episodes: Int = Field(default=30, ge=1)
+    """Episodes per periodic evaluation, the same seeds each time, step 0 included [-]."""
     eval_seed_offset: Int = Field(default=40_000, ge=0)
     """First seed of the periodic evaluations, apart from the final evaluation's [-]."""
     normalize_reward: bool = True

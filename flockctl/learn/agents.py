@@ -196,8 +196,15 @@ def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:
     }
 
 
-def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) -> BaseAlgorithm:
-    """A fresh SB3 model for ``env`` from ``cfg.agent``; torch threads set from config."""
+def build_model(
+    cfg: Config,
+    env: VecEnv,
+    tensorboard_log: str | None = None,
+    reference: tuple[float, ...] | None = None,
+) -> BaseAlgorithm:
+    """A fresh SB3 model for ``env`` from ``cfg.agent``; torch threads set from config.
+    ``reference``: the gains ``agent.init_gains=reference`` starts at (default
+    baseline.gains)."""
     check_params(cfg)
     torch.set_num_threads(cfg.agent.torch_threads)
     args = model_arguments(cfg, env.num_envs)
@@ -209,8 +216,11 @@ def build_model(cfg: Config, env: VecEnv, tensorboard_log: str | None = None) ->
     model = ALGOS[cfg.agent.algo](
         "MlpPolicy", env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
     )
+    scale = GainScale(cfg.env.action.low, cfg.env.action.high)
     if cfg.agent.init_gains == "baseline":
-        start_at(model, cfg.baseline.gains, GainScale(cfg.env.action.low, cfg.env.action.high))
+        start_at(model, cfg.baseline.gains, scale)
+    elif cfg.agent.init_gains == "reference":
+        start_at(model, reference or tuple(cfg.baseline.gains), scale, exact=True)
     return model
 
 
@@ -227,8 +237,11 @@ def even_minibatch(rollout: int, target: int) -> int:
     return rollout // m
 
 
-def start_at(model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale) -> None:
-    """Make the policy's initial mean action ``gains`` (for every observation, nearly).
+def start_at(
+    model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale, exact: bool = False
+) -> None:
+    """Make the policy's initial mean action ``gains`` (for every observation, nearly; with
+    ``exact``, to rounding: the output layer's weights are then zero).
 
     The output layer's weights shrink to 1 % and its bias becomes the action of ``gains``
     (through tanh's inverse where the policy squashes, SAC and TD3), so learning starts from
@@ -248,7 +261,7 @@ def start_at(model: BaseAlgorithm, gains: tuple[float, ...], scale: GainScale) -
         target = a0
     n = layer.bias.shape[0]
     with torch.no_grad():
-        layer.weight.mul_(0.01)
+        layer.weight.mul_(0.0 if exact else 0.01)
         layer.bias.copy_(torch.as_tensor(np.resize(target, n), dtype=torch.float32))
     if isinstance(model, TD3):
         policy.actor_target.load_state_dict(policy.actor.state_dict())

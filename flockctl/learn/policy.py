@@ -12,6 +12,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from flockctl.baselines.constant import tuned_gains
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
@@ -42,6 +44,9 @@ class RunEvaluation:
     reference: Reference
     folder: Path
     """``evals/<stamp>/`` of the run: ``metrics.json``, ``episodes/``."""
+    other: EvalResult
+    """The same policy the other way, on the same seeds: sampled beside the mean action (or
+    the mean beside sampled), so the law training flew is seen beside the one judged."""
 
 
 def checkpoint_path(run: Path, which: str) -> Path:
@@ -90,6 +95,8 @@ def evaluate_run(
         on_episode_end=on_episode,
     )
     ref = reference(cfg, result, gains, source)
+    torch.manual_seed(cfg.eval.seed_offset)  # sampled actions: the same draws every time
+    other = evaluate(cfg, controller(model, cfg, not mean_action), eval_seeds(cfg))
     save_metrics(
         run,
         f"{cfg.experiment}/{cfg.agent.algo} {path.name}",
@@ -99,5 +106,10 @@ def evaluate_run(
         deterministic=mean_action,
         overrides=list(overrides),
         reference=ref.as_dict(),
+        other={
+            "deterministic": not mean_action,
+            "aggregates": {k: v.as_dict() for k, v in other.aggregates.items()},
+            "episodes": other.rows,
+        },
     )
-    return RunEvaluation(run, handle.status, path, cfg, mean_action, result, ref, folder)
+    return RunEvaluation(run, handle.status, path, cfg, mean_action, result, ref, folder, other)

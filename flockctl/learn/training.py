@@ -66,6 +66,7 @@ from flockctl.runs import (
     create_run,
     locked,
     mcap_metadata,
+    read_json,
     running,
     save_metrics,
     update_info,
@@ -126,9 +127,9 @@ def _vec_env(cfg: Config) -> VecEnv:
     return env
 
 
-def _model(cfg: Config, run: Path) -> BaseAlgorithm:
+def _model(cfg: Config, run: Path, reference: tuple[float, ...] | None = None) -> BaseAlgorithm:
     tb = str(run / "tensorboard") if cfg.train.tensorboard else None
-    return build_model(cfg, _vec_env(cfg), tensorboard_log=tb)
+    return build_model(cfg, _vec_env(cfg), tensorboard_log=tb, reference=reference)
 
 
 def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
@@ -137,7 +138,7 @@ def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
     (``against``, its folder or ``best_gains.json``), on the same seeds."""
     gains = _reference_gains(cfg, against)
     with running(run, agent_arguments=model_arguments(cfg, _slots(cfg))):
-        return _learn(cfg, run, _model(cfg, run), None, gains)
+        return _learn(cfg, run, _model(cfg, run, gains[0]), None, gains)
 
 
 def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ...], str]:
@@ -275,6 +276,22 @@ def _logger(cfg: Config, run: Path) -> Logger:
     return Logger(str(run / "logs"), formats)
 
 
+def _selection(
+    run: Path, chosen: str, timesteps: int, evaluations: Evaluations, final: EvalResult
+) -> dict[str, object]:
+    """Which policy the final evaluation measured, and how it scored where it was chosen (the
+    periodic seeds) beside where it was measured (the evaluation seeds, fresh to it)."""
+    best = read_json(run / "best.json") if chosen == "best.zip" else {}
+    return {
+        "checkpoint": chosen,
+        "timesteps": int(best.get("timesteps", timesteps)),
+        "selection_return": best.get("return"),
+        "selection_episodes": len(evaluations.seeds),
+        "fresh_return": final.mean("return"),
+        "fresh_episodes": len(final.rows),
+    }
+
+
 def _learn(
     cfg: Config,
     run: Path,
@@ -297,6 +314,8 @@ def _learn(
         ]
         if cfg.train.progress:
             cbs.append(ProgressBar(cfg.train.total_timesteps, evaluations))
+        if model.num_timesteps == 0 and not (run / "best.json").exists():
+            evaluations.evaluate(model)  # the start is a candidate: best.zip when none beats it
         remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
         if remaining:
             with stop.soft():
@@ -336,6 +355,7 @@ def _learn(
             checkpoint=chosen,
             timesteps=model.num_timesteps,
             deterministic=cfg.eval.deterministic,
+            selection=_selection(run, chosen, model.num_timesteps, evaluations, final),
             reference=ref.as_dict(),
         )
     return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref)

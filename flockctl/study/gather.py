@@ -12,6 +12,8 @@ matrices:
 - the tuned constant gains' return (the same for every seed: same seeds, same gains);
 - the paired difference learned − tuned per episode, with the same interval; a cell names a
   winner only where that interval excludes 0, and a cell of one training seed none at all;
+- the median and IQM of the paired differences, and per side the episodes that ended with a
+  drone stranded (not landed at ``t_max``): the tail beside the mean;
 - the probability of improvement: the share of paired episodes the learned schedule wins
   (ties count ½), with its interval, inside [0, 1];
 - arrival fraction, steps, collisions and incursions of both, with intervals inside their
@@ -68,8 +70,14 @@ class CellReport:
     learned: dict[str, Summary] = field(default_factory=dict)
     tuned: dict[str, Summary] = field(default_factory=dict)
     difference: Summary | None = None
+    median_difference: float | None = None
+    """Median of the paired differences over training seeds × episodes (the tail beside the
+    mean: ``difference.iqm`` is the interquartile mean)."""
     improvement: Summary | None = None
     """Probability of improvement: share of paired episodes won (ties ½)."""
+    stranded: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Per side, (episodes with a drone not landed at t_max, episodes): the learned side over
+    training seeds × episodes, the tuned side over its episodes (the same for every seed)."""
 
     @property
     def winner(self) -> str:
@@ -222,7 +230,12 @@ def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
         rep.tuned[key] = Summary.of(list(tuned_k[0])) if recorded else Summary.of([])
     learned, tuned = _matrix(rep.runs, "learned", "return"), _matrix(rep.runs, "tuned", "return")
     rep.difference = Summary.of_matrix(learned - tuned)
+    rep.median_difference = float(np.median(learned - tuned))
     rep.improvement = Summary.of_matrix((learned > tuned) + 0.5 * (learned == tuned))
+    for side, runs_ in (("learned", rep.runs), ("tuned", rep.runs[:1])):
+        arrived = _matrix(runs_, side, "arrival_fraction")
+        if np.isfinite(arrived).all():
+            rep.stranded[side] = (int((arrived < 1.0).sum()), int(arrived.size))
     return rep
 
 

@@ -49,6 +49,16 @@ def markdown(report: Report) -> str:
         "| incursions (learned / tuned) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    tail = [
+        "",
+        "## The tail",
+        "",
+        "The paired differences' median and IQM beside their mean, and the episodes that "
+        "ended with a drone stranded (not landed at t_max), per side. " + _seen(report),
+        "",
+        "| cell | learned − tuned: mean | median | IQM | stranded, learned | stranded, tuned |",
+        "|---|---|---|---|---|---|",
+    ]
     for c in report.cells:
         lines.append(
             f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
@@ -63,6 +73,13 @@ def markdown(report: Report) -> str:
             f"{_num(c.learned['incursions'].mean, '.2f')} / "
             f"{_num(c.tuned['incursions'].mean, '.2f')} |"
         )
+        d = c.difference
+        tail.append(
+            f"| {c.name} | {_num(d.mean if d else None, '+.2f')} | "
+            f"{_num(c.median_difference, '+.2f')} | {_num(d.iqm if d else None, '+.2f')} | "
+            f"{_share(c.stranded.get('learned'))} | {_share(c.stranded.get('tuned'))} |"
+        )
+    lines += tail
     lines += ["", "Tuned constant gains per cell (K_a, K_s, K_al, K_c, K_d):", ""]
     for c in report.cells:
         r = c.runs[0]
@@ -88,6 +105,27 @@ def markdown(report: Report) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _share(counted: tuple[int, int] | None) -> str:
+    """``k / n (p %)``, or a dash where the runs recorded no arrival fraction."""
+    if counted is None:
+        return "–"
+    k, n = counted
+    return f"{k} / {n} ({100 * k / max(n, 1):.0f} %)"
+
+
+def _seen(report: Report) -> str:
+    """How likely an event of 5 % of episodes shows in one seed's evaluation."""
+    per_seed = sorted({len(c.runs[0].episodes) for c in report.cells})
+    if not per_seed:
+        return ""
+    n = per_seed[0]
+    return (
+        f"With {n} evaluation episodes per seed, an event of 5 % of episodes shows at least "
+        f"once in a seed's evaluation with probability {1 - 0.95**n:.0%} (59 episodes make "
+        "it 95 %)."
+    )
+
+
 def _relative(path: str, sources: Sequence[Path]) -> str:
     """``path`` relative to the source folder it lies in, if any."""
     for src in sources:
@@ -109,6 +147,10 @@ def rows(report: Report) -> list[dict[str, Any]]:
                 row |= {f"{side}_{key}_{k}": v for k, v in s.as_dict().items() if k != "n"}
         for name, s in (("difference", c.difference), ("improvement", c.improvement)):
             row |= {f"{name}_{k}": v for k, v in (s.as_dict() if s else {}).items() if k != "n"}
+        row["difference_median"] = c.median_difference
+        for side in ("learned", "tuned"):
+            k, n = c.stranded.get(side, (None, None))
+            row |= {f"{side}_stranded_episodes": k, f"{side}_episodes": n}
         row["tuned_gains"] = " ".join(f"{g:.6g}" for g in c.runs[0].gains)
         out.append(row)
     return out
