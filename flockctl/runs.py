@@ -49,6 +49,7 @@ PACKAGES = (
     "hydra-core",
     "pydantic",
     "foxglove-sdk",
+    "cmaes",
 )
 __all__ = ["Status"]  # re-exported: runs are where a status is read and written
 

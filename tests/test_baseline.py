@@ -42,6 +42,38 @@ def test_round_one_holds_the_baseline_so_tune_never_loses_on_its_seeds() -> None
     assert tuple(cfg.baseline.gains) in [c.gains for c in first]
 
 
+OPTIMUM = np.array([3.0, 7.0, 2.0, 0.5, 9.0])
+
+
+def _quadratic(cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A known bowl in the gain box, peak 0 at ``OPTIMUM`` (units of the 20-wide box)."""
+    ret = -(((cand - OPTIMUM) / 20.0) ** 2).sum(axis=1) * 1000.0
+    return ret, np.ones(len(cand))
+
+
+def test_cmaes_converges_on_a_known_quadratic_and_restarts_with_the_budget_left() -> None:
+    budget = ["baseline.tune_budget=2400", "baseline.tune_population=12"]
+    cfg = load_config(None, [*budget, "baseline.tune_tolerance=1e-6", "seed=3"])
+    result = tune(cfg, scorer=_quadratic)
+    assert result.tuner == "cmaes" and result.converged and result.restarts >= 1
+    np.testing.assert_allclose(result.best.gains, OPTIMUM, atol=0.05)
+    assert result.history == sorted(result.history)  # best so far never falls
+    assert result.gain_over(cfg.baseline.tune_patience) < cfg.baseline.tune_tolerance
+    assert result.leaderboard[0].mean_return > -1e-2
+    again = tune(cfg, scorer=_quadratic)
+    assert again.best.gains == result.best.gains  # seeded
+
+
+def test_cmaes_converges_on_a_seeded_world_and_beats_the_cross_entropy_method() -> None:
+    """The tuning seeds make the objective deterministic: CMA-ES stops on its criterion
+    with budget left and ends at least as high as the cross-entropy search's budget."""
+    small = ["baseline.tune_population=12", "baseline.tune_seeds=2", "baseline.tune_budget=240"]
+    cma = tune(load_config(None, [*small, *WEAK, "baseline.tune_patience=3"]))
+    ce = tune(load_config(None, [*small, *WEAK, "baseline.tuner=ce"]))
+    assert cma.converged and cma.restarts >= 1
+    assert cma.best.mean_return >= ce.best.mean_return - 1.0
+
+
 def test_cli_constant_gains_writes_a_run_folder(cli: Any, runs: Path) -> None:
     args = [
         "baseline",
@@ -91,6 +123,9 @@ def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path) -> None
     assert board[0].startswith("round,K_a,K_s,K_al,K_c,K_d") and len(board) == 25
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["reference"]["gains"] == [5.0, 20.0, 1.0, 0.1, 0.25]
+    search = json.loads((run / "search.json").read_text())
+    assert search["tuner"] == "cmaes" and search["rounds"] == 2 and len(search["best_so_far"]) == 2
+    assert "search: cmaes, 2 rounds, did not converge: raise --budget" in res.out
 
 
 @pytest.mark.slow
@@ -103,3 +138,19 @@ def test_default_tune_beats_baseline_gains_under_delivery() -> None:
     won = evaluate(cfg, constant(best.gains), eval_seeds(cfg)).aggregates["return"]
     ref = evaluate(cfg, constant(cfg.baseline.gains), eval_seeds(cfg)).aggregates["return"]
     assert won.low is not None and ref.high is not None and won.low > ref.high
+
+
+def test_a_tune_holds_in_its_world_whatever_the_control_structure() -> None:
+    """``eval --against`` compares worlds: env (but control and observation, which constant
+    gains do not see), scenario and reward."""
+    from flockctl.baselines.constant import world_difference
+
+    base = load_config(None, [])
+    assert world_difference(base, load_config(None, ["env.control=shared"])) is None
+    assert world_difference(base, load_config(None, ["env.obs.frame=relative"])) is None
+    windy = world_difference(base, load_config(None, ["env=windy"]))
+    assert windy is not None and windy.startswith("env.")
+    assert world_difference(base, load_config(None, ["scenario=crossing"])) == (
+        "scenario.name = 'uniform' there, 'crossing' here"
+    )
+    assert world_difference(base, load_config(None, ["reward=paper"])) is not None

@@ -62,6 +62,10 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
     afile.write_text("not a folder")
     episode = next(trained["central"].rglob("*.mcap"))
     (tmp / "dir.gif").mkdir()
+    elsewhere = Path(_tune_with(tmp, "t_elsewhere", 0.25))  # a tune run of 5 drones
+    saved = (trained["central"] / "config.yaml").read_text()
+    assert "n_drones: 9\n" in saved
+    (elsewhere / "config.yaml").write_text(saved.replace("n_drones: 9\n", "n_drones: 5\n"))
     edited = {}  # hand-edited run.json of a copy of the central run
     for key, value in (("seed", "zero"), ("status", "finished"), ("overrides", "seed=1")):
         edited[key] = _copy(trained["central"], tmp / f"edited_{key}")
@@ -97,6 +101,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["train", SMOKE, "env.wind.mean=[1e308,0]"], "env.wind.mean"),
         (["train", SMOKE, "env.wind.gust_std=1", "env.wind.tau=0.01"], "wind.tau = 0.01 s"),
         (["replay", str(episode), "--out", str(tmp / "dir.gif")], "it is a folder"),
+        (["eval", central, "--against", str(elsewhere)], "env.n_drones = 5 there, 9 here"),
         (["eval", str(edited["seed"])], "seed is 'zero', not an integer"),
         (["eval", str(edited["status"])], "unknown status 'finished'"),
         (["report", str(edited["overrides"])], "overrides is 'seed=1', not a list"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from flockctl.config import Config, ConfigSource
+from flockctl.config import Config, ConfigError, ConfigSource, compose_saved
 from flockctl.config.schema import gains_problem
 from flockctl.measure.evaluation import EvalResult, constant, eval_seeds, evaluate
 from flockctl.runs import (
@@ -58,7 +58,47 @@ def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
     problem = gains_problem(gains, cfg.env.action)
     if problem:
         raise RunError(f"{file}: {problem}")
+    saved = file.parent / "config.yaml"
+    if saved.is_file():  # a bare best_gains.json, without its run, is taken as it is
+        try:
+            tuned_in = compose_saved(saved)[0]
+        except ConfigError as exc:
+            raise RunError(f"{saved}: {exc}") from None
+        if (where := world_difference(tuned_in, cfg)) is not None:
+            raise RunError(
+                f"{file} was tuned in another world ({where}): tune this one "
+                "(flockctl baseline tune with the same overrides) or drop --against"
+            )
     return tuple(float(g) for g in gains), str(file)
+
+
+UNSEEN_BY_CONSTANT_GAINS = ("control", "obs")
+"""``env`` keys a constant law neither reads nor changes: its tune holds under any of them."""
+
+
+def world_difference(tuned_in: Config, cfg: Config) -> str | None:
+    """The first setting of the world (``env`` but what constant gains do not see,
+    ``scenario``, ``reward``) where a tune's config and ``cfg`` differ, as
+    ``key: tuned value here value``; None for the same world."""
+    a, b = tuned_in.model_dump(mode="json"), cfg.model_dump(mode="json")
+    for key in UNSEEN_BY_CONSTANT_GAINS:
+        a["env"].pop(key, None)
+        b["env"].pop(key, None)
+    for section in ("env", "scenario", "reward"):
+        found = _first_difference(a[section], b[section], section)
+        if found is not None:
+            return found
+    return None
+
+
+def _first_difference(x: object, y: object, path: str) -> str | None:
+    if isinstance(x, dict) and isinstance(y, dict):
+        for key in sorted(set(x) | set(y)):
+            found = _first_difference(x.get(key), y.get(key), f"{path}.{key}")
+            if found is not None:
+                return found
+        return None
+    return None if x == y else f"{path} = {x!r} there, {y!r} here"
 
 
 def evaluate_gains(

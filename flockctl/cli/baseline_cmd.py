@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from flockctl.baselines.constant import constant_run, new_run
-from flockctl.baselines.tuner import tune_rounds, tune_run
+from flockctl.baselines.tuner import TuneResult, tune_rounds, tune_run
 from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,
@@ -87,7 +87,8 @@ def tune(
 ) -> None:
     """Search the gain box for the best constant gains, then evaluate the winner.
 
-    Cross-entropy search on the tuning seeds (every round's candidates batched together),
+    CMA-ES (baseline.tuner=cmaes, restarted from a random point once a run converges) or
+    the cross-entropy method (ce) on the tuning seeds (every round's candidates batched),
     then the winner and baseline.gains on the evaluation seeds. Saves best_gains.json,
     leaderboard.csv and metrics.json in a run folder.
 
@@ -110,6 +111,7 @@ def tune(
                 "run": str(run),
                 "gains": list(best.gains),
                 "tuning_return": best.mean_return,
+                "search": out.search.summary(cfg.baseline.tune_patience),
                 "metrics": summaries(out.winner.aggregates),
                 "reference": out.reference.as_dict(),
             }
@@ -125,7 +127,20 @@ def tune(
         )
     )
     typer.echo(paired_line("tuned − baseline.gains, return", out.reference.difference))
+    typer.echo(search_line(out.search, cfg.baseline.tune_patience))
     typer.echo(f"run folder: {run}")
+
+
+def search_line(search: TuneResult, patience: int) -> str:
+    """How the search went, in one line: converged or still improving when it stopped."""
+    rounds = len(search.history)
+    gain = search.gain_over(patience)
+    if search.converged:
+        how = f"converged ({search.restarts} restart{'s' if search.restarts != 1 else ''})"
+    else:
+        how = "did not converge: raise --budget"
+    last = f"its last {patience} rounds gained {gain:+.3g}"
+    return f"search: {search.tuner}, {rounds} rounds, {how}; {last}"
 
 
 def register(parent: typer.Typer) -> None:

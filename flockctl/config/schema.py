@@ -440,10 +440,19 @@ class BaselineConfig(Strict):
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
     tune_budget: Int = Field(default=512, ge=1)
     """Tuning: candidate gain vectors evaluated in all [-]."""
+    tuner: Literal["cmaes", "ce"] = "cmaes"
+    """Tuning: the search, CMA-ES (the ``cmaes`` package, restarted from random points of the
+    box once a run converges) or the cross-entropy method."""
     tune_population: Int = Field(default=32, ge=2)
-    """Tuning: candidates per round of the cross-entropy search, batched together [-]."""
+    """Tuning: candidates per round of the search, batched together [-]."""
     tune_elite_frac: float = Field(default=0.25, gt=0, lt=1)
-    """Tuning: share of a round's best candidates that shapes the next round [-]."""
+    """Tuning, cross-entropy: share of a round's best candidates that shapes the next [-]."""
+    tune_patience: Int = Field(default=5, ge=1)
+    """Tuning, CMA-ES: a run has converged when its best gained less than tune_tolerance in
+    this many rounds (or CMA-ES's own criteria stop it); the budget left restarts it [-]."""
+    tune_tolerance: float = Field(default=0.1, ge=0)
+    """Tuning, CMA-ES: the least gain in mean return over tune_patience rounds that counts
+    as progress [return]."""
     tune_seeds: Int = Field(default=32, ge=1)
     """Tuning: episodes per candidate (seeds tune_seed_offset + k) [-]."""
     tune_seed_offset: Int = Field(default=30_000, ge=0)
