@@ -374,9 +374,10 @@ def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> 
     runs = sorted(p for p in root.glob("*/run.json")) if root.is_dir() else []
     for info_file in reversed(runs):
         try:
-            kind = read_json(info_file).get("kind")
+            data = read_json(info_file)
         except RunError:
             continue
+        kind = data.get("kind") if isinstance(data, dict) else None
         if kinds is None or kind in kinds:
             return info_file.parent
     wanted = f" of kind {', '.join(kinds)}" if kinds else ""

@@ -64,9 +64,10 @@ def test_cmaes_converges_on_a_known_quadratic_and_restarts_with_the_budget_left(
     assert again.best.gains == result.best.gains  # seeded
 
 
-def test_cmaes_converges_on_a_seeded_world_and_beats_the_cross_entropy_method() -> None:
-    """The tuning seeds make the objective deterministic: CMA-ES stops on its criterion
-    with budget left and ends at least as high as the cross-entropy search's budget."""
+def test_cmaes_converges_on_a_seeded_world_no_lower_than_the_cross_entropy_method() -> None:
+    """The tuning seeds make the objective deterministic: CMA-ES stops on its criterion with
+    budget left and ends no lower than the cross-entropy search (benchmarks/tuner.py has the
+    comparison at scale)."""
     small = ["baseline.tune_population=12", "baseline.tune_seeds=2", "baseline.tune_budget=240"]
     cma = tune(load_config(None, [*small, *WEAK, "baseline.tune_patience=3"]))
     ce = tune(load_config(None, [*small, *WEAK, "baseline.tuner=ce"]))

@@ -15,9 +15,9 @@ from typing import Any
 import numba as nb
 import numpy as np
 import pytest
-from reference import make_sim, pose, zero_gains
+from reference import make_cfg, make_sim, pose, zero_gains
 
-from flockctl.sim import SimulationDiverged
+from flockctl.sim import FlockSim, SimParams, SimulationDiverged
 from flockctl.sim import kernels as K
 
 # --------------------------------------------------------------------------------------------
@@ -317,6 +317,14 @@ def test_every_caller_compiles_the_same_step() -> None:
     sim.step(np.ones((1, 3, 5), dtype=np.float32))
     sim.step(np.ones((1, 5, 3)).transpose(0, 2, 1))
     assert len(K.step_batch.signatures) == 1
+    sim = FlockSim(SimParams.from_config(make_cfg(9)), batch=64)  # the refresh over flocks
+    sim.reset([np.random.default_rng(k) for k in range(64)])
+    for kernel in (K._refresh_alone, K._refresh_split):  # called from several kernels
+        try:
+            cached = kernel._cache._cache_file._load_index()  # numba internals
+        except AttributeError:
+            continue
+        assert len(cached) == 1, [key[0] for key in cached]
 
 
 @nb.njit(inline="always", cache=True)
@@ -369,7 +377,7 @@ def test_the_kernels_compile_ahead_in_two_processes() -> None:
     from flockctl.sim import warm
     from flockctl.sim.core import compiled
 
-    assert warm.warm(quiet=True) >= 0.0
+    assert warm.warm(quiet=True) == [0, 0]
     assert compiled()
     with pytest.raises(SystemExit, match=r"usage: python -m flockctl\.sim\.warm"):
         warm.main(["bogus"])

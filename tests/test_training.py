@@ -94,16 +94,32 @@ def test_with_nothing_learned_the_start_is_selected(runs: Path) -> None:
     )
     run = training.new_run(cfg, root=runs)
     out = training.start(cfg, run)
-    assert _rows(run / "evals.csv", "timesteps")[0] == 0.0  # the step-0 evaluation
+    # Evaluated at step 0 and, the budget being below train.eval_every, at the end.
+    assert _rows(run / "evals.csv", "timesteps") == [0.0, float(out.timesteps)]
+    start, end = _rows(run / "evals.csv", "return")
+    assert end == pytest.approx(start, rel=1e-6)  # nothing learned: the same law
     best = json.loads((run / "best.json").read_text())
-    assert best["timesteps"] == 0
+    assert best["return"] == max(start, end)
     sel = json.loads((run / "metrics.json").read_text())["selection"]
-    assert sel["checkpoint"] == "best.zip" and sel["timesteps"] == 0
+    assert sel["checkpoint"] == "best.zip" and sel["timesteps"] == best["timesteps"]
     assert sel["selection_episodes"] == 3 and sel["selection_return"] == best["return"]
     assert sel["fresh_return"] == pytest.approx(out.final.mean("return"))
     learned = [r["return"] for r in out.final.rows]
     static = [r["return"] for r in out.reference.result.rows]
     assert learned == pytest.approx(static, rel=1e-6)  # float32 actions
+
+
+def test_a_restart_from_zero_sets_the_last_attempts_best_aside(runs: Path) -> None:
+    """A trial that never reached a checkpoint trains again from 0: its step-0 evaluation
+    starts the selection afresh, the earlier attempt's best policy moved aside."""
+    cfg = load_config(SMOKE, ["train.progress=false", "eval.record_mcap=false"])
+    run = training.new_run(cfg, root=runs)
+    training.start(cfg, run)
+    shutil.rmtree(run / "checkpoints")
+    training.restart(run, ["train.eval_episodes=2"])
+    assert (run / "best.discarded.zip").is_file() and (run / "best.discarded.json").is_file()
+    assert (run / "evals" / "best.discarded").is_dir() and (run / "best.zip").is_file()
+    assert _rows(run / "evals.csv", "timesteps")[0] == 0.0
 
 
 def test_shared_policy_runs_at_another_n_and_in_another_scenario(

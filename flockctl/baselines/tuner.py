@@ -74,7 +74,8 @@ class TuneResult:
     restarts: int = 0
     """Runs of the search started after the first converged."""
     converged: bool = False
-    """Whether a run stopped on its convergence criterion before the budget ran out."""
+    """Whether the run that found the best candidate stopped on its convergence criterion
+    (CMA-ES; the cross-entropy search has none)."""
     tuner: str = "ce"
 
     @property
@@ -131,7 +132,8 @@ def tune(
     """Search the gain box for the best constant gains under ``cfg`` (``baseline.tuner``).
 
     ``baseline.tune_budget`` candidates in rounds of ``baseline.tune_population`` (the last
-    one full), each scored on ``baseline.tune_seeds`` episodes (``scorer``, default the
+    one full under CMA-ES, cut to the budget under CE), each scored on
+    ``baseline.tune_seeds`` episodes (``scorer``, default the
     simulator on the tuning seeds); seeded by ``cfg.seed``. ``on_round(k, rounds, best)``
     reports progress.
     """
@@ -184,7 +186,9 @@ def _cmaes(
     rng = np.random.default_rng(cfg.seed)
     rounds = tune_rounds(cfg)
     start = (np.clip(np.asarray(b.gains, dtype=np.float64), lo, hi) - lo) / span
-    k, runs, converged = 0, 0, False
+    k, runs = 0, 0
+    run_of_round: list[int] = []  # which run each round belongs to
+    stopped: list[bool] = []  # whether each run stopped on its criterion
     while k < rounds:
         opt = CMA(
             mean=start,
@@ -193,6 +197,7 @@ def _cmaes(
             population_size=b.tune_population,
         )
         runs += 1
+        stopped.append(False)
         run_best, stale, spread = -np.inf, 0, 1.0
         while k < rounds:
             xs = np.array([opt.ask() for _ in range(opt.population_size)])
@@ -205,11 +210,12 @@ def _cmaes(
             # which kept CMA-ES off the edges (at 256 candidates, -245 against CE's -90).
             inside = np.clip(xs, 0.0, 1.0)
             ret = board.score(k, lo + inside * span)
-            spread = max(spread, float(np.ptp(ret)), 1.0)
+            spread = max(spread, float(np.ptp(ret)))
             outside = ((xs - inside) ** 2).sum(axis=1)
             opt.tell(
                 [(x, -float(r) + spread * o) for x, r, o in zip(xs, ret, outside, strict=True)]
             )
+            run_of_round.append(runs - 1)
             k += 1
             if on_round is not None:
                 on_round(k, rounds, board.best())
@@ -218,10 +224,11 @@ def _cmaes(
             else:
                 stale += 1
             if stale >= b.tune_patience or opt.should_stop():
-                converged = True
+                stopped[-1] = True
                 break
         start = rng.uniform(0.0, 1.0, N_GAINS)  # the budget left: a fresh point of the box
-    return TuneResult(board.ranked(), board.history, runs - 1, converged, "cmaes")
+    best_run = run_of_round[board.best().round]
+    return TuneResult(board.ranked(), board.history, runs - 1, stopped[best_run], "cmaes")
 
 
 def _cross_entropy(

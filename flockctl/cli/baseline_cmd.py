@@ -135,7 +135,9 @@ def search_line(search: TuneResult, patience: int) -> str:
     """How the search went, in one line: converged or still improving when it stopped."""
     rounds = len(search.history)
     gain = search.gain_over(patience)
-    if search.converged:
+    if search.tuner == "ce":
+        how = "no convergence criterion (baseline.tuner=cmaes has one)"
+    elif search.converged:
         how = f"converged ({search.restarts} restart{'s' if search.restarts != 1 else ''})"
     else:
         how = "did not converge: raise --budget"

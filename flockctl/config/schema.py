@@ -439,7 +439,8 @@ class BaselineConfig(Strict):
     gains: Gains = (5.0, 20.0, 1.0, 0.1, 0.25)
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
     tune_budget: Int = Field(default=512, ge=1)
-    """Tuning: candidate gain vectors evaluated in all [-]."""
+    """Tuning: candidate gain vectors evaluated in all (CMA-ES rounds it up to whole
+    rounds) [-]."""
     tuner: Literal["cmaes", "ce"] = "cmaes"
     """Tuning: the search, CMA-ES (the ``cmaes`` package, restarted from random points of the
     box once a run converges) or the cross-entropy method."""

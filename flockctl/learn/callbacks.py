@@ -94,6 +94,8 @@ class Evaluations:
         self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
         self.best = -np.inf
         self.latest: dict[str, float] = {}
+        self.last_at: int | None = None
+        """Timesteps of the latest evaluation (None before the first)."""
         best_file = run / "best.json"
         if best_file.exists():  # resumed: keep beating the best so far
             self.best = float(read_json(best_file)["return"])
@@ -122,6 +124,7 @@ class Evaluations:
             **{k: res.aggregates[k].mean for k in EVAL_FIELDS[4:]},
         }
         _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
+        self.last_at = int(model.num_timesteps)
         if self.latest["return"] > self.best:
             self.best = self.latest["return"]
             save_checkpoint(model, self.run / "best.zip", self.cfg)

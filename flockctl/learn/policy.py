@@ -86,6 +86,7 @@ def evaluate_run(
     if on_start is not None:
         on_start(cfg.eval.episodes)
     record = folder / "episodes" if cfg.eval.record_mcap else None
+    torch.manual_seed(cfg.eval.seed_offset)  # sampled actions: the same draws every time
     result = evaluate(
         cfg,
         controller(model, cfg, mean_action),
@@ -95,7 +96,7 @@ def evaluate_run(
         on_episode_end=on_episode,
     )
     ref = reference(cfg, result, gains, source)
-    torch.manual_seed(cfg.eval.seed_offset)  # sampled actions: the same draws every time
+    torch.manual_seed(cfg.eval.seed_offset)
     other = evaluate(cfg, controller(model, cfg, not mean_action), eval_seeds(cfg))
     save_metrics(
         run,

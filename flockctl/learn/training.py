@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import shutil
 from collections.abc import Callable, Sequence
 from contextlib import closing
 from dataclasses import dataclass
@@ -218,7 +219,25 @@ def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = Non
         cfg = Run.open(run).config(overrides)
         write_config(run, cfg)
         trim_curves(run, 0)
+        set_aside_best(run)
         return start(cfg, run, against=against)
+
+
+BEST = ("best.zip", "best.json", "evals/best")
+"""What the periodic evaluations keep of the best policy so far."""
+
+
+def set_aside_best(run: Path) -> None:
+    """Move the best policy of an attempt that starts again from 0 to ``*.discarded`` beside
+    it: the new attempt's step-0 evaluation starts the selection afresh."""
+    for name in BEST:
+        path = run / name
+        if not path.exists():
+            continue
+        aside = path.with_name(f"{path.stem}.discarded{path.suffix}")
+        if aside.is_dir():  # an earlier attempt's
+            shutil.rmtree(aside)
+        path.replace(aside)
 
 
 def _slots(cfg: Config) -> int:
@@ -281,7 +300,8 @@ def _selection(
 ) -> dict[str, object]:
     """Which policy the final evaluation measured, and how it scored where it was chosen (the
     periodic seeds) beside where it was measured (the evaluation seeds, fresh to it)."""
-    best = read_json(run / "best.json") if chosen == "best.zip" else {}
+    kept = run / "best.json"
+    best = read_json(kept) if chosen == "best.zip" and kept.is_file() else {}
     return {
         "checkpoint": chosen,
         "timesteps": int(best.get("timesteps", timesteps)),
@@ -314,11 +334,11 @@ def _learn(
         ]
         if cfg.train.progress:
             cbs.append(ProgressBar(cfg.train.total_timesteps, evaluations))
-        if model.num_timesteps == 0 and not (run / "best.json").exists():
-            evaluations.evaluate(model)  # the start is a candidate: best.zip when none beats it
         remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
-        if remaining:
-            with stop.soft():
+        with stop.soft():
+            if resumed_from is None:  # the start is a candidate: best.zip when none beats it
+                evaluations.evaluate(model)
+            if remaining and not stop.requested:
                 model.learn(
                     remaining, callback=CallbackList(cbs), reset_num_timesteps=resumed_from is None
                 )
@@ -334,7 +354,7 @@ def _learn(
                 f"Continue with: flockctl train --resume {run}"
             )
         save_checkpoint(model, run / "final.zip", cfg)
-        if not (run / "best.zip").exists():  # budget below one evaluation period
+        if evaluations.last_at != model.num_timesteps:  # the last weights are a candidate too
             evaluations.evaluate(model)
         chosen = f"{cfg.train.final_checkpoint}.zip"
         if chosen != "final.zip":

@@ -270,8 +270,8 @@ def _refresh_flocks(
 ) -> None:
     """``refresh_batch`` with its flocks split over threads."""
     for b in nb.prange(which.shape[0]):
-        if which[b]:
-            _refresh_alone(prm, b, state, fields, work, world, obs)
+        if which[b]:  # prange's b is unsigned: as int64, _refresh_alone keeps one signature
+            _refresh_alone(prm, np.int64(b), state, fields, work, world, obs)  # type: ignore[arg-type]
 
 
 @nb.njit(fastmath=FAST, cache=True)

@@ -5,8 +5,11 @@ numba compiles a kernel on its first call and keeps the machine code in its cach
 install, or after the kernels changed, that first call costs about two minutes on one core
 of these machines, most of it in two independent halves: the fused step over flocks
 (``kernels._step_flocks``) and the per-flock refresh with the metrics. This compiles the
-two halves in two processes from the kernels' signatures (nothing is run), so the wait is
-the longer half; a kernel already in the cache is only loaded.
+two halves in two processes from the kernels' signatures (nothing is run), then the entry
+point ``step_batch`` here, whose callees are then in the cache: the wait is the longer half
+and ``step_batch``'s own compile. No kernel is compiled by both processes (numba's cache
+index of a kernel is read, changed and written back, so two writers could lose an entry). A
+kernel already in the cache is only loaded.
 
     python -m flockctl.sim.warm          # `make train` and `make test` run it first
 
@@ -41,6 +44,10 @@ def _compile(kernel: Any, *args: Any) -> None:
     """Compile ``kernel`` for the types of ``args`` (or load it from the cache)."""
     import numba
 
+    # Loading a parallel kernel from the cache links it against the threading layer's
+    # scheduler, which exists once the layer started: without this, LLVM aborts the process
+    # ("Symbol not found: allocate_sched"). get_num_threads starts it.
+    numba.get_num_threads()
     kernel.compile(tuple(numba.typeof(a) for a in args))
 
 
@@ -51,7 +58,14 @@ def _step() -> None:
     state, now, nxt, work, world, out = sim._groups
     gains = sim.gains.copy()
     _compile(K._step_flocks, sim._prm, sim._lo, sim._hi, gains, state, now, nxt, work, world, out)
-    _compile(K.step_batch, sim._prm, sim._lo, sim._hi, gains, *sim._step_args[0])
+
+
+def _entry() -> None:
+    """``step_batch``, once both halves are in the cache."""
+    from flockctl.sim import kernels as K
+
+    sim = _sim()
+    _compile(K.step_batch, sim._prm, sim._lo, sim._hi, sim.gains.copy(), *sim._step_args[0])
 
 
 def _refresh() -> None:
@@ -79,17 +93,20 @@ def _refresh() -> None:
 WORK: dict[str, Callable[[], None]] = {"step": _step, "refresh": _refresh}
 
 
-def warm(quiet: bool = False) -> float:
-    """Compile every kernel, the two halves in two processes; returns the seconds it took."""
+def warm(quiet: bool = False) -> list[int]:
+    """Compile every kernel, the two halves in two processes, then ``step_batch`` here;
+    returns the halves' exit codes."""
     t0 = time.perf_counter()
     procs = [subprocess.Popen([sys.executable, "-m", "flockctl.sim.warm", part]) for part in PARTS]
     codes = [p.wait() for p in procs]
     if any(codes):  # what did not compile here compiles on first use, as without this
         print(f"warning: compiling the kernels ahead failed (exit {codes})", file=sys.stderr)
-    took = time.perf_counter() - t0
+    else:
+        _entry()
     if not quiet:
+        took = time.perf_counter() - t0
         print(f"simulator kernels compiled or loaded in {took:.0f} s", file=sys.stderr)
-    return took
+    return codes
 
 
 def main(argv: list[str]) -> None:
