@@ -344,6 +344,25 @@ def test_a_clear_winner_is_named(tmp_path: Path) -> None:
     assert cell.difference.low == pytest.approx(10.0) and cell.improvement.mean == 1.0  # type: ignore[union-attr]
 
 
+@pytest.mark.parametrize(("collisions", "named"), [(0.1, "learned"), (0.2, "more contact")])
+def test_a_win_bought_with_contact_is_not_named(
+    tmp_path: Path, collisions: float, named: str
+) -> None:
+    """Learned 10 better on every episode, with collisions per episode at the tuned law's
+    0 + 0.1 (inside the margin) or + 0.2 (past it: a packed flock earns the flocking term)."""
+    folder = fixture_study(tmp_path)
+    for t in (folder / "trials").iterdir():
+        m = json.loads((t / "metrics.json").read_text())
+        for e, r in zip(m["episodes"], m["reference"]["episodes"], strict=True):
+            e["return"], e["collisions"] = r["return"] + 10.0, collisions
+        (t / "metrics.json").write_text(json.dumps(m))
+    report = build([folder])
+    (cell,) = report.cells
+    assert cell.winner == named
+    if named == "more contact":
+        assert "none: learned wins on return with more collisions" in markdown(report)
+
+
 def test_cells_of_two_studies_are_never_merged(tmp_path: Path) -> None:
     # Each study paired its trials with its own tuned gains: pooling them would mix references.
     one = fixture_study(tmp_path / "a")

@@ -11,7 +11,9 @@ matrices:
   (``stats.two_way``: whole training seeds and whole evaluation episodes resampled);
 - the tuned constant gains' return (the same for every seed: same seeds, same gains);
 - the paired difference learned − tuned per episode, with the same interval; a cell names a
-  winner only where that interval excludes 0, and a cell of one training seed none at all;
+  winner only where that interval excludes 0, a cell of one training seed none at all, and a
+  learned win with more collisions or incursions than the tuned law's past
+  ``CONTACT_MARGIN`` none either;
 - the median and IQM of the paired differences, and per side the episodes that ended with a
   drone stranded (not landed at ``t_max``): the tail beside the mean;
 - the probability of improvement: the share of paired episodes the learned schedule wins
@@ -42,6 +44,12 @@ from flockctl.study.plan import STUDY_FILE, Study
 
 ONE_SEED = "one seed"
 """The verdict of a cell of a single training seed."""
+MORE_CONTACT = "more contact"
+"""The verdict of a cell whose learned schedule wins on return with collisions or incursions
+risen past ``CONTACT_MARGIN``."""
+CONTACT_MARGIN = (0.1, 0.10)
+"""A learned win is named only while its mean collisions and incursions per episode stay
+within the tuned law's + max(0.1, 10 % of it): a packed flock earns the flocking term."""
 EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursions")
 """Per-episode metrics a report compares (one a run did not record summarises as empty)."""
 
@@ -89,7 +97,21 @@ class CellReport:
             return ONE_SEED
         if d is None or not d.excludes_zero or d.low is None:
             return "tie"
+        if d.low > 0 and self.contact_rose():
+            return MORE_CONTACT
         return "learned" if d.low > 0 else "tuned"
+
+    def contact_rose(self) -> bool:
+        """Whether the learned schedule's collisions or incursions per episode rose past
+        ``CONTACT_MARGIN`` over the tuned law's."""
+        floor, share = CONTACT_MARGIN
+        for key in ("collisions", "incursions"):
+            learned, tuned = self.learned.get(key), self.tuned.get(key)
+            if learned is None or tuned is None or learned.mean is None or tuned.mean is None:
+                continue
+            if learned.mean > tuned.mean + max(floor, share * tuned.mean):
+                return True
+        return False
 
 
 @dataclass

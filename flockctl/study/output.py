@@ -12,7 +12,7 @@ from typing import Any
 
 from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.runs import RunError, stamp
-from flockctl.study.gather import EPISODE_METRICS, ONE_SEED, Report
+from flockctl.study.gather import CONTACT_MARGIN, EPISODE_METRICS, MORE_CONTACT, ONE_SEED, Report
 from flockctl.study.plan import STUDY_FILE
 
 
@@ -30,6 +30,12 @@ def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
 def _verdict(winner: str) -> str:
     if winner == ONE_SEED:
         return "none: one training seed (the interval holds no seed variance)"
+    if winner == MORE_CONTACT:
+        floor, share = CONTACT_MARGIN
+        return (
+            f"none: learned wins on return with more collisions or incursions (past the "
+            f"tuned law's + max({floor:g}, {share:.0%}) per episode)"
+        )
     return "tie (interval includes 0)" if winner == "tie" else f"**{winner}**"
 
 
