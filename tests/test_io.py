@@ -505,3 +505,20 @@ def test_writer_rejects_misuse(tmp_path: Path, frames: list[StepFrame]) -> None:
     with pytest.raises(ValueError, match="closed"):
         writer.write(frames[2])
     assert read_quietly(tmp_path / "w.mcap").n_steps == 1
+
+
+def test_an_evaluation_records_its_first_seeds_only(tmp_path: Path) -> None:
+    """``record``: the first seeds' episodes are written (and read back whole); the others
+    are flown and measured, not recorded."""
+    from flockctl.measure.evaluation import constant, evaluate
+
+    cfg = Config.model_validate({"env": {"n_drones": 3, "t_max": 30}})
+    result = evaluate(
+        cfg, constant(cfg.baseline.gains), [5, 6, 7, 8], record_dir=tmp_path, record=2
+    )
+    assert len(result.rows) == 4
+    assert [p.name for p in result.files] == ["seed_000005.mcap", "seed_000006.mcap"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [p.name for p in result.files]
+    for path, row in zip(result.files, result.rows, strict=False):
+        trace = read_episode(path)
+        assert trace.complete and len(trace.step) == row["steps"] + 1  # reset, then each step

@@ -111,6 +111,7 @@ def evaluate_gains(
         constant(gains),
         eval_seeds(cfg),
         record_dir=record,
+        record=cfg.eval.record_episodes,
         metadata=mcap_metadata(run, cfg),
         on_episode_end=on_episode,
     )

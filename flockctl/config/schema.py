@@ -401,6 +401,9 @@ class TrainConfig(Strict):
     """Evaluation period [timesteps]."""
     eval_episodes: Int = Field(default=30, ge=1)
     """Episodes per periodic evaluation, the same seeds each time, step 0 included [-]."""
+    eval_record_episodes: Int = Field(default=5, ge=1)
+    """Episodes of a periodic evaluation recorded to MCAP (kept for the best), the first
+    seeds [-]."""
     eval_seed_offset: Int = Field(default=40_000, ge=0)
     """First seed of the periodic evaluations, apart from the final evaluation's [-]."""
     normalize_reward: bool = True
@@ -431,6 +434,8 @@ class EvalConfig(Strict):
     """Use the policy's deterministic action."""
     record_mcap: bool = True
     """Record evaluation episodes as MCAP files."""
+    record_episodes: Int | None = Field(default=10, ge=1)
+    """Episodes of an evaluation recorded to MCAP, the first seeds; null records all [-]."""
 
 
 class BaselineConfig(Strict):

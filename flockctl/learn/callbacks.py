@@ -112,6 +112,7 @@ class Evaluations:
             controller(model, self.cfg),
             self.seeds,
             record_dir=latest,
+            record=self.cfg.train.eval_record_episodes,
             metadata=self.metadata,
         )
         ret = res.aggregates["return"]

@@ -92,6 +92,7 @@ def evaluate_run(
         controller(model, cfg, mean_action),
         eval_seeds(cfg),
         record_dir=record,
+        record=cfg.eval.record_episodes,
         metadata=mcap_metadata(run, cfg),
         on_episode_end=on_episode,
     )

@@ -365,6 +365,7 @@ def _learn(
             controller(model, cfg, cfg.eval.deterministic),
             eval_seeds(cfg),
             record_dir=record,
+            record=cfg.eval.record_episodes,
             metadata=meta,
         )
         ref = reference(cfg, final, against[0], against[1])

@@ -119,27 +119,30 @@ def evaluate(
     seeds: Sequence[int],
     *,
     record_dir: Path | None = None,
+    record: int | None = None,
     metadata: Mapping[str, str] | None = None,
     on_episode_end: Callable[[int], None] | None = None,
 ) -> EvalResult:
     """Run one episode per seed, all batched, and measure them (docs/model.md §7).
 
-    With ``record_dir``, each episode is written to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md
-    §8) with ``metadata`` plus its seed; files are finished even if an error interrupts the run.
+    With ``record_dir``, the episodes of the first ``record`` seeds (default all) are written
+    to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md §8) with ``metadata`` plus the seed;
+    files are finished even if an error interrupts the run.
     ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
     """
     sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds))
     sim.reset([np.random.default_rng(s) for s in seeds])
     acc = EpisodeMetrics(sim, cfg)
     acc.start()
-    files = [episode_path(record_dir, s) for s in seeds] if record_dir is not None else []
+    recorded = list(seeds)[: len(seeds) if record is None else record]
+    files = [episode_path(record_dir, s) for s in recorded] if record_dir is not None else []
     with ExitStack() as stack:
         writers = []
         if files:
             from flockctl.io import EpisodeWriter  # mcap is only needed when recording
             from flockctl.io.scene import obstacle_entities
 
-            for b, (path, seed) in enumerate(zip(files, seeds, strict=True)):
+            for b, (path, seed) in enumerate(zip(files, recorded, strict=True)):
                 path.parent.mkdir(parents=True, exist_ok=True)
                 rows = sim.obstacles[b, : sim.n_obstacles[b]]
                 meta = {
@@ -156,11 +159,11 @@ def evaluate(
         while live.any():
             sim.step(controller(sim))
             acc.update(live)
-            for k in np.flatnonzero(live) if writers else ():
+            for k in np.flatnonzero(live[: len(writers)]):
                 writers[k].write(StepFrame.from_sim(sim, int(k), _step_metrics(acc, int(k))))
             ended = live & (sim.terminated | sim.truncated)
             for k in np.flatnonzero(ended):
-                if writers:
+                if k < len(writers):
                     writers[k].close()
                 done += 1
                 if on_episode_end is not None:
