@@ -118,10 +118,6 @@ class FlockSim:
         self.landed: BoolArray = np.zeros((b, n), dtype=np.bool_)
         self.t: IntArray = np.zeros(b, dtype=np.int64)
         self._order: IntArray = np.tile(np.arange(n, dtype=np.int64), (b, 1))
-        self.guidance: FloatArray = np.zeros((b, n, N_GAINS, 2))
-        self.flockmates: FloatArray = np.zeros((b, n))
-        self.guidance_prev: FloatArray = np.zeros((b, n, N_GAINS, 2))
-        self.flockmates_prev: FloatArray = np.zeros((b, n))
         self._flock_all: FloatArray = np.zeros((b, n))
         self._flock_mates: FloatArray = np.zeros((b, n))
         self.gains: FloatArray = np.zeros((b, n, N_GAINS))
@@ -138,29 +134,34 @@ class FlockSim:
         self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
         # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
-        # at least one row, so the kernels' arrays are never empty), the avoidance field of
-        # the current state and of the pre-step state (swapped like the guidance), the wind
-        # state and the gusts' draws. All zero without obstacles or wind.
+        # at least one row, so the kernels' arrays are never empty), the wind state and the
+        # gusts' draws. All zero without obstacles or wind.
         m = max(max_obstacles(self.scenario), 1)
         self.obstacles: FloatArray = np.zeros((b, m, N_OBST_COLS))
         self.n_obstacles: IntArray = np.zeros(b, dtype=np.int64)
-        self.avoidance: FloatArray = np.zeros((b, n, N_AVO))
-        self.avoidance_prev: FloatArray = np.zeros((b, n, N_AVO))
-        self.avoidance[:, :, AVO_NEAR] = np.inf
-        self.avoidance_prev[:, :, AVO_NEAR] = np.inf
         self.wind: FloatArray = np.zeros((b, K.N_WIND))
         gusty = params.env.wind.gust_std > 0
         self._noise: FloatArray = np.zeros((b, params.env.t_max if gusty else 1, 2))
+        # Two buffers of the fields of a state (kernels.F_*: guidance, flockmates, the
+        # obstacles' avoidance field): the current state's, which drive the next step's
+        # control, and the ones a step fills with the new state's. They trade places every
+        # step: ``_parity`` says which is current (the properties below).
+        self._fields: tuple[tuple[FloatArray, FloatArray, FloatArray], ...] = tuple(
+            (np.zeros((b, n, N_GAINS, 2)), np.zeros((b, n)), np.zeros((b, n, N_AVO)))
+            for _ in range(2)
+        )
+        for fields in self._fields:
+            fields[K.F_AVO][:, :, AVO_NEAR] = np.inf
+        self._parity = 0
         # The kernels' arguments after the gains, in their groups (kernels.py, "the argument
-        # groups"), for each of the two ways round the field buffers stand (they swap every
-        # step): built once, as a call unpacking 29 attributes cost a (9, 1) step 6 %.
+        # groups"), for each parity: built once, as a call unpacking 29 attributes cost a
+        # (9, 1) step 6 %.
         state = (self.positions, self.velocities, self.destinations, self.landed, self.t)
         work = (self._order, self._flock_all, self._flock_mates, self._scratch)
         world = (self.obstacles, self.n_obstacles, self.wind, self._noise)
         reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
         out = (*reports, self.terminated, self.truncated, self._status, self.obs)
-        now = (self.guidance, self.flockmates, self.avoidance)
-        nxt = (self.guidance_prev, self.flockmates_prev, self.avoidance_prev)
+        now, nxt = self._fields
         self._groups = (state, now, nxt, work, world, out)  # parity 0 (sim.warm reads them)
         self._step_args = (
             (*state, *now, *nxt, *work, *world, *out),
@@ -170,10 +171,39 @@ class FlockSim:
             (*state, *now, *work, *world, self.obs),
             (*state, *nxt, *work, *world, self.obs),
         )
-        self._parity = 0  # which way round the field buffers stand
         # Below kernels.PARALLEL_MIN_DRONES the kernels run no parallel region: nothing to pin.
         parallel = b * n >= K.PARALLEL_MIN_DRONES
         self._threads = OneThreadBelow(b * n, THREADED_MIN_DRONES if parallel else 0)
+
+    @property
+    def guidance(self) -> FloatArray:
+        """(B, N, 5, 2) the guidance vectors of the current state."""
+        return self._fields[self._parity][K.F_V]
+
+    @property
+    def flockmates(self) -> FloatArray:
+        """(B, N) each drone's flockmate count in the current state."""
+        return self._fields[self._parity][K.F_CNT]
+
+    @property
+    def avoidance(self) -> FloatArray:
+        """(B, N, 4) the obstacles' avoidance field of the current state."""
+        return self._fields[self._parity][K.F_AVO]
+
+    @property
+    def guidance_prev(self) -> FloatArray:
+        """(B, N, 5, 2) the guidance that produced the last step's control."""
+        return self._fields[1 - self._parity][K.F_V]
+
+    @property
+    def flockmates_prev(self) -> FloatArray:
+        """(B, N) the flockmate counts that produced the last step's control."""
+        return self._fields[1 - self._parity][K.F_CNT]
+
+    @property
+    def avoidance_prev(self) -> FloatArray:
+        """(B, N, 4) the avoidance field that produced the last step's control."""
+        return self._fields[1 - self._parity][K.F_AVO]
 
     @property
     def drone_rewards(self) -> FloatArray:
@@ -239,11 +269,7 @@ class FlockSim:
             flagged = K.step_batch(
                 self._prm, self._lo, self._hi, gains, *self._step_args[self._parity]
             )
-        # The kernel wrote the new state's guidance into the *_prev buffers: swap the names.
-        self.guidance, self.guidance_prev = self.guidance_prev, self.guidance
-        self.flockmates, self.flockmates_prev = self.flockmates_prev, self.flockmates
-        self.avoidance, self.avoidance_prev = self.avoidance_prev, self.avoidance
-        self._parity ^= 1
+        self._parity ^= 1  # the kernel filled the other buffers with the new state's fields
         if flagged:
             self._raise_status(gains)
 
