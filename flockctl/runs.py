@@ -244,8 +244,8 @@ def write_config(run: Path, cfg: Config) -> None:
     tmp.replace(run / "config.yaml")
 
 
-KIND_NAMES = {"train": "training", "tune": "tune", "baseline": "baseline"}
-"""How an error names a run of each kind."""
+KIND_NAMES = {"train": "training"}
+"""How an error names a run of a kind, where not by the kind itself."""
 
 
 _TYPE_NAMES = {int: "an integer", str: "a string", list: "a list"}
@@ -357,10 +357,6 @@ class Run:
     def config(self, overrides: Sequence[str] = ()) -> Config:
         """The resolved config the run was made with, with ``overrides`` (group swaps too)."""
         return compose_saved(self.path / "config.yaml", overrides)[0]
-
-    def reread(self) -> Run:
-        """The run with ``run.json`` as it is now (after a write)."""
-        return Run.open(self.path)
 
 
 def status(run: Path) -> Status:

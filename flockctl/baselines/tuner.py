@@ -115,8 +115,8 @@ def score(cfg: Config, candidates: FloatArray, seeds: list[int]) -> tuple[FloatA
 
 
 def tune_rounds(cfg: Config) -> int:
-    """How many rounds ``tune`` runs: the budget in rounds of the population, the last one
-    full."""
+    """How many rounds ``tune`` runs: the budget in rounds of the population, rounded up (the
+    last round full under CMA-ES, cut to the budget under CE)."""
     return math.ceil(cfg.baseline.tune_budget / cfg.baseline.tune_population)
 
 
@@ -150,22 +150,30 @@ class _Board:
         self.scorer = scorer or (lambda cand: score(cfg, cand, seeds))
         self.candidates: list[Candidate] = []
         self.history: list[float] = []
+        self._best: Candidate | None = None
 
     def score(self, k: int, cand: FloatArray) -> FloatArray:
         """Score round k's candidates; returns their mean returns."""
         ret, arr = self.scorer(cand)
-        self.candidates += [
+        scored = [
             Candidate(k, tuple(map(float, c)), float(r), float(a))
             for c, r, a in zip(cand, ret, arr, strict=True)
         ]
-        self.history.append(max(c.mean_return for c in self.candidates))
+        self.candidates += scored
+        self._best = max([*([self._best] if self._best else []), *scored], key=_return)
+        self.history.append(self._best.mean_return)
         return ret
 
     def best(self) -> Candidate:
-        return max(self.candidates, key=lambda c: c.mean_return)
+        assert self._best is not None, "no round scored yet"
+        return self._best
 
     def ranked(self) -> list[Candidate]:
-        return sorted(self.candidates, key=lambda c: c.mean_return, reverse=True)
+        return sorted(self.candidates, key=_return, reverse=True)
+
+
+def _return(c: Candidate) -> float:
+    return c.mean_return
 
 
 def _box(cfg: Config) -> tuple[FloatArray, FloatArray]:

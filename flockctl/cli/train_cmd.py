@@ -37,7 +37,7 @@ def command(
         conf_arg, items = split_args(conf, overrides)
         if conf_arg is not None:
             raise ConfigError(f"--resume continues with the run's own config; drop CONF ({conf})")
-        outcome = training.resume(resume, items, on_ready=lambda p: _started(p.run, p.steps))
+        outcome = training.resume(resume, items, on_ready=lambda p: _started(p.run.path, p.steps))
     else:
         cfg, source = load(conf, overrides)
         for warning in training.preflight(cfg):

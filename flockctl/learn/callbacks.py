@@ -93,12 +93,15 @@ class Evaluations:
         self.metadata = metadata
         self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
         self.best = -np.inf
+        self.best_at: int | None = None
+        """Timesteps of the best evaluation so far (None before the first)."""
         self.latest: dict[str, float] = {}
         self.last_at: int | None = None
         """Timesteps of the latest evaluation (None before the first)."""
         best_file = run / "best.json"
         if best_file.exists():  # resumed: keep beating the best so far
-            self.best = float(read_json(best_file)["return"])
+            kept = read_json(best_file)
+            self.best, self.best_at = float(kept["return"]), int(kept["timesteps"])
 
     def evaluate(self, model: BaseAlgorithm) -> EvalResult:
         """Evaluate ``model``'s policy on the periodic seeds; log it; keep it if best.
@@ -127,7 +130,7 @@ class Evaluations:
         _append_csv(self.run / "evals.csv", EVAL_FIELDS, row)
         self.last_at = int(model.num_timesteps)
         if self.latest["return"] > self.best:
-            self.best = self.latest["return"]
+            self.best, self.best_at = self.latest["return"], int(model.num_timesteps)
             save_checkpoint(model, self.run / "best.zip", self.cfg)
             write_json(self.run / "best.json", {"timesteps": model.num_timesteps, **self.latest})
             shutil.rmtree(best_dir, ignore_errors=True)

@@ -67,7 +67,6 @@ from flockctl.runs import (
     create_run,
     locked,
     mcap_metadata,
-    read_json,
     running,
     save_metrics,
     update_info,
@@ -150,9 +149,10 @@ def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ..
 
 @dataclass(frozen=True)
 class ResumePlan:
-    """A resume that passed every check: the run, its new config, the model at ``steps``."""
+    """A resume that passed every check: the run (its ``run.json`` as read for the checks),
+    its new config, the model at ``steps``."""
 
-    run: Path
+    run: Run
     cfg: Config
     overrides: tuple[str, ...]
     model: BaseAlgorithm
@@ -178,7 +178,7 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
         )
     model = _model(cfg, run)
     steps = restore(model, run / "checkpoints", cfg)
-    return ResumePlan(run, cfg, tuple(overrides), model, steps)
+    return ResumePlan(handle, cfg, tuple(overrides), model, steps)
 
 
 def resume(
@@ -199,7 +199,7 @@ def resume(
         write_config(run, plan.cfg)
         trim_curves(run, plan.steps)
         resumes = [
-            *Run.open(run).info.resumes,
+            *plan.run.info.resumes,
             {
                 "from": plan.steps,
                 "overrides": list(overrides),
@@ -296,16 +296,15 @@ def _logger(cfg: Config, run: Path) -> Logger:
 
 
 def _selection(
-    run: Path, chosen: str, timesteps: int, evaluations: Evaluations, final: EvalResult
+    chosen: str, timesteps: int, evaluations: Evaluations, final: EvalResult
 ) -> dict[str, object]:
     """Which policy the final evaluation measured, and how it scored where it was chosen (the
     periodic seeds) beside where it was measured (the evaluation seeds, fresh to it)."""
-    kept = run / "best.json"
-    best = read_json(kept) if chosen == "best.zip" and kept.is_file() else {}
+    best = chosen == "best.zip" and evaluations.best_at is not None
     return {
         "checkpoint": chosen,
-        "timesteps": int(best.get("timesteps", timesteps)),
-        "selection_return": best.get("return"),
+        "timesteps": evaluations.best_at if best else timesteps,
+        "selection_return": evaluations.best if best else None,
         "selection_episodes": len(evaluations.seeds),
         "fresh_return": final.mean("return"),
         "fresh_episodes": len(final.rows),
@@ -376,7 +375,7 @@ def _learn(
             checkpoint=chosen,
             timesteps=model.num_timesteps,
             deterministic=cfg.eval.deterministic,
-            selection=_selection(run, chosen, model.num_timesteps, evaluations, final),
+            selection=_selection(chosen, model.num_timesteps, evaluations, final),
             reference=ref.as_dict(),
         )
     return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref)
