@@ -65,3 +65,12 @@ def test_two_way_draws_whole_training_seeds() -> None:
     frac = np.random.default_rng(1).random((5, 10)) > 0.7
     lo, hi = two_way(frac.astype(float))
     assert 0.0 <= lo <= frac.mean() <= hi <= 1.0
+
+
+def test_a_paired_line_calls_float32_rounding_the_same_law_not_better() -> None:
+    from flockctl.cli._report import paired_line
+
+    rounding = Summary(2.5e-7, 2.5e-7, 1e-7, 1.7e-7, 3.3e-7, 10)
+    assert "the same law" in paired_line("return", rounding)
+    assert "(better)" in paired_line("return", Summary(2.0, 2.0, 1.0, 0.5, 3.5, 10))
+    assert "includes 0" in paired_line("return", Summary(0.1, 0.1, 1.0, -0.5, 0.7, 10))

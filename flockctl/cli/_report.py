@@ -138,15 +138,21 @@ def progress_bar(what: str, total: int | None = None, quiet: bool = False) -> It
         bar.stop()
 
 
+ROUNDING = 1e-3
+"""|paired difference| of return below which two controllers fly the same law: a policy at
+its start is the constant law in float32 actions, 1e-7 of return apart (not "better")."""
+
+
 def paired_line(what: str, diff: Summary) -> str:
     """One line for a paired difference: mean and 95 % interval, and whether it excludes 0."""
     if not diff.n or diff.mean is None or diff.low is None or diff.high is None:
         return f"{what}: no episodes"
-    verdict = (
-        ("better" if diff.low > 0 else "worse")
-        if diff.excludes_zero
-        else ("no significant difference: the interval includes 0")
-    )
+    if max(abs(diff.low), abs(diff.high)) < ROUNDING:
+        verdict = "the same law: the difference is float32 rounding"
+    elif diff.excludes_zero:
+        verdict = "better" if diff.low > 0 else "worse"
+    else:
+        verdict = "no significant difference: the interval includes 0"
     return f"{what}: {diff.mean:+.4g} [{diff.low:+.4g}, {diff.high:+.4g}] per seed ({verdict})"
 
 
