@@ -3,13 +3,16 @@
 For each world, the default experiment's policy at step 0 (``agent.init_gains: reference``,
 so its mean action is exactly ``baseline.gains``) flies the same seeds as the constant
 gains, once with its mean action (what ``eval`` flies) and once sampled (what training's
-rollouts fly, SB3's Gaussian clipped to the gain box). A policy distribution without a clip
-bias keeps the sampled row near the mean row; the target is within 5 % of the return.
+rollouts fly), for every variant of the action distribution: SB3's Gaussian clipped to the
+gain box, the tanh-squashed Gaussian (``agent.distribution=squashed``, docs/model.md §5.1),
+gSDE. A distribution without a clip bias keeps the sampled row near the mean row; the
+target is within 5 % of the return in every world.
 
-    python benchmarks/exploration.py                     # uniform, nofly, city; 30 seeds
-    python benchmarks/exploration.py --worlds nofly --episodes 50 agent.log_std_init=-2
+    python benchmarks/exploration.py                     # every world, 100 seeds
+    python benchmarks/exploration.py --worlds nofly --episodes 30 \
+        --variants "agent.distribution=squashed agent.log_std_init=-1"
 
-Extra arguments are config overrides (e.g. another ``agent.log_std_init``).
+Extra arguments are config overrides applied to every variant.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from flockctl.sim import GAIN_NAMES
 
 WORLDS = {
     "uniform": [],
+    "crossing": ["scenario=crossing"],
+    "corridor": ["scenario=corridor"],
     "nofly": ["scenario=nofly"],
     "city": ["scenario=city"],
     "windy": ["env=windy"],
@@ -47,27 +52,41 @@ def _row(name: str, rows: list[dict[str, object]], base: float | None) -> str:
     )
 
 
+VARIANTS = (
+    "agent.distribution=gaussian agent.log_std_init=-1",
+    "agent.distribution=squashed agent.log_std_init=-1",
+    "agent.distribution=squashed agent.log_std_init=-1.5",
+    "agent.distribution=squashed agent.log_std_init=-2",
+    "agent.distribution=gaussian agent.params.use_sde=true agent.log_std_init=-3",
+)
+"""Each a set of overrides; the shipped default (conf/agent/ppo.yaml) is among them."""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--worlds", default="uniform,nofly,city")
-    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--worlds", default=",".join(WORLDS))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS))
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
     seeds = seeds_from(SEED_OFFSET, args.episodes)
     print(f"  {'controller':<32} {'return':>9} {'vs const':>9} {'arrival':>8} {'steps':>6}   "
           f"mean applied gains [{', '.join(GAIN_NAMES)}]")  # fmt: skip
     for world in args.worlds.split(","):
-        cfg = load_config(None, [*WORLDS[world], *args.overrides])
-        print(f"{world} (log_std_init {cfg.agent.log_std_init}, {args.episodes} seeds)")
-        base_rows = evaluate(cfg, constant(cfg.baseline.gains), seeds).rows
+        base_cfg = load_config(None, [*WORLDS[world], *args.overrides])
+        print(f"{world} ({args.episodes} seeds)")
+        base_rows = evaluate(base_cfg, constant(base_cfg.baseline.gains), seeds).rows
         base = float(np.mean([r["return"] for r in base_rows]))
-        print(_row(f"constant {list(cfg.baseline.gains)}", base_rows, None))
-        model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-        mean_rows = evaluate(cfg, controller(model, cfg, True), seeds).rows
-        print(_row("step-0 policy, mean action", mean_rows, base))
-        torch.manual_seed(0)
-        sampled = evaluate(cfg, controller(model, cfg, False), seeds).rows
-        print(_row("step-0 policy, sampled", sampled, base))
+        print(_row(f"constant {list(base_cfg.baseline.gains)}", base_rows, None))
+        for variant in args.variants:
+            cfg = load_config(None, [*WORLDS[world], *variant.split(), *args.overrides])
+            model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+            print(f"  {variant}")
+            mean_rows = evaluate(cfg, controller(model, cfg, True), seeds).rows
+            print(_row("  step-0 policy, mean action", mean_rows, base))
+            torch.manual_seed(0)
+            sampled = evaluate(cfg, controller(model, cfg, False), seeds).rows
+            print(_row("  step-0 policy, sampled", sampled, base), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-# The paper's setup: its reward (constants corrected, SPEC §3.1), centralised A2C, sigmoid.
+# The paper's setup: its reward (constants corrected, docs/model.md §3.1), centralised A2C, sigmoid.
 defaults:
   - env: default
   - scenario: uniform

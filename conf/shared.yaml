@@ -1,4 +1,4 @@
-# Decentralised: one per-drone policy shared by all drones, delivery reward, PPO (SPEC §3.3).
+# Decentralised: one per-drone policy shared by all drones, delivery reward, PPO (docs/model.md §3.3).
 defaults:
   - env: default
   - scenario: uniform

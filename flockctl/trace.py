@@ -33,11 +33,13 @@ ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
     "obstacle_vector": (2,),
     "inside": (),
     "incursion": (),
+    "collision": (),
 }
 STEP_VECTORS: dict[str, tuple[int, ...]] = {"wind": (2,)}
 """Per-step (not per-drone) array fields of a frame, with their shapes."""
-OPTIONAL_FIELDS = ("obstacle_vector", "inside", "incursion", "wind")
-"""Fields of docs/model.md §11, absent from files written before them: read back as zeros."""
+OPTIONAL_FIELDS = ("obstacle_vector", "inside", "incursion", "wind", "collision")
+"""Fields of docs/model.md §11 and the collision term (§3.2), absent from files written before
+them: read back as zeros."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,7 @@ class StepFrame:
     obstacle_vector: FloatArray  # (N, 2) V_O of the pre-step state [1/m] (docs/model.md §11.1)
     inside: BoolArray  # (N,) airborne during the step and inside an obstacle after it
     incursion: FloatArray  # (N,) incursion penalty paid
+    collision: FloatArray  # (N,) collision penalty paid (docs/model.md §3.2)
     wind: FloatArray  # (2,) wind acceleration w(t) of the step [m/s²] (§11.2)
     metrics: dict[str, float] = field(
         default_factory=dict
@@ -98,6 +101,7 @@ class StepFrame:
             if first
             else ((sim.avoidance[b, :, 3] > 0) & (~sim.landed[b] | sim.new_landed[b])),
             incursion=zeros if first else terms[:, K.TERM_INCURSION].copy(),
+            collision=zeros if first else terms[:, K.TERM_COLLISION].copy(),
             wind=sim.wind[b, K.WIND_USED_X : K.WIND_USED_Y + 1].copy()
             if not first
             else np.zeros(2),

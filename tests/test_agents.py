@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from flockctl.config import load_config
+from flockctl.config import ConfigError, load_config
 from flockctl.envs.vec import make_vec_env
 from flockctl.learn.agents import (
     LAYOUT_MEMBER,
@@ -86,13 +86,65 @@ def test_a_reference_start_is_the_given_gains_for_every_observation(algo: str) -
     cfg = load_config(SMOKE, [f"agent={algo}", "agent.init_gains=reference"])
     gains = (0.0, 20.0, 1.0, 0.3, 0.25)  # K_a at its lower limit, K_s at its upper
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1), reference=gains)
+    # PPO's preset squashes: an edge gain starts 5e-5 of the box inside it (docs/model.md §5.1)
+    edge = 1.1e-3 if cfg.agent.squashed else 1e-5
     obs = np.random.default_rng(0).normal(0.0, 50.0, (64, *model.observation_space.shape))
     act = controller(model, cfg)  # type: ignore[arg-type]
     sim = FlockSim(SimParams.from_config(cfg), batch=4)  # type: ignore[arg-type]
     sim.reset([np.random.default_rng(k) for k in range(4)])
-    np.testing.assert_allclose(act(sim), np.broadcast_to(gains, (4, 9, 5)), atol=1e-5)
+    np.testing.assert_allclose(act(sim), np.broadcast_to(gains, (4, 9, 5)), atol=edge)
     mean, _ = model.predict(obs.astype(np.float32), deterministic=True)
     assert np.ptp(mean, axis=0).max() == 0.0  # the same action whatever the observation
+
+
+EDGE_GAINS = (0.0, 20.0, 1.0, 0.1, 0.25)
+"""K_a at its lower limit, K_s at its upper, K_c and K_d a few hundredths of the box above 0."""
+
+
+@pytest.mark.parametrize("algo", ["ppo", "a2c"])
+def test_a_squashed_policy_samples_inside_the_box_around_its_mean(algo: str) -> None:
+    """agent.distribution=squashed: the mean action is the reference (to 5e-5 of the box at
+    its edges), samples lie inside the box with finite log-probabilities (no NaN at an edge),
+    their median is the mean action and nothing is clipped: the rollouts fly the law that
+    ``eval`` judges, with noise that shrinks toward an edge."""
+    cfg = load_config(
+        SMOKE, [f"agent={algo}", "agent.init_gains=reference", "agent.distribution=squashed"]
+    )
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1), reference=EDGE_GAINS)
+    obs = torch.as_tensor(
+        np.random.default_rng(0).normal(0.0, 50.0, (4000, *model.observation_space.shape)),
+        dtype=torch.float32,
+    )
+    with torch.no_grad():
+        dist = model.policy.get_distribution(obs)
+        mean = dist.mode()
+        samples = dist.sample()
+        logp = model.policy.get_distribution(obs).log_prob(samples)
+    gains = lambda a: 10.0 * (a.numpy().reshape(-1, 9, 5) + 1.0)  # noqa: E731 (0-20 box)
+    np.testing.assert_allclose(gains(mean), np.broadcast_to(EDGE_GAINS, (4000, 9, 5)), atol=1.1e-3)
+    assert torch.all(samples.abs() <= 1.0) and torch.isfinite(logp).all()
+    g = gains(samples)
+    np.testing.assert_allclose(np.median(g, axis=(0, 1)), EDGE_GAINS, rtol=0.05, atol=1.1e-3)
+    assert g[..., 3].min() > 0.0 and g[..., 1].max() <= 20.0  # K_c never clipped to 0
+    spread = np.percentile(g, 90, axis=(0, 1)) - np.percentile(g, 10, axis=(0, 1))
+    assert spread[3] < 0.2 * spread[2]  # K_c = 0.1 is shaken a fraction of what K_al = 1 is
+
+
+def test_a_squashed_checkpoint_is_not_flown_as_a_gaussian_one(tmp_path: Path) -> None:
+    squashed = load_config(SMOKE, ["agent.distribution=squashed"])
+    model = build_model(squashed, make_vec_env(squashed, n_flocks=1))
+    save_checkpoint(model, tmp_path / "s.zip", squashed)
+    plain = load_config(SMOKE, ["agent.distribution=gaussian"])
+    with pytest.raises(LayoutMismatch, match="trained for ppo, squashed actions, central"):
+        load_weights(build_model(plain, make_vec_env(plain, n_flocks=1)), tmp_path / "s.zip", plain)
+    load_weights(
+        build_model(squashed, make_vec_env(squashed, n_flocks=1)), tmp_path / "s.zip", squashed
+    )
+
+
+def test_sac_cannot_be_asked_for_an_unsquashed_gaussian() -> None:
+    with pytest.raises(ConfigError, match="distribution: sac always squashes"):
+        load_config(SMOKE, ["agent=sac", "agent.distribution=gaussian"])
 
 
 def test_model_arguments_record_the_batch_size_sb3_gets() -> None:
@@ -115,7 +167,7 @@ def test_a_checkpoint_of_another_algorithm_is_refused_naming_both(tmp_path: Path
         load_weights(target, tmp_path / "a2c.zip", ppo)
     msg = str(info.value)
     assert "trained for a2c, central control, N = 9, observation paper-15" in msg
-    assert "this config asks for ppo, central control, N = 9, observation paper-15" in msg
+    assert "asks for ppo, squashed actions, central control, N = 9, observation paper-15" in msg
     shared = load_config(SMOKE, ["env.control=shared", "env.obs.frame=relative"])
     with pytest.raises(LayoutMismatch, match="shared control, observation relative-13"):
         load_weights(
@@ -199,3 +251,9 @@ def test_even_minibatch_splits_the_rollout() -> None:
     assert even_minibatch(1024, 1152) == 1024  # central: one minibatch
     assert even_minibatch(2304, 1024) == 1152
     assert all(r % even_minibatch(r, t) == 0 for r in (640, 1000, 4608) for t in (64, 300))
+
+
+def test_gsde_and_the_squashed_distribution_are_not_combined() -> None:
+    cfg = load_config(SMOKE, ["agent.distribution=squashed", "agent.params.use_sde=true"])
+    with pytest.raises(ConfigError, match=r"agent\.params\.use_sde: gSDE brings its own"):
+        build_model(cfg, make_vec_env(cfg, n_flocks=1))

@@ -183,7 +183,7 @@ def test_json_documents(cli: Cli, runs: Path) -> None:
     assert doc["gains"] == [5, 20, 1, 0.1, 0.25] and doc["metrics"]["return"]["n"] == 2
     assert base.err == ""  # no progress bar with --json
     audit = json.loads(cli("reward", "audit", SMOKE, "--json").out)
-    assert [s["strategy"] for s in audit["strategies"]] == ["straight", "loiter", "never"]
+    assert [s["strategy"] for s in audit["strategies"]] == ["straight", "loiter", "never", "pack"]
     small = ["baseline.tune_population=4", "baseline.tune_seeds=1", "eval.record_mcap=false"]
     tune = cli("baseline", "tune", SMOKE, "--budget", "4", "--episodes", "1", "--json", *small)
     doc = json.loads(tune.out)
@@ -297,7 +297,10 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
         (["eval", central, "--checkpoint", str(tmp / "missing.zip")], "checkpoint not found"),
         (["eval", central, "--checkpoint", str(cut)], "truncated or corrupt"),
         (["eval", central, "--checkpoint", pickled], "truncated or corrupt"),
-        (["eval", central, "env.n_drones=4"], "trained for ppo, central control, N = 9"),
+        (
+            ["eval", central, "env.n_drones=4"],
+            "trained for ppo, squashed actions, central control, N = 9",
+        ),
         (["eval", central, "scenario=nope"], "unknown option 'nope' for group 'scenario'"),
         (["eval", central, "reward=paper", "reward.landing_bonus=1"], "not a setting"),
         (["plot", str(tmp / "nope")], "run folder not found"),

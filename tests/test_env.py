@@ -26,7 +26,7 @@ STEP_KEYS = STATE_KEYS | {
     "inside",
     "wind",
 }
-TERM_KEYS = {"flock", "endpoint", "penalty", "arrival", "incursion", "total"}
+TERM_KEYS = {"flock", "endpoint", "penalty", "arrival", "incursion", "collision", "total"}
 
 
 def flat_info(info: dict[str, Any]) -> dict[str, Any]:

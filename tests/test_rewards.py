@@ -245,3 +245,29 @@ def test_delivery_airborne_costs_landed_free(scene: tuple[np.ndarray, ...]) -> N
                 assert total < 0.0
         if sim.terminated[0]:
             break
+
+
+def test_the_collision_penalty_by_hand() -> None:
+    """delivery's reward.collision_penalty: an airborne drone pays it for every other airborne
+    drone closer than env.collision_radius (0.5 m) after the step; with it at 0 (the default)
+    the rewards are the same bit for bit, and the paper's preset has no such key."""
+    p = np.array([(10.0, 10.0), (10.3, 10.0), (10.0, 10.4), (10.0, 9.8)])
+    g = np.array([(90.0, 90.0), (10.0, 90.0), (90.0, 10.0), (10.0, 9.9)])  # drone 3 lands
+    priced = make_sim(4, reward={"collision_penalty": 2.0})
+    free = make_sim(4, reward={"collision_penalty": 0.0})
+    for s in (priced, free):
+        pose(s, p, g)
+        s.step(zero_gains(s))
+    # 0–1 at 0.3 m and 0–2 at 0.4 m are in contact, 1–2 at 0.5 m is not (strictly closer);
+    # drone 3, 0.2 m from drone 0, lands in this step: on the ground it touches no one
+    np.testing.assert_array_equal(priced.terms[0, :, K.TERM_COLLISION], [4.0, 2.0, 2.0, 0.0])
+    assert free.terms[0, :, K.TERM_COLLISION].tolist() == [0.0] * 4
+    np.testing.assert_allclose(
+        priced.drone_rewards[0], free.drone_rewards[0] - [4.0, 2.0, 2.0, 0.0], rtol=0, atol=1e-12
+    )
+    paper = make_sim(4, reward={"preset": "paper"})  # no such term: the paper's reward
+    pose(paper, p, g)
+    paper.step(zero_gains(paper))
+    assert paper.terms[0, :, K.TERM_COLLISION].tolist() == [0.0] * 4
+    with pytest.raises(Exception, match="collision_penalty"):
+        make_sim(4, reward={"preset": "paper", "collision_penalty": 1.0})

@@ -106,7 +106,8 @@ def test_with_nothing_learned_the_start_is_selected(runs: Path) -> None:
     assert sel["fresh_return"] == pytest.approx(out.final.mean("return"))
     learned = [r["return"] for r in out.final.rows]
     static = [r["return"] for r in out.reference.result.rows]
-    assert learned == pytest.approx(static, rel=1e-6)  # float32 actions
+    # float32 actions, and the squashed start 5e-5 of the box inside K_s = 20 (its edge)
+    assert learned == pytest.approx(static, rel=1e-5)
 
 
 def test_a_restart_from_zero_sets_the_last_attempts_best_aside(runs: Path) -> None:
@@ -150,7 +151,10 @@ def test_a_central_checkpoint_at_another_n_is_one_clear_error(
     res = cli("eval", str(run), "env.n_drones=4")  # type: ignore[operator]
     assert res.code == 2 and res.out == ""
     assert res.err.count("\n") == 1 and res.err.startswith("error: checkpoint ")
-    assert "trained for ppo, central control, N = 9" in res.err and "N = 4" in res.err
+    assert (
+        "trained for ppo, squashed actions, central control, N = 9" in res.err
+        and "N = 4" in res.err
+    )
     assert _tree(run) == before  # nothing written
 
 

@@ -1,1 +1,1 @@
-# Reward audit: 10 episodes per scripted strategy, loiterers land from step 720 (SPEC §3.2).
+# Reward audit: 10 episodes per scripted strategy, loiterers land from step 720 (docs/model.md §3.2).

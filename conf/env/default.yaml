@@ -1,1 +1,1 @@
-# The default world (SPEC §9.1): 9 drones on a 100 m × 100 m map, all schema defaults.
+# The default world (docs/model.md §9.1): 9 drones on a 100 m × 100 m map, all schema defaults.

@@ -1,2 +1,2 @@
-# Starts and destinations uniform over the map, inside the margin (SPEC §2.6).
+# Starts and destinations uniform over the map, inside the margin (docs/model.md §2.6).
 name: uniform

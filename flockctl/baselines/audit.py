@@ -1,13 +1,18 @@
 """Reward audit: score scripted strategies under a reward config, side by side (docs/model.md §3.2).
 
-A reward is only as good as the behaviour it ranks first. Three scripted controllers fly the
-same seeded scenes:
+A reward is only as good as the behaviour it ranks first. Scripted controllers fly the same
+seeded scenes:
 
 - ``straight``: the constant ``baseline.gains`` for every drone and step; lands early.
 - ``loiter``: the same flight, but a drone that comes within ``audit.loiter_distance`` of its
   destination brakes (pure damping) and hovers there, airborne, until step
   ``audit.loiter_until``; then it flies in with the baseline gains and lands late.
 - ``never``: pure damping from the start; the drones hover at their starts and never arrive.
+- ``pack``: ``baseline.gains`` with K_s at its lower limit and K_c raised to
+  ``audit.pack_cohesion``: nothing keeps the drones apart and cohesion pulls them together,
+  so the flock flies packed, drones in contact; the flocking term ``exp(−k_f d)`` pays most
+  at d = 0, and ``reward.collision_penalty`` can be seen to make contact cost more than it
+  pays.
 - ``through`` (worlds with obstacles only): ``baseline.gains`` with K_s = 0, so neither
   flockmates nor the obstacles' field push a drone aside: it flies straight through no-fly
   zones and blocks, and the incursion penalty can be seen to make going round them pay.
@@ -25,11 +30,11 @@ import numpy as np
 from flockctl.config import Config
 from flockctl.measure.evaluation import Controller, EvalResult, constant, evaluate, seeds_from
 from flockctl.sim import FlockSim
-from flockctl.sim.layout import K_D, K_S, N_GAINS
+from flockctl.sim.layout import K_C, K_D, K_S, N_GAINS
 from flockctl.sim.params import has_obstacles
 from flockctl.types import FloatArray
 
-STRATEGIES = ("straight", "loiter", "never", "through")
+STRATEGIES = ("straight", "loiter", "never", "pack", "through")
 
 
 def _brake(sim: FlockSim) -> FloatArray:
@@ -64,10 +69,14 @@ def never(sim: FlockSim) -> FloatArray:
 
 def controllers(cfg: Config) -> dict[str, Controller]:
     """The scripted strategies of the audit, by name (``through`` in worlds with obstacles)."""
+    pack = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
+    pack[K_S] = cfg.env.action.low[K_S]
+    pack[K_C] = np.clip(cfg.audit.pack_cohesion, cfg.env.action.low[K_C], cfg.env.action.high[K_C])
     out = {
         "straight": constant(np.asarray(cfg.baseline.gains)),
         "loiter": loiter(cfg),
         "never": never,
+        "pack": constant(pack),
     }
     if has_obstacles(cfg.scenario):
         through = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
@@ -85,6 +94,8 @@ class AuditRow:
     std_return: float
     arrival: float  # mean fraction of drones landed at the end
     steps: float  # mean episode length
+    collisions: float  # mean contacts per episode (pairs coming closer than collision_radius)
+    return_collision: float  # mean collision penalty paid per episode (docs/model.md §3.2)
 
     @classmethod
     def of(cls, strategy: str, result: EvalResult) -> AuditRow:
@@ -95,6 +106,8 @@ class AuditRow:
             std_return=result.aggregates["return"].std or 0.0,
             arrival=result.mean("arrival_fraction"),
             steps=result.mean("steps"),
+            collisions=result.mean("collisions"),
+            return_collision=result.mean("return_collision"),
         )
 
 

@@ -52,7 +52,7 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
         title=f"reward audit: preset {cfg.reward.preset}, {cfg.env.n_drones} drones, "
         f"{cfg.audit.episodes} seeds from {cfg.audit.seed_offset}"
     )
-    for col in ("strategy", "return (mean ± std)", "arrival", "steps", "rank"):
+    for col in ("strategy", "return (mean ± std)", "arrival", "steps", "contacts", "paid", "rank"):
         table.add_column(col, justify="left" if col == "strategy" else "right", no_wrap=True)
     for r in rows:
         table.add_row(
@@ -60,6 +60,8 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
             f"{r.mean_return:.1f} ± {r.std_return:.1f}",
             f"{r.arrival:.2f}",
             f"{r.steps:.0f}",
+            f"{r.collisions:.1f}",
+            f"{r.return_collision:.1f}",
             str(ranked.index(r) + 1),
         )
     show(table)

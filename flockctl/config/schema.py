@@ -317,6 +317,10 @@ class DeliveryReward(_RewardBase):
     """Endpoint weight w_e [-]."""
     landing_bonus: float = Field(default=10.0, ge=0)
     """Reward on a drone's landing step [-]."""
+    collision_penalty: float = Field(default=1.0, ge=0)
+    """Subtracted from an airborne drone's reward on every step, for every other airborne
+    drone closer than env.collision_radius; at w_f or more a contact costs more than the
+    flocking term can pay for it at any N (docs/model.md §3.2) [-]."""
 
 
 REWARD_PRESETS: dict[str, type[_RewardBase]] = {"paper": PaperReward, "delivery": DeliveryReward}
@@ -388,6 +392,25 @@ class AgentConfig(Strict):
     log_std_init: float | None = Field(default=-1.0, ge=-10, le=2)
     """Initial log standard deviation of the Gaussian policy (PPO, A2C, SAC) [-]; null keeps
     the algorithm's default."""
+    distribution: Literal["gaussian", "squashed"] | None = None
+    """PPO's and A2C's action distribution: ``gaussian`` (SB3's, clipped to the gain box, so
+    a mean near an edge is pushed inward on average) or ``squashed``: tanh of a Gaussian with
+    the log-prob correction, whose samples stay inside the box and whose median is the mean
+    action (docs/model.md §5.1). Null: the algorithm's own (gaussian for PPO and A2C; SAC and
+    TD3 always squash)."""
+
+    @model_validator(mode="after")
+    def _distribution_fits(self) -> AgentConfig:
+        if self.algo in ("sac", "td3") and self.distribution == "gaussian":
+            raise ValueError(
+                f"distribution: {self.algo} always squashes its actions (squashed or null)"
+            )
+        return self
+
+    @property
+    def squashed(self) -> bool:
+        """Whether the policy's actions are tanh-squashed."""
+        return self.algo in ("sac", "td3") or self.distribution == "squashed"
 
 
 class TrainConfig(Strict):
@@ -480,6 +503,9 @@ class AuditConfig(Strict):
     """Step at which loitering drones go in to land [steps]."""
     loiter_distance: float = Field(default=4.0, gt=0)
     """Hover distance of loitering drones from their destination [m]."""
+    pack_cohesion: float = Field(default=2.0, ge=0)
+    """K_c of the ``pack`` strategy (K_s at its lower limit): a flock that flies in contact
+    [gain units]."""
 
 
 class Config(Strict):

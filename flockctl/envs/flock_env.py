@@ -127,6 +127,7 @@ class FlockEnv(gym.Env[Float32Array, Float32Array]):
                 "penalty": f.penalty,
                 "arrival": f.arrival,
                 "incursion": f.incursion,
+                "collision": f.collision,
                 "total": f.total,
             },
         }

@@ -56,6 +56,7 @@ _UNITS = {
     "obstacle_vector": "per drone V_O (x, y) of the pre-step state [1/m]",
     "inside": "per drone: airborne and inside an obstacle after the step",
     "incursion": "per drone incursion penalty paid",
+    "collision": "per drone collision penalty paid",
     "wind": "wind acceleration w(t) of the step (x, y) [m/s²]",
     "reward": "team reward of the step",
 }
@@ -147,7 +148,17 @@ _STATE_FIELDS = (
     "wind",
 )
 _CONTROL_FIELDS = ("step", "gains", "u", "guidance", "flockmates", "obstacle_vector")
-_REWARD_FIELDS = ("step", "flock", "endpoint", "arrival", "total", "incursion", "penalty", "reward")
+_REWARD_FIELDS = (
+    "step",
+    "flock",
+    "endpoint",
+    "arrival",
+    "total",
+    "incursion",
+    "collision",
+    "penalty",
+    "reward",
+)
 
 DATA_CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(

@@ -29,7 +29,11 @@ import numpy as np
 import torch
 from stable_baselines3 import A2C, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -51,6 +55,26 @@ LAYOUT_MEMBER = "flockctl.json"
 """Zip member of a checkpoint that records what the policy was trained for."""
 SQUASH_LIMIT = 1.0 - 1e-6
 """|a| bound before arctanh for the squashed policies (SAC, TD3): 1e-5 of a gain's range."""
+ON_POLICY_SQUASH_LIMIT = 1.0 - 1e-4
+"""The same bound for ``SquashedPolicy`` (5e-5 of a gain's range). PPO re-evaluates the
+log-probability of the float32 actions it stored, through arctanh: for a mean at 1 − 1e-6
+the round trip moved it by up to 2.0 (a ratio of e², clipped by PPO), at 1 − 1e-4 by 0.013
+(500 samples of the default policy at K_s = 20)."""
+
+
+class SquashedPolicy(ActorCriticPolicy):
+    """SB3's MLP actor-critic with a tanh-squashed Gaussian (``agent.distribution:
+    squashed``, docs/model.md §5.1).
+
+    Its samples lie inside the action box, so nothing is clipped: the rollouts fly a law
+    whose median is the mean action that ``eval`` flies, and the noise shrinks toward an
+    edge (multiplicative for a small gain near 0). The log-probability carries tanh's
+    Jacobian; the entropy has no closed form and PPO then estimates it from the samples.
+    """
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.action_dist = SquashedDiagGaussianDistribution(get_action_dim(self.action_space))
+        super()._build(lr_schedule)
 
 
 class CheckpointError(UserError):
@@ -71,6 +95,9 @@ class PolicyLayout:
     """Observation layout, e.g. ``paper-15`` (``flockctl.sim.layout.layout_name``)."""
     n_drones: int | None
     """N for ``central`` (its network size depends on it); None for ``shared``."""
+    squashed: bool = False
+    """Whether the actions are tanh-squashed (the same weights fly another law otherwise);
+    a checkpoint that does not say was saved before PPO and A2C could squash: False there."""
 
     @classmethod
     def of(cls, cfg: Config) -> PolicyLayout:
@@ -79,14 +106,14 @@ class PolicyLayout:
         observation = layout_name(
             cfg.env.obs.frame, obstacle_features(cfg.env, cfg.scenario), cfg.env.obs.wind
         )
-        return cls(
-            cfg.agent.algo, cfg.env.control, observation, cfg.env.n_drones if central else None
-        )
+        n = cfg.env.n_drones if central else None
+        return cls(cfg.agent.algo, cfg.env.control, observation, n, cfg.agent.squashed)
 
     def describe(self) -> str:
         """E.g. ``a2c, central control, N = 9, observation paper-15``."""
         n = f", N = {self.n_drones}" if self.n_drones is not None else ""
-        return f"{self.algo}, {self.control} control{n}, observation {self.observation}"
+        squash = ", squashed actions" if self.squashed and self.algo in ("ppo", "a2c") else ""
+        return f"{self.algo}{squash}, {self.control} control{n}, observation {self.observation}"
 
 
 PARAM_RANGES: dict[str, tuple[float | None, float | None]] = {
@@ -159,6 +186,11 @@ def check_params(cfg: Config) -> None:
         "verbose",
         "tensorboard_log",
     }
+    if cfg.agent.distribution == "squashed" and cfg.agent.params.get("use_sde"):
+        raise ConfigError(
+            "agent.params.use_sde: gSDE brings its own distribution; "
+            "use it with agent.distribution=gaussian"
+        )
     for key in cfg.agent.params:
         if key in reserved:
             raise ConfigError(f"agent.params.{key}: set it through agent.* or the run, not params")
@@ -213,8 +245,9 @@ def build_model(
         **args["policy_kwargs"],
         "activation_fn": ACTIVATIONS[cfg.agent.activation],
     }
+    policy = SquashedPolicy if cfg.agent.distribution == "squashed" else "MlpPolicy"
     model = ALGOS[cfg.agent.algo](
-        "MlpPolicy", env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
+        policy, env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
     )
     scale = GainScale(cfg.env.action.low, cfg.env.action.high)
     if cfg.agent.init_gains == "baseline":
@@ -244,16 +277,20 @@ def start_at(
     ``exact``, to rounding: the output layer's weights are then zero).
 
     The output layer's weights shrink to 1 % and its bias becomes the action of ``gains``
-    (through tanh's inverse where the policy squashes, SAC and TD3), so learning starts from
-    the classical law with constant gains and schedules around it. A gain at its limit maps
-    to ``|a| = 1``, where arctanh is infinite: ``SQUASH_LIMIT`` keeps it finite at a cost of
-    1e-5 of the gain's range (a clip at 0.97 had put K_c = 0.1 at 0.3).
+    (through tanh's inverse where the policy squashes: SAC, TD3, ``SquashedPolicy``), so
+    learning starts from the classical law with constant gains and schedules around it. A
+    gain at its limit maps to ``|a| = 1``, where arctanh is infinite: ``SQUASH_LIMIT`` and
+    ``ON_POLICY_SQUASH_LIMIT`` keep it finite (a clip at 0.97 had put K_c = 0.1 at 0.3).
     """
     a0 = np.clip(
         2.0 * (np.asarray(gains) - scale.low) / np.maximum(scale.span, 1e-12) - 1.0, -1.0, 1.0
     )
     policy: Any = model.policy
-    if isinstance(model, SAC | TD3):
+    layer: Any
+    if isinstance(policy, SquashedPolicy):
+        layer = policy.action_net
+        target = np.arctanh(np.clip(a0, -ON_POLICY_SQUASH_LIMIT, ON_POLICY_SQUASH_LIMIT))
+    elif isinstance(model, SAC | TD3):
         layer = policy.actor.mu if isinstance(model, SAC) else policy.actor.mu[-2]
         target = np.arctanh(np.clip(a0, -SQUASH_LIMIT, SQUASH_LIMIT))
     else:
@@ -289,11 +326,13 @@ def read_layout(path: Path) -> PolicyLayout | None:
             if LAYOUT_MEMBER not in z.namelist():
                 return None
             record = json.loads(z.read(LAYOUT_MEMBER))
+        algo = str(record["algo"])
         return PolicyLayout(
-            str(record["algo"]),
+            algo,
             str(record["control"]),
             str(record["observation"]),
             record.get("n_drones"),
+            bool(record.get("squashed", algo in ("sac", "td3"))),
         )
     except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None

@@ -21,7 +21,7 @@ from flockctl.sim import kernels as K
 __all__ = ["accumulate", "pair_stats"]
 
 # Columns of the per-flock term sums and of the step metrics written by ``accumulate``.
-T_FLOCK, T_ENDPOINT, T_ARRIVAL, T_PENALTY = range(4)
+T_FLOCK, T_ENDPOINT, T_ARRIVAL, T_PENALTY, T_COLLISION = range(5)
 S_POLARISATION, S_FLOCKMATES, S_COHESION = range(3)
 # np.isclose's tolerances, for "a gain at its limit".
 _RTOL, _ATOL = 1e-5, 1e-8
@@ -115,9 +115,10 @@ def accumulate(
                 prev_pos[b, i, 1] = pos[b, i, 1]
             continue
         ret[b] += reward[b]
-        f = e = a = uu = 0.0
+        f = e = a = c = uu = 0.0
         for i in range(n):
             f += terms[b, i, K.TERM_FLOCK]
+            c += terms[b, i, K.TERM_COLLISION]
             e += terms[b, i, K.TERM_ENDPOINT]
             a += terms[b, i, K.TERM_ARRIVAL]
             uu += u[b, i, 0] * u[b, i, 0] + u[b, i, 1] * u[b, i, 1]
@@ -145,6 +146,7 @@ def accumulate(
         term_sums[b, T_ENDPOINT] += e / n
         term_sums[b, T_ARRIVAL] += a / n
         term_sums[b, T_PENALTY] += penalty[b]
+        term_sums[b, T_COLLISION] += c / n
         effort[b] += uu * dt / n
         steps[b] = t[b]
         sums[b, S_FLOCKMATES] += last[b, S_FLOCKMATES]

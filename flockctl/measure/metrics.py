@@ -7,7 +7,9 @@ per-episode rows into ``flockctl.measure.stats.Summary`` s (mean, IQM, bootstrap
 Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
 
 - ``return`` = Σ_t team reward; ``return_flock`` = Σ_t mean_i r_f,i, ``return_endpoint`` =
-  Σ_t mean_i r_e,i, ``return_penalty`` = Σ_t r_p(t), ``return_arrival`` = Σ_t mean_i arrival_i
+  Σ_t mean_i r_e,i, ``return_penalty`` = Σ_t r_p(t), ``return_arrival`` = Σ_t mean_i arrival_i,
+  ``return_collision`` = Σ_t mean_i collision penalty paid (``delivery``'s
+  ``reward.collision_penalty``, docs/model.md §3.2)
   (under ``paper`` return = flock + endpoint − penalty + arrival; ``delivery`` weighs and
   offsets them and pays nothing on the ground).
 - ``arrival_fraction`` = (1/N) Σ_i landed_i at the end; ``stragglers`` = N − Σ_i landed_i;
@@ -101,7 +103,7 @@ class EpisodeMetrics:
         self._threads = OneThreadBelow(b * n, ACCUMULATE_MIN_DRONES)
         self._close = np.zeros((b, n, n), dtype=np.bool_)
         self.ret = np.zeros(b)
-        self.term_sums = np.zeros((b, 4))  # flock, endpoint, arrival, penalty (measure.T_*)
+        self.term_sums = np.zeros((b, 5))  # flock, endpoint, arrival, penalty, collision (T_*)
         self.steps = np.zeros(b, dtype=np.int64)
         self.land_step = np.full((b, n), -1, dtype=np.int64)
         self.path = np.zeros((b, n))
@@ -219,6 +221,7 @@ class EpisodeMetrics:
                 "return_endpoint": float(self.term_sums[b, M.T_ENDPOINT]),
                 "return_penalty": float(self.term_sums[b, M.T_PENALTY]),
                 "return_arrival": float(self.term_sums[b, M.T_ARRIVAL]),
+                "return_collision": float(self.term_sums[b, M.T_COLLISION]),
                 "arrival_fraction": float(landed.mean()),
                 "steps": int(self.steps[b]),
                 "stragglers": int((~landed).sum()),

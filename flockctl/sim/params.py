@@ -66,7 +66,9 @@ GUST_TAU = 36  # gust correlation time [s]
 OBS_OBST = 37  # 1 = obstacle features in the observation
 OBS_WIND = 38  # 1 = wind features in the observation
 OBS_W = 39  # observation scale of the wind [s^2/m] (1/a_max)
-N_SLOTS = 40
+COLLISION = 40  # penalty per step and other airborne drone in contact (preset delivery) [-]
+COLLISION_R2 = 41  # squared contact distance: env.collision_radius² [m²]
+N_SLOTS = 42
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -165,6 +167,7 @@ class SimParams:
             p[W_F] = r.flock_weight
             p[W_E] = r.endpoint_weight
             p[BONUS] = r.landing_bonus
+            p[COLLISION] = r.collision_penalty
         p[PRESET] = PRESETS.index(r.preset)
         p[FLOCK_NORM] = FLOCK_NORMS.index(r.flock_norm)
         p[NORMALIZE] = float(e.obs.normalize)
@@ -178,6 +181,7 @@ class SimParams:
         p[OBST_WEIGHT] = e.obstacle_weight
         p[OBST_DMIN] = D_MIN
         p[INCURSION] = r.incursion_penalty
+        p[COLLISION_R2] = e.collision_radius**2
         p[WINDY] = float(e.wind.on)
         p[WIND_MX], p[WIND_MY] = e.wind.mean
         p[GUST_STD] = e.wind.gust_std

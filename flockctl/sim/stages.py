@@ -22,8 +22,8 @@ from flockctl.sim.world import AVO_INSIDE, AVO_NEAR, AVO_X, AVO_Y
 EXPLODE = 1e9  # |p| [m] or |v| [m/s] beyond which a state counts as diverged
 
 # Columns of the per-drone reward-term array.
-TERM_FLOCK, TERM_ENDPOINT, TERM_ARRIVAL, TERM_TOTAL, TERM_INCURSION = 0, 1, 2, 3, 4
-N_TERMS = 5
+TERM_FLOCK, TERM_ENDPOINT, TERM_ARRIVAL, TERM_TOTAL, TERM_INCURSION, TERM_COLLISION = range(6)
+N_TERMS = 6
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
@@ -170,11 +170,14 @@ def rewards(
     """Per-drone reward terms of preset ``paper`` or ``delivery`` (docs/model.md §3): (penalty,
     team).
 
-    ``out_terms[i]`` = (r_f, r_e, arrival, total, incursion). ``flock_all`` is Σ over all
-    others, ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is post-step
-    and ``new`` marks this step's landings, so ``landed & ~new`` were already on the ground.
-    A drone airborne during the step and inside an obstacle after it (``avo``, the new
-    state's) pays ``reward.incursion_penalty`` under both presets (docs/model.md §11.1).
+    ``out_terms[i]`` = (r_f, r_e, arrival, total, incursion, collision). ``flock_all`` is Σ
+    over all others, ``flock_mates`` Σ over flockmates with ``cnt`` = |F_i|; ``landed`` is
+    post-step and ``new`` marks this step's landings, so ``landed & ~new`` were already on the
+    ground. A drone airborne during the step and inside an obstacle after it (``avo``, the new
+    state's) pays ``reward.incursion_penalty`` under both presets (docs/model.md §11.1). Under
+    ``delivery`` an airborne drone pays ``reward.collision_penalty`` for every other airborne
+    drone closer than ``env.collision_radius`` (§3.2): the pairs are only visited when that
+    penalty is on, so a world without it computes what it did before, bit for bit.
     """
     n = pos.shape[0]
     penalty = prm[P.PEN_A] * math.exp(prm[P.K_P] * t)  # r_p(t) = a·exp(k_p t), t ≥ 1
@@ -185,6 +188,8 @@ def rewards(
     w_e = prm[P.W_E]
     offset = sub(sub(-penalty, w_f), w_e)
     n_others = float(n - 1)
+    priced = prm[P.COLLISION] > 0.0
+    r2 = prm[P.COLLISION_R2]
     team = 0.0
     for i in range(n):
         if by_mates:
@@ -212,6 +217,17 @@ def rewards(
         if has_obst and avo[i, AVO_INSIDE] > 0.0 and (new[i] or not landed[i]):
             incursion = prm[P.INCURSION]
             total -= incursion
+        collision = 0.0
+        if priced and not landed[i]:
+            contacts = 0
+            for j in range(n):
+                if j != i and not landed[j]:
+                    cx = pos[j, 0] - pos[i, 0]
+                    cy = pos[j, 1] - pos[i, 1]
+                    contacts += cx * cx + cy * cy < r2
+            collision = contacts * prm[P.COLLISION]
+            total -= collision
+        out_terms[i, TERM_COLLISION] = collision
         out_terms[i, TERM_INCURSION] = incursion
         out_terms[i, TERM_FLOCK] = r_f
         out_terms[i, TERM_ENDPOINT] = r_e
