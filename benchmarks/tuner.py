@@ -8,6 +8,8 @@ A budget is large enough when doubling it no longer moves the fresh-seed return.
 
     python benchmarks/tuner.py                                  # the default table
     python benchmarks/tuner.py --worlds uniform --budgets 256,512 --tune-seeds 32
+    python benchmarks/tuner.py --worlds crossing,windy --budgets 256,512,1024,2048 \
+        --tune-seeds 32 --tuners cmaes                            # the default's budget
 
 Wall time: about a minute per 1,000 candidates at 16 tuning seeds on one core.
 """
@@ -35,6 +37,7 @@ def main() -> None:
     ap.add_argument("--budgets", default="128,256,512")
     ap.add_argument("--tune-seeds", type=int, default=16)
     ap.add_argument("--fresh", type=int, default=64, help="fresh evaluation episodes")
+    ap.add_argument("--tuners", default="ce,cmaes", help="searches to run (baseline.tuner)")
     args = ap.parse_args()
     fresh = seeds_from(FRESH_OFFSET, args.fresh)
     print(
@@ -43,7 +46,7 @@ def main() -> None:
     )
     for world in args.worlds.split(","):
         for budget in (int(b) for b in args.budgets.split(",")):
-            for tuner in ("ce", "cmaes"):
+            for tuner in args.tuners.split(","):
                 cfg = load_config(
                     None,
                     [

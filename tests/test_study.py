@@ -297,10 +297,13 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
     # +2.44 on average, but seed 2 loses on episode 1 by 19: the interval includes 0.
     assert cell.difference.low < 0 < cell.difference.high  # type: ignore[operator]
     assert cell.winner == "tie"
+    # The aim: ≥ 10 % of the tuned return on every seed; seed 1 gains +1.33 on −94.33.
+    assert cell.aim() == "no: +1.4 % on seed 1"
     (row,) = rows(report)
     assert row["cell"] == "all" and row["seeds"] == 3 and row["winner"] == "tie"
+    assert row["meets_aim"] == cell.aim()
     text = markdown(report)
-    assert "| all | 3 |" in text and "tie" in text
+    assert "| all | 3 |" in text and "tie" in text and "no: +1.4 % on seed 1" in text
     written = write(report, tmp_path / "out") + study_figures(report, tmp_path / "out")
     assert {p.name for p in written} >= {
         "report.md",
@@ -309,6 +312,26 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
         "curves.png",
         "differences.png",
     }
+
+
+def test_a_cell_meets_the_aim_only_on_every_seed_with_arrival(tmp_path: Path) -> None:
+    """Every learned episode at −70 against the tuned −94.33: +25.8 % on every seed, the aim
+    is met; one seed's arrival edited to 0.9 in every episode breaks it, naming that seed."""
+    folder = fixture_study(tmp_path)
+    for trial in sorted((folder / "trials").iterdir()):
+        m = json.loads((trial / "metrics.json").read_text())
+        for e in m["episodes"]:
+            e["return"] = -70.0
+        (trial / "metrics.json").write_text(json.dumps(m))
+    (cell,) = build([folder]).cells
+    assert cell.aim() == "yes"
+    metrics = folder / "trials" / "002_all_s2" / "metrics.json"
+    m = json.loads(metrics.read_text())
+    for e in m["episodes"]:
+        e["arrival_fraction"] = 0.9
+    metrics.write_text(json.dumps(m))
+    (cell,) = build([folder]).cells
+    assert cell.aim() == "no: arrival 0.90 on seed 2"
 
 
 def test_the_tail_beside_the_mean(tmp_path: Path) -> None:

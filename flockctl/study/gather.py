@@ -50,6 +50,10 @@ risen past ``CONTACT_MARGIN``."""
 CONTACT_MARGIN = (0.1, 0.10)
 """A learned win is named only while its mean collisions and incursions per episode stay
 within the tuned law's + max(0.1, 10 % of it): a packed flock earns the flocking term."""
+AIM_SHARE, AIM_ARRIVAL = 0.10, 0.95
+"""The aim a cell meets: on every training seed the learned schedule beats the tuned law by
+at least 10 % of the tuned return's magnitude (paired, over that seed's episodes), lands at
+least 95 % of its drones, and its collisions and incursions stay within ``CONTACT_MARGIN``."""
 EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursions")
 """Per-episode metrics a report compares (one a run did not record summarises as empty)."""
 
@@ -100,6 +104,25 @@ class CellReport:
         if d.low > 0 and self.contact_rose():
             return MORE_CONTACT
         return "learned" if d.low > 0 else "tuned"
+
+    def aim(self) -> str:
+        """``yes`` if the cell meets the aim (``AIM_SHARE``, ``AIM_ARRIVAL``, no more contact),
+        else ``no:`` and the first condition that fails, with its worst seed."""
+        if len(self.runs) < 2:
+            return f"no: {ONE_SEED}"
+        shares, arrivals = [], []
+        for r in self.runs:
+            tuned = float(np.nanmean(r.tuned["return"]))
+            edge = float(np.nanmean(np.subtract(r.learned["return"], r.tuned["return"])))
+            shares.append((edge / max(abs(tuned), 1e-12), r.seed))
+            arrivals.append((float(np.nanmean(r.learned["arrival_fraction"])), r.seed))
+        worst, seed = min(shares)
+        if worst < AIM_SHARE:
+            return f"no: {100 * worst:+.1f} % on seed {seed}"
+        low, seed = min(arrivals)
+        if low < AIM_ARRIVAL:
+            return f"no: arrival {low:.2f} on seed {seed}"
+        return f"no: {MORE_CONTACT}" if self.contact_rose() else "yes"
 
     def contact_rose(self) -> bool:
         """Whether the learned schedule's collisions or incursions per episode rose past

@@ -12,7 +12,15 @@ from typing import Any
 
 from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.runs import RunError, stamp
-from flockctl.study.gather import CONTACT_MARGIN, EPISODE_METRICS, MORE_CONTACT, ONE_SEED, Report
+from flockctl.study.gather import (
+    AIM_ARRIVAL,
+    AIM_SHARE,
+    CONTACT_MARGIN,
+    EPISODE_METRICS,
+    MORE_CONTACT,
+    ONE_SEED,
+    Report,
+)
 from flockctl.study.plan import STUDY_FILE
 
 
@@ -47,13 +55,16 @@ def markdown(report: Report) -> str:
         f"Intervals: {CI_METHOD}; over training seeds × evaluation episodes a two-way "
         "bootstrap (whole seeds and whole episodes resampled), so an interval is about a "
         "new training seed flying new scenes. A cell names a winner only where the "
-        "interval of the paired difference excludes 0.",
+        "interval of the paired difference excludes 0. It meets the aim where, on every "
+        f"training seed, the learned schedule beats the tuned law by ≥ {AIM_SHARE:.0%} of its "
+        f"return with arrival ≥ {AIM_ARRIVAL:g} and no more collisions or incursions "
+        "(within the margin above).",
         "",
         "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
-        "learned − tuned (paired) | P(learned > tuned) | winner | arrival (learned / tuned) "
-        "| steps (learned / tuned) | collisions (learned / tuned) "
+        "learned − tuned (paired) | P(learned > tuned) | winner | meets the aim "
+        "| arrival (learned / tuned) | steps (learned / tuned) | collisions (learned / tuned) "
         "| incursions (learned / tuned) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     tail = [
         "",
@@ -70,7 +81,7 @@ def markdown(report: Report) -> str:
             f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
             f"{_num(c.learned['return'].iqm)} | {_ci(c.tuned['return'])} | "
             f"{_ci(c.difference, signed=True)} | {_ci(c.improvement, '.2f')} | "
-            f"{_verdict(c.winner)} | "
+            f"{_verdict(c.winner)} | {c.aim()} | "
             f"{_num(c.learned['arrival_fraction'].mean, '.2f')} / "
             f"{_num(c.tuned['arrival_fraction'].mean, '.2f')} | "
             f"{_num(c.learned['steps'].mean)} / {_num(c.tuned['steps'].mean)} | "
@@ -146,7 +157,12 @@ def rows(report: Report) -> list[dict[str, Any]]:
     """One row per cell, as ``results.csv`` holds them."""
     out = []
     for c in report.cells:
-        row: dict[str, Any] = {"cell": c.name, "seeds": len(c.runs), "winner": c.winner}
+        row: dict[str, Any] = {
+            "cell": c.name,
+            "seeds": len(c.runs),
+            "winner": c.winner,
+            "meets_aim": c.aim(),
+        }
         for side in ("learned", "tuned"):
             for key in EPISODE_METRICS:
                 s = getattr(c, side)[key]
