@@ -145,6 +145,9 @@ def test_a_squashed_checkpoint_is_not_flown_as_a_gaussian_one(tmp_path: Path) ->
 def test_sac_cannot_be_asked_for_an_unsquashed_gaussian() -> None:
     with pytest.raises(ConfigError, match="distribution: sac always squashes"):
         load_config(SMOKE, ["agent=sac", "agent.distribution=gaussian"])
+    cfg = _cfg("sac", "central", "agent.distribution=squashed")  # what SAC does anyway
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))  # type: ignore[arg-type]
+    assert type(model.policy).__name__ == "SACPolicy"
 
 
 def test_model_arguments_record_the_batch_size_sb3_gets() -> None:

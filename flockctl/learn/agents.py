@@ -245,7 +245,8 @@ def build_model(
         **args["policy_kwargs"],
         "activation_fn": ACTIVATIONS[cfg.agent.activation],
     }
-    policy = SquashedPolicy if cfg.agent.distribution == "squashed" else "MlpPolicy"
+    on_policy = cfg.agent.algo in ("ppo", "a2c")
+    policy = SquashedPolicy if on_policy and cfg.agent.squashed else "MlpPolicy"
     model = ALGOS[cfg.agent.algo](
         policy, env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
     )
