@@ -150,11 +150,14 @@ def raw_quantity(
     wind: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) unscaled value of the observation column called ``name`` (``V_C.y``, ``|F|``, …);
-    ``avoidance`` (N, 4) and ``wind`` (6,) as ``FlockSim`` holds them, for the §11 features."""
+    ``avoidance`` (N, 8) and ``wind`` (6,) as ``FlockSim`` holds them, for the §11 features."""
     if name == "|F|":
         return np.asarray(flockmates, dtype=float)
     if name == "d_near":
         return np.asarray(avoidance, dtype=float)[:, 2]
+    if name.startswith("beam."):
+        ray = ("+x", "+y", "-x", "-y").index(name.split(".", 1)[1])
+        return np.asarray(avoidance, dtype=float)[:, 4 + ray]
     quantity, axis_name = name.rsplit(".", 1)
     axis = _AXIS_INDEX[axis_name]
     if quantity in _GUIDANCE_INDEX:

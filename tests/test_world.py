@@ -21,10 +21,10 @@ from flockctl.baselines.audit import audit
 from flockctl.config import load_config
 from flockctl.envs import FlockEnv, LearnerView
 from flockctl.measure.evaluation import constant, evaluate
-from flockctl.sim import FlockSim, SceneError, SimParams
+from flockctl.sim import FlockSim, SceneError, SimParams, layout
 from flockctl.sim import kernels as K
 from flockctl.sim.scene import city_blocks, make_scene
-from flockctl.sim.world import BOX, CIRCLE, avoidance, nearest
+from flockctl.sim.world import BOX, CIRCLE, N_AVO, avoidance, beams, nearest
 
 R_O, C, D_MIN = 15.0, 1.0, 0.1
 WORLDS = {
@@ -39,7 +39,7 @@ def field(
     p: tuple[float, float], g: tuple[float, float], rows: list[list[float]], landed: bool = False
 ) -> np.ndarray:
     """[V_O,x, V_O,y, d_near, inside] of one drone at p flying to g."""
-    out = np.zeros((1, 4))
+    out = np.zeros((1, N_AVO))
     obst = np.array(rows, dtype=np.float64).reshape(-1, 5)
     avoidance(
         np.array([p], float),
@@ -51,8 +51,9 @@ def field(
         C,
         D_MIN,
         out,
+        False,
     )
-    return out[0]
+    return out[0, :4]
 
 
 def m(d: float) -> float:
@@ -354,3 +355,55 @@ def test_the_worlds_from_the_cli(cli: Any, runs: Path, tmp_path: Path) -> None:
     res = cli("replay", str(episode), "--out", str(gif), "--fps", "5")
     assert res.code == 0, res.output
     assert gif.stat().st_size > 10_000
+
+
+# --- beams: range readings along the axes (env.obs.beams) ----------------------------------------
+
+
+def test_beams_by_hand() -> None:
+    """Distances along +x, +y, −x, −y to a box and a circle, worked out on paper: the near
+    face of a box, the chord of a circle at the ray's offset, inf for a ray that misses, 0
+    from inside."""
+    box = np.array([BOX, 10.0, 20.0, 30.0, 40.0])  # x in [10, 30], y in [20, 40]
+    assert beams(box, 0.0, 30.0) == (10.0, np.inf, np.inf, np.inf)  # left of it, level
+    assert beams(box, 20.0, 50.0) == (np.inf, np.inf, np.inf, 10.0)  # above it
+    assert beams(box, 35.0, 20.0) == (np.inf, np.inf, 5.0, np.inf)  # right, on its edge line
+    assert beams(box, 20.0, 30.0) == (0.0, 0.0, 0.0, 0.0)  # inside
+    circle = np.array([CIRCLE, 50.0, 50.0, 5.0, 0.0])
+    # 3 above the centre the chord spans x in [46, 54]: 6 m to go along +x
+    assert beams(circle, 40.0, 53.0) == (pytest.approx(6.0), np.inf, np.inf, np.inf)
+    assert beams(circle, 50.0, 30.0)[1] == pytest.approx(15.0)  # straight below: +y
+    assert beams(circle, 50.0, 58.0) == (np.inf, np.inf, np.inf, pytest.approx(3.0))
+    assert beams(circle, 40.0, 56.0) == (np.inf,) * 4  # passes above the circle
+
+
+def test_the_beams_in_the_observation_are_the_nearest_hit_over_range() -> None:
+    """Two blocks either side of a drone and the map's open sky above: the observation's
+    four beam columns are min(distance / env.obs.beam_range, 1)."""
+    scenario = {"boxes": [[0.0, 40.0, 20.0, 60.0], [35.0, 0.0, 60.0, 45.0]], "clearance": 0.0}
+    env = {"obs": {"beams": True, "beam_range": 40.0}}
+    sim = make_sim(1, env=env, scenario=scenario)
+    sim.reset(
+        [np.random.default_rng(0)],
+        options={"positions": [[30.0, 50.0]], "destinations": [[90.0, 90.0]]},
+    )
+    cols = [c.name for c in layout.observation_columns("paper", True, False, True)]
+    assert sim.obs.shape[-1] == len(cols) == 22
+    got = dict(zip(cols, sim.obs[0, 0].tolist(), strict=True))
+    # −x: the first block's face at x = 20 (10 m); +x passes above the second block (its
+    # y ≤ 45), −y passes left of it (its x ≥ 35), +y is open sky.
+    assert got["beam.-x"] == pytest.approx(10.0 / 40.0)
+    assert got["beam.+x"] == 1.0 and got["beam.+y"] == 1.0 and got["beam.-y"] == 1.0
+    sim.reset(
+        [np.random.default_rng(0)],
+        options={"positions": [[40.0, 70.0]], "destinations": [[90.0, 90.0]]},
+    )
+    got = dict(zip(cols, sim.obs[0, 0].tolist(), strict=True))
+    assert got["beam.-y"] == pytest.approx(25.0 / 40.0)  # down onto the second block's top
+    assert got["beam.-x"] == 1.0  # the first block ends at y = 60
+
+
+def test_beams_are_off_by_default_and_cost_no_column() -> None:
+    sim = make_sim(3, scenario={"name": "city"})
+    assert sim.obs.shape[-1] == 18  # paper-15 + obstacles
+    assert layout.layout_name("paper", True, False, True) == "paper-15+obstacles+beams"

@@ -87,6 +87,11 @@ class ObsConfig(Strict):
     §11.1): auto = when the world has obstacles, or when a policy being flown expects them."""
     wind: bool = False
     """Append the wind w(t) / a_max (docs/model.md §11.2)."""
+    beams: bool = False
+    """Append four range readings along +x, +y, −x, −y (the city's streets): the distance to
+    the first obstacle on each ray over beam_range, 1 if none (docs/model.md §11.1)."""
+    beam_range: float = Field(default=50.0, gt=0, le=1e6)
+    """Range of the beams [m]."""
 
 
 MAX_WIND = 100.0

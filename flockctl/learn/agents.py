@@ -103,9 +103,9 @@ class PolicyLayout:
     def of(cls, cfg: Config) -> PolicyLayout:
         """The layout a policy built from ``cfg`` has."""
         central = cfg.env.control == "central"
-        observation = layout_name(
-            cfg.env.obs.frame, obstacle_features(cfg.env, cfg.scenario), cfg.env.obs.wind
-        )
+        obs = cfg.env.obs
+        features = obstacle_features(cfg.env, cfg.scenario)
+        observation = layout_name(obs.frame, features, obs.wind, obs.beams)
         n = cfg.env.n_drones if central else None
         return cls(cfg.agent.algo, cfg.env.control, observation, n, cfg.agent.squashed)
 

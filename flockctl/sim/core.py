@@ -19,7 +19,7 @@ from flockctl.sim import kernels as K
 from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
-from flockctl.sim.world import AVO_NEAR, N_AVO, N_OBST_COLS
+from flockctl.sim.world import AVO_BEAM, AVO_NEAR, N_AVO, N_OBST_COLS
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 THREADED_MIN_DRONES = 256
@@ -94,9 +94,9 @@ class FlockSim:
     ``reward`` (B,) team reward, ``terms`` (B, N, 5) per-drone (r_f, r_e, arrival, total,
     incursion), ``penalty`` (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and
     ``u`` (B, N, 2) as applied, ``guidance_prev`` (B, N, 5, 2), ``flockmates_prev`` (B, N)
-    and ``avoidance_prev`` (B, N, 4) that produced this step's control;
+    and ``avoidance_prev`` (B, N, 8) that produced this step's control;
     ``guidance``/``flockmates``/``avoidance`` are those of the current state (``avoidance``
-    columns: V_O x, y, nearest obstacle distance, inside; ``flockctl.sim.world``).
+    columns: V_O x, y, nearest obstacle distance, inside, the four beams; ``flockctl.sim.world``).
 
     ``reset`` and ``step`` run on numba's threads, every core by default (``set_threads``);
     the numbers do not depend on how many.
@@ -152,6 +152,7 @@ class FlockSim:
         )
         for fields in self._fields:
             fields[K.F_AVO][:, :, AVO_NEAR] = np.inf
+            fields[K.F_AVO][:, :, AVO_BEAM:] = np.inf
         self._parity = 0
         # The kernels' arguments after the gains, in their groups (kernels.py, "the argument
         # groups"), for each parity: built once, as a call unpacking 29 attributes cost a
@@ -187,7 +188,7 @@ class FlockSim:
 
     @property
     def avoidance(self) -> FloatArray:
-        """(B, N, 4) the obstacles' avoidance field of the current state."""
+        """(B, N, 8) the obstacles' avoidance field of the current state (world.AVO_*)."""
         return self._fields[self._parity][K.F_AVO]
 
     @property
@@ -202,7 +203,7 @@ class FlockSim:
 
     @property
     def avoidance_prev(self) -> FloatArray:
-        """(B, N, 4) the avoidance field that produced the last step's control."""
+        """(B, N, 8) the avoidance field that produced the last step's control."""
         return self._fields[1 - self._parity][K.F_AVO]
 
     @property

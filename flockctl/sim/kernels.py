@@ -186,6 +186,7 @@ def _world(prm: np.ndarray, b: int, state: Any, fields: Any, world: Any) -> None
         avoidance(
             state[S_POS][b], state[S_DEST][b], state[S_LANDED][b], world[W_OBST][b], n_obst[b],
             prm[P.OBST_RANGE], prm[P.OBST_CIRC], prm[P.OBST_DMIN], fields[F_AVO][b],
+            prm[P.OBS_BEAMS] == 1.0,
         )  # fmt: skip
 
 

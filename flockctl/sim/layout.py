@@ -25,7 +25,7 @@ GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
 assert len(GUIDANCE_NAMES) == N_GAINS
 
 # Normalising scales of a column (the factors of ``SimParams.obs_scales``; 1 when raw).
-SCALES = ("one", "velocity", "cohesion", "x", "y", "diagonal", "count", "range", "wind")
+SCALES = ("one", "velocity", "cohesion", "x", "y", "diagonal", "count", "range", "beam", "wind")
 # Bounds of a column: a unit vector, unbounded (1/d, positions), the velocity difference of
 # alignment (|v_j − v_i| ≤ 2 v_max), the cohesion vector (inside r_p), a speed, a count.
 BOUNDS = ("unit", "free", "alignment", "cohesion", "speed", "count", "fraction")
@@ -70,6 +70,13 @@ OBSTACLE_COLUMNS = (
     ObsColumn("d_near", "range", "fraction", "nearest obstacle distance / r_o, 1 if none"),
 )
 """Appended with ``env.obs.obstacles`` (docs/model.md §11.1)."""
+BEAM_COLUMNS = tuple(
+    ObsColumn(
+        f"beam.{ray}", "beam", "fraction", f"first obstacle along {ray} / beam_range, 1 if none"
+    )
+    for ray in ("+x", "+y", "-x", "-y")
+)
+"""Appended with ``env.obs.beams`` (docs/model.md §11.1)."""
 WIND_COLUMNS = (
     ObsColumn("w.x", "wind", "free", "wind acceleration w(t) / a_max"),
     ObsColumn("w.y", "wind", "free", "wind acceleration w(t) / a_max"),
@@ -78,20 +85,24 @@ WIND_COLUMNS = (
 
 
 def observation_columns(
-    frame: str, obstacles: bool = False, wind: bool = False
+    frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False
 ) -> tuple[ObsColumn, ...]:
     """The per-drone observation of ``frame`` (``paper``: 15 numbers, ``relative``: 13),
-    then the obstacle features (3) and the wind (2) when they are on."""
+    then the obstacle features (3), the beams (4) and the wind (2) when they are on."""
     count = ObsColumn("|F|", "count", "count", "number of flockmates")
     return (*_axis("x", frame), *_axis("y", frame), count,
-            *(OBSTACLE_COLUMNS if obstacles else ()), *(WIND_COLUMNS if wind else ()))  # fmt: skip
+            *(OBSTACLE_COLUMNS if obstacles else ()), *(BEAM_COLUMNS if beams else ()),
+            *(WIND_COLUMNS if wind else ()))  # fmt: skip
 
 
-def layout_name(frame: str, obstacles: bool = False, wind: bool = False) -> str:
+def layout_name(
+    frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False
+) -> str:
     """A short name of the layout, as checkpoints record it: ``paper-15``, ``relative-13``,
-    ``paper-15+obstacles``, ``paper-15+obstacles+wind``."""
+    ``paper-15+obstacles``, ``paper-15+obstacles+beams+wind``."""
     base = f"{frame}-{len(observation_columns(frame))}"
-    return base + ("+obstacles" if obstacles else "") + ("+wind" if wind else "")
+    extras = (("+obstacles", obstacles), ("+beams", beams), ("+wind", wind))
+    return base + "".join(name for name, on in extras if on)
 
 
 def observation_bounds(
@@ -116,7 +127,7 @@ def observation_bounds(
         "count": 1.0 if norm else float(n_drones - 1),
         "fraction": 1.0,
     }
-    cols = observation_columns(env.obs.frame, obstacles, env.obs.wind)
+    cols = observation_columns(env.obs.frame, obstacles, env.obs.wind, env.obs.beams)
     hi = np.array([limit[c.bound] for c in cols], dtype=np.float32)
     lo = np.where([c.bound in ("count", "fraction") for c in cols], 0.0, -hi).astype(np.float32)
     return lo, hi

@@ -68,7 +68,9 @@ OBS_WIND = 38  # 1 = wind features in the observation
 OBS_W = 39  # observation scale of the wind [s^2/m] (1/a_max)
 COLLISION = 40  # penalty per step and other airborne drone in contact (preset delivery) [-]
 COLLISION_R2 = 41  # squared contact distance: env.collision_radius² [m²]
-N_SLOTS = 42
+OBS_BEAMS = 42  # 1 = the four range readings in the observation
+BEAM_RANGE = 43  # their range [m]
+N_SLOTS = 44
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -78,10 +80,10 @@ FLOCK_NORMS = ("others", "flockmates")
 FRAMES = ("paper", "relative")
 
 
-def obs_dim(frame: str, obstacles: bool = False, wind: bool = False) -> int:
+def obs_dim(frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False) -> int:
     """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one,
-    plus 3 obstacle and 2 wind features when on."""
-    return len(observation_columns(frame, obstacles, wind))
+    plus 3 obstacle, 4 beam and 2 wind features when on."""
+    return len(observation_columns(frame, obstacles, wind, beams))
 
 
 def has_obstacles(scenario: ScenarioConfig) -> bool:
@@ -145,7 +147,8 @@ class SimParams:
     @property
     def obs_dim(self) -> int:
         """Per-drone observation length."""
-        return obs_dim(self.env.obs.frame, self.obstacle_features, self.env.obs.wind)
+        obs = self.env.obs
+        return obs_dim(obs.frame, self.obstacle_features, obs.wind, obs.beams)
 
     def pack(self) -> FloatArray:
         """The flat parameter vector the kernels read, slots named by this module's constants."""
@@ -188,7 +191,9 @@ class SimParams:
         p[GUST_TAU] = e.wind.tau
         p[OBS_OBST] = float(self.obstacle_features)
         p[OBS_WIND] = float(e.obs.wind)
-        p[OBS_W] = self.feature_scales()[1]
+        p[OBS_BEAMS] = float(e.obs.beams)
+        p[BEAM_RANGE] = e.obs.beam_range
+        p[OBS_W] = self.feature_scales()[2]
         return p
 
     def obs_scales(self) -> tuple[float, float, float, float, float, float]:
@@ -204,9 +209,11 @@ class SimParams:
         per_mate = 1.0 / (self.n_drones - 1) if self.n_drones > 1 else 0.0
         return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
 
-    def feature_scales(self) -> tuple[float, float]:
-        """Factors (range, wind) of the obstacle and wind features of docs/model.md §11,
-        applied whether or not the rest is normalised: the nearest obstacle's distance by
-        r_o (then capped at 1), the wind by a_max (10 m/s² when it is off)."""
+    def feature_scales(self) -> tuple[float, float, float]:
+        """Factors (range, beam, wind) of the obstacle, beam and wind features of
+        docs/model.md §11, applied whether or not the rest is normalised: the nearest
+        obstacle's distance by r_o and the beams by their range (both then capped at 1), the
+        wind by a_max (10 m/s² when it is off)."""
         e = self.env
-        return 1.0 / e.obstacle_range, 1.0 / (10.0 if e.a_max is None else e.a_max)
+        wind = 1.0 / (10.0 if e.a_max is None else e.a_max)
+        return 1.0 / e.obstacle_range, 1.0 / e.obs.beam_range, wind

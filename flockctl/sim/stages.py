@@ -17,7 +17,7 @@ import numpy as np
 from flockctl.sim import params as P
 from flockctl.sim.layout import K_D, K_S, N_GAINS
 from flockctl.sim.pairs import FAST, add, div, fma, mul, sub
-from flockctl.sim.world import AVO_INSIDE, AVO_NEAR, AVO_X, AVO_Y
+from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, AVO_X, AVO_Y
 
 EXPLODE = 1e9  # |p| [m] or |v| [m/s] beyond which a state counts as diverged
 
@@ -297,6 +297,13 @@ def observe(
             o[k + 1] = avo[i, AVO_Y]
             o[k + 2] = min(avo[i, AVO_NEAR] / prm[P.OBST_RANGE], 1.0)
             k += 3
+        if prm[P.OBS_BEAMS] == 1.0:
+            reach = prm[P.BEAM_RANGE]
+            o[k] = min(avo[i, AVO_BEAM] / reach, 1.0)
+            o[k + 1] = min(avo[i, AVO_BEAM + 1] / reach, 1.0)
+            o[k + 2] = min(avo[i, AVO_BEAM + 2] / reach, 1.0)
+            o[k + 3] = min(avo[i, AVO_BEAM + 3] / reach, 1.0)
+            k += 4
         if prm[P.OBS_WIND] == 1.0:
             o[k] = wind[2] * prm[P.OBS_W]
             o[k + 1] = wind[3] * prm[P.OBS_W]

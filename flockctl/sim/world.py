@@ -2,10 +2,12 @@
 
 Obstacles are rows ``[kind, a, b, c, d]`` of a flock's ``(M, 5)`` array, the first
 ``n_obst`` of them used: a circle (kind 0) ``[0, x, y, r, 0]``, a box (kind 1)
-``[1, x0, y0, x1, y1]``. ``avoidance`` writes, per drone, ``[V_O,x, V_O,y, d_near, inside]``
-into an ``(N, 4)`` array: the avoidance vector of §11.1, the distance to the nearest
-obstacle (inf without one) and 1.0 where the drone is inside (or on) some obstacle. With no
-obstacle nothing here runs, so the obstacle-free world is §2 exactly.
+``[1, x0, y0, x1, y1]``. ``avoidance`` writes, per drone, ``[V_O,x, V_O,y, d_near, inside,
+beam+x, beam+y, beam−x, beam−y]`` into an ``(N, 8)`` array: the avoidance vector of §11.1,
+the distance to the nearest obstacle (inf without one), 1.0 where the drone is inside (or
+on) some obstacle and, with the beams on, the distance to the first obstacle along each
+axis ray (inf if none; 0 inside). With no obstacle nothing here runs, so the obstacle-free
+world is §2 exactly.
 
 The gusts are an Ornstein–Uhlenbeck process per flock (§11.2) whose standard normal draws
 are taken from the episode's generator at reset; ``gust_step`` advances it one step.
@@ -30,9 +32,10 @@ X0, Y0, X1, Y1 = 1, 2, 3, 4
 """Columns of a box's lower-left and upper-right corners."""
 N_OBST_COLS = 5
 """Columns of an obstacle row."""
-AVO_X, AVO_Y, AVO_NEAR, AVO_INSIDE = range(4)
-"""Columns of the per-drone avoidance array."""
-N_AVO = 4
+AVO_X, AVO_Y, AVO_NEAR, AVO_INSIDE, AVO_BEAM = range(5)
+"""Columns of the per-drone avoidance array; the four beams (+x, +y, −x, −y) from AVO_BEAM."""
+N_BEAMS = 4
+N_AVO = AVO_BEAM + N_BEAMS
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
@@ -68,6 +71,37 @@ def nearest(row: np.ndarray, px: float, py: float) -> tuple[float, float, float]
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
+def _ray(
+    lo: float, hi: float, across: float, a_lo: float, a_hi: float, at: float
+) -> tuple[float, float]:
+    """Distances along the +axis and −axis rays from ``at`` to a slab ``[lo, hi]`` that the
+    ray meets when ``across`` lies in ``[a_lo, a_hi]`` (inf where it does not; 0 inside)."""
+    if across < a_lo or across > a_hi:
+        return np.inf, np.inf
+    plus = max(lo - at, 0.0) if at <= hi else np.inf
+    minus = max(at - hi, 0.0) if at >= lo else np.inf
+    return plus, minus
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def beams(row: np.ndarray, px: float, py: float) -> tuple[float, float, float, float]:
+    """Distances from (px, py) to one obstacle along +x, +y, −x, −y (inf if the ray misses
+    it, 0 inside). A box is the slab of its faces; a circle's chord at the ray's offset."""
+    if row[KIND] == CIRCLE:
+        cx, cy, r = row[CX], row[CY], row[CR]
+        hy = py - cy
+        sx = math.sqrt(max(r * r - hy * hy, 0.0))
+        hx = px - cx
+        sy = math.sqrt(max(r * r - hx * hx, 0.0))
+        px_, mx = _ray(cx - sx, cx + sx, hy, -r, r, px)
+        py_, my = _ray(cy - sy, cy + sy, hx, -r, r, py)
+        return px_, py_, mx, my
+    px_, mx = _ray(row[X0], row[X1], py, row[Y0], row[Y1], px)
+    py_, my = _ray(row[Y0], row[Y1], px, row[X0], row[X1], py)
+    return px_, py_, mx, my
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
 def avoidance(
     pos: np.ndarray,
     dest: np.ndarray,
@@ -78,13 +112,15 @@ def avoidance(
     circulation: float,
     d_min: float,
     out: np.ndarray,
+    with_beams: bool,
 ) -> None:
     """(N, 4) ``V_O = Σ_{o: d < r_o} (1/max(d, d_min) − 1/r_o)(n + c·t)``, the nearest
     distance and the inside flag of every drone (docs/model.md §11.1).
 
     ``t = (−n_y, n_x)``, negated when it points away from the destination (``t·(g − p) <
     0``), so the field turns a drone round an obstacle on its destination's side. Landed
-    drones get no field (their distance and inside flag are still written).
+    drones get no field (their distance and inside flag are still written). ``with_beams``
+    also writes the four axis rays' first-obstacle distances (``beams``).
     """
     inv_r = 1.0 / r_o
     for i in range(pos.shape[0]):
@@ -93,7 +129,11 @@ def avoidance(
         vx = vy = 0.0
         near = np.inf
         inside = 0.0
+        b0 = b1 = b2 = b3 = np.inf
         for k in range(n_obst):
+            if with_beams:
+                r0, r1, r2, r3 = beams(obst[k], px, py)
+                b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
             d, nx, ny = nearest(obst[k], px, py)
             near = min(near, d)
             if d == 0.0:
@@ -109,6 +149,11 @@ def avoidance(
         out[i, AVO_Y] = vy
         out[i, AVO_NEAR] = near
         out[i, AVO_INSIDE] = inside
+        if with_beams:
+            out[i, AVO_BEAM] = b0
+            out[i, AVO_BEAM + 1] = b1
+            out[i, AVO_BEAM + 2] = b2
+            out[i, AVO_BEAM + 3] = b3
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
