@@ -215,17 +215,18 @@ def test_writer_matches_the_table(world: str, n: int, frame: str, normalize: boo
             assert_writer_follows_table(sim, cols, f"after a reset at step {t}")
 
 
+@pytest.mark.parametrize("batch", [3, 16])  # serial, and prange over flocks (B·N ≥ 64)
 @pytest.mark.parametrize("scenario", ["city", "nofly"])
-def test_writer_matches_the_table_with_obstacles_and_beams(scenario: str) -> None:
+def test_writer_matches_the_table_with_obstacles_and_beams(scenario: str, batch: int) -> None:
     env = {"t_max": 60, "obs": {"beams": True, "beam_range": 30.0, "wind": True}}
-    sim = sim_of(9, 3, env, {"name": scenario})
+    sim = sim_of(9, batch, env, {"name": scenario})
     cols = layout.observation_columns("paper", True, True, True)
-    assert sim.obs.shape == (3, 9, 15 + 3 + 4 + 2)
-    sim.reset([np.random.default_rng([9, b]) for b in range(3)])
+    assert sim.obs.shape == (batch, 9, 15 + 3 + 4 + 2)
+    sim.reset([np.random.default_rng([9, b]) for b in range(batch)])
     assert_writer_follows_table(sim, cols, "after reset")
     rng = np.random.default_rng(9)
     for t in range(1, 61):
-        sim.step(rng.uniform(sim.params.gain_low, sim.params.gain_high, (3, 9, 5)))
+        sim.step(rng.uniform(sim.params.gain_low, sim.params.gain_high, (batch, 9, 5)))
         assert_writer_follows_table(sim, cols, f"after step {t}")
         reset_done(sim, t)
     beam = sim.obs[..., 18:22]
