@@ -69,19 +69,19 @@ def never(sim: FlockSim) -> FloatArray:
 
 def controllers(cfg: Config) -> dict[str, Controller]:
     """The scripted strategies of the audit, by name (``through`` in worlds with obstacles)."""
-    pack = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
-    pack[K_S] = cfg.env.action.low[K_S]
+    base = np.asarray(cfg.baseline.gains, dtype=np.float64)
+    unseparated = base.copy()  # nothing keeps a drone apart: K_s at its lower limit
+    unseparated[K_S] = cfg.env.action.low[K_S]
+    pack = unseparated.copy()
     pack[K_C] = np.clip(cfg.audit.pack_cohesion, cfg.env.action.low[K_C], cfg.env.action.high[K_C])
     out = {
-        "straight": constant(np.asarray(cfg.baseline.gains)),
+        "straight": constant(base),
         "loiter": loiter(cfg),
         "never": never,
         "pack": constant(pack),
     }
     if has_obstacles(cfg.scenario):
-        through = np.asarray(cfg.baseline.gains, dtype=np.float64).copy()
-        through[K_S] = cfg.env.action.low[K_S]
-        out["through"] = constant(through)
+        out["through"] = constant(unseparated)
     return out
 
 
