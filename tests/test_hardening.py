@@ -87,6 +87,8 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["sweep", "--resume", str(nocells)], "lists no cells"),
         (["sweep", "--resume", str(pending), "train.total_timestepz=5"], "did you mean"),
         (["sweep", "--resume", str(tmp / "nope")], "not a study folder"),
+        (["sweep", "--resume", str(pending), "--cell", "scenario=nope"], "has no such cell"),
+        (["sweep", STUDY_SMOKE, "--cell", "all"], "give it with --resume"),
         (["report", str(tmp / "nope")], "run folder not found"),
         (["report", str(escaped)], "outside the study folder"),
         (["report", str(badmetrics)], "is malformed"),

@@ -26,6 +26,7 @@ from flockctl.study import engines, plan
 from flockctl.study.gather import build
 from flockctl.study.grid import axes, cell_name, expand
 from flockctl.study.output import markdown, rows, write
+from flockctl.study.sweep import sweep
 
 STUDY_SMOKE = str(CONF / "study" / "smoke.yaml")
 
@@ -163,6 +164,14 @@ def test_a_failing_trial_is_marked_and_the_others_go_on(runs: Path) -> None:
     assert second.error is not None and "env.n_drones" in second.error
     saved = json.loads((study.path / "study.json").read_text())
     assert [t["status"] for t in saved["trials"]] == ["done", "failed"]
+
+
+def test_a_resume_can_run_only_the_cells_it_names(runs: Path) -> None:
+    study = plan.create(STUDY_SMOKE, ["seed=0", "scenario=uniform,crossing"], root=runs)
+    study = sweep(None, resume=study.path, cells=["scenario=crossing"], jobs=1)
+    status = {t.cell: t.status for t in study.trials}
+    assert status == {"scenario=uniform": "pending", "scenario=crossing": "done"}
+    assert {c.name: c.status for c in study.cells}["scenario=uniform"] == "pending"
 
 
 LONG = [

@@ -30,6 +30,10 @@ def command(
         Path | None,
         typer.Option("--resume", help="Continue this study: re-run what is not done."),
     ] = None,
+    cell: Annotated[
+        list[str] | None,
+        typer.Option("--cell", help="With --resume: re-run only this cell (repeat for more)."),
+    ] = None,
     max_trials: Annotated[
         int, typer.Option("--max-trials", min=1, help="Refuse a grid of more trials than this.")
     ] = 1000,
@@ -44,7 +48,8 @@ def command(
 
     --resume STUDY re-runs the trials that are not done (from their checkpoints) and the tunes
     that are not done; overrides given with it apply to those trials (e.g. a larger
-    train.total_timesteps).
+    train.total_timesteps); --cell NAME (as the study table names it, e.g.
+    scenario=corridor) re-runs only that cell's.
 
     Example: flockctl sweep conf/smoke.yaml 'seed=range(2)' --jobs 2
     """
@@ -65,6 +70,7 @@ def command(
             jobs=jobs,
             address=address,
             resume=resume,
+            cells=cell or (),
             max_trials=max_trials,
             on_start=begin,
             on_update=table.update,

@@ -30,7 +30,7 @@ import re
 import signal
 import socket
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
 
@@ -209,26 +209,36 @@ Update = Callable[[Study], None]
 
 
 def run(
-    study: Study, engine: Engine, on_update: Update | None = None, overrides: Sequence[str] = ()
+    study: Study,
+    engine: Engine,
+    on_update: Update | None = None,
+    overrides: Sequence[str] = (),
+    cells: Collection[str] | None = None,
 ) -> Study:
     """Run every task of ``study`` that is not done; returns the study as it ended.
 
     ``overrides`` change the config of every trial that runs (again), as ``train --resume``
-    does (a larger ``train.total_timesteps``, say). Raises ``runs.Interrupted`` after Ctrl-C
-    once the running tasks have stopped.
+    does (a larger ``train.total_timesteps``, say). ``cells`` (names), when given, limits
+    the run to those cells' tunes and trials. Raises ``runs.Interrupted`` after Ctrl-C once
+    the running tasks have stopped.
     """
     study.refresh()
     pending: dict[Future[Outcome], Cell | Trial] = {}
     submitted: set[str] = set()
 
+    def chosen(name: str) -> bool:
+        return cells is None or name in cells
+
     def submit_ready() -> None:
         for cell in study.cells:
-            if cell.status != Status.DONE and cell.tune not in submitted:
+            if chosen(cell.name) and cell.status != Status.DONE and cell.tune not in submitted:
                 submitted.add(cell.tune)
                 cell.status = Status.PENDING
                 pending[engine.submit(Task("tune", study.path / cell.tune))] = cell
         for trial in study.trials:
             cell = study.cell(trial.cell)
+            if not chosen(cell.name):
+                continue
             if trial.status == Status.DONE or trial.run in submitted or cell.status != Status.DONE:
                 if cell.status == Status.FAILED and trial.status != Status.DONE:
                     trial.status = Status.FAILED

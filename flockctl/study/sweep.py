@@ -26,12 +26,14 @@ def sweep(
     jobs: int | None = None,
     address: str | None = None,
     resume: Path | None = None,
+    cells: Sequence[str] = (),
     max_trials: int = MAX_TRIALS,
     on_start: Callable[[Study, int], None] | None = None,
     on_update: engines.Update | None = None,
 ) -> Study:
     """Create the study of ``conf`` + ``overrides`` (or continue ``resume``, ``overrides``
-    applying to the trials that run again) and run it; returns the study as it ended.
+    applying to the trials that run again, only those of ``cells`` when named) and run it;
+    returns the study as it ended.
 
     ``on_start(study, jobs)`` is called once the study is written and locked.
     """
@@ -39,9 +41,18 @@ def sweep(
         if conf is not None:
             raise RunError(f"--resume continues the study it names; drop CONF ({conf})")
         study = Study.load(resume)
+        names = [c.name for c in study.cells]
+        for name in cells:
+            if name not in names:
+                raise RunError(
+                    f"--cell {name!r}: {study.path.name} has no such cell; it has "
+                    + ", ".join(names)
+                )
         if overrides:  # a typo fails now, even when nothing will re-run
             for trial in study.trials:
                 Run.open(study.path / trial.run).config(overrides)
+    elif cells:
+        raise RunError("--cell chooses what a resume re-runs; give it with --resume")
     runner = engines.make_engine(engine, jobs, address)
     with contextlib.ExitStack() as stack:
         stack.callback(runner.shutdown)  # also when the study cannot be made; twice is harmless
@@ -51,5 +62,7 @@ def sweep(
         if on_start is not None:
             on_start(study, getattr(runner, "jobs", jobs or 1))
         later = list(overrides) if resume is not None else []
-        return engines.run(study, runner, on_update=on_update, overrides=later)
+        return engines.run(
+            study, runner, on_update=on_update, overrides=later, cells=set(cells) or None
+        )
     raise AssertionError("unreachable")  # pragma: no cover (mypy: ExitStack may swallow)
