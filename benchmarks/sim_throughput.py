@@ -16,8 +16,8 @@ docs/model.md §7 metrics included, in evaluations per second.
 A second table prices the worlds of docs/model.md §11 at (N = 9, B = 64): ten no-fly
 circles, the 3 × 3 city, and a headwind with gusts, each step beside the open world's step
 (the worlds taking turns run by run), with their targets (≤ 1.3× for ten obstacles, ≤ 1.1×
-for wind), and the city with the four beams in the observation (``env.obs.beams``, ≤ 1.2×
-the city without).
+for wind), and the city with the four beams (``env.obs.beams``) or the stall count
+(``env.obs.stall``) in the observation, each ≤ 1.2× the city without.
 
     python benchmarks/sim_throughput.py            # table
     python benchmarks/sim_throughput.py --json     # JSON list of rows on stdout
@@ -55,12 +55,14 @@ WORLDS: dict[str, tuple[dict, float | None]] = {  # name: (config, cost target v
     "10 no-fly circles": ({"scenario": {"name": "nofly", "count": 10, "radius": [4.0, 8.0]}}, 1.3),
     "city, 3 x 3 blocks": ({"scenario": {"name": "city"}}, 1.3),
     "city + beams": ({"scenario": {"name": "city"}, "env": {"obs": {"beams": True}}}, None),
+    "city + stall": ({"scenario": {"name": "city"}, "env": {"obs": {"stall": True}}}, None),
     "wind and gusts": ({"env": {"wind": {"mean": [-2.0, 0.0], "gust_std": 1.5}}}, 1.1),
 }
 
 
-BEAMS_TARGET = 1.2
-"""Step cost of the city with the four beams in the observation over the city without."""
+FEATURE_TARGET = 1.2
+"""Step cost of the city with the beams, or the stall count, in the observation over the city
+without."""
 
 
 def make_sim(n: int, batch: int, world: dict | None = None, t_max: int = 10**9) -> FlockSim:
@@ -258,10 +260,13 @@ def main() -> None:
             line += f" {f'<= {target}x':>8} {ok}"
         print(line)
     by = {r["world"]: r["env_steps_per_s"] for r in worlds}
-    beams = [c / b for c, b in zip(by["city, 3 x 3 blocks"], by["city + beams"], strict=True)]
-    ok = "ok" if beams[0] <= BEAMS_TARGET else "MISS"
-    print(f"beams in the city, cost vs the city without: "
-          f"{', '.join(f'{x:.2f}x' for x in beams)} (target <= {BEAMS_TARGET}x {ok})")  # fmt: skip
+    for feature in ("beams", "stall"):
+        with_it = by[f"city + {feature}"]
+        cost = [c / f for c, f in zip(by["city, 3 x 3 blocks"], with_it, strict=True)]
+        ok = "ok" if cost[0] <= FEATURE_TARGET else "MISS"
+        shown = ", ".join(f"{x:.2f}x" for x in cost)
+        print(f"{feature} in the city, cost vs the city without: {shown} "
+              f"(target <= {FEATURE_TARGET}x {ok})")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -148,11 +148,15 @@ def raw_quantity(
     flockmates: np.ndarray,
     avoidance: np.ndarray | None = None,
     wind: np.ndarray | None = None,
+    stall: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) unscaled value of the observation column called ``name`` (``V_C.y``, ``|F|``, …);
-    ``avoidance`` (N, 8) and ``wind`` (6,) as ``FlockSim`` holds them, for the §11 features."""
+    ``avoidance`` (N, 8), ``wind`` (6,) and ``stall`` (N, 2) as ``FlockSim`` holds them, for
+    the §11 features and the stall count."""
     if name == "|F|":
         return np.asarray(flockmates, dtype=float)
+    if name == "stall":
+        return np.asarray(stall, dtype=float)[:, 1]
     if name == "d_near":
         return np.asarray(avoidance, dtype=float)[:, 2]
     if name.startswith("beam."):
@@ -185,6 +189,7 @@ def observation(
     flockmates: np.ndarray,
     avoidance: np.ndarray | None = None,
     wind: np.ndarray | None = None,
+    stall: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, D) float64 observation built column by column from the table ``columns``; a
     ``fraction`` column is capped at 1."""
@@ -192,7 +197,7 @@ def observation(
     gv = np.asarray(guidance, dtype=float)
     cols = []
     for c in columns:
-        x = raw_quantity(c.name, p, v, g, gv, np.asarray(flockmates), avoidance, wind)
+        x = raw_quantity(c.name, p, v, g, gv, np.asarray(flockmates), avoidance, wind, stall)
         x = x * scales[c.scale]
         cols.append(np.minimum(x, 1.0) if c.bound == "fraction" else x)
     return np.stack(cols, axis=1)

@@ -120,6 +120,7 @@ def test_observe_kernel_matches_sim() -> None:
         out,
         np.zeros((3, 4)),
         np.zeros(6),
+        np.zeros((3, 2)),
     )
     np.testing.assert_allclose(out, sim.obs[0], rtol=1e-6, atol=1e-7)
 
@@ -158,6 +159,7 @@ def assert_writer_follows_table(
             sim.flockmates[b],
             sim.avoidance[b],
             sim.wind[b],
+            sim.stall[b],
         )
         ok = np.isclose(sim.obs[b], expect, rtol=1e-6, atol=1e-7).all(axis=0)
         bad = [c.name for c, good in zip(columns, ok, strict=True) if not good]
@@ -231,6 +233,56 @@ def test_writer_matches_the_table_with_obstacles_and_beams(scenario: str, batch:
         reset_done(sim, t)
     beam = sim.obs[..., 18:22]
     assert (beam >= 0).all() and (beam <= 1).all() and (beam < 1).any()
+
+
+@pytest.mark.parametrize("batch", [1, 16])  # the serial path, and prange over flocks
+def test_the_stall_count_follows_each_drones_closest_approach(batch: int) -> None:
+    """The stall column against a recomputation from the positions alone (docs/model.md
+    §4.1): a drone that comes ``stall_margin`` closer than ever resets its count, any other
+    step adds one, a landed drone reads 0; the writer follows the table."""
+    env = {"t_max": 120, "obs": {"stall": True, "stall_window": 40, "stall_margin": 0.5}}
+    sim = sim_of(5, batch, env, {"name": "city"})
+    cols = layout.observation_columns("paper", True, False, False, True)
+    assert sim.obs.shape == (batch, 5, 15 + 3 + 1)
+    sim.reset([np.random.default_rng([4, b]) for b in range(batch)])
+    best = np.linalg.norm(sim.destinations - sim.positions, axis=-1)
+    since = np.zeros((batch, 5))
+    assert_writer_follows_table(sim, cols, "after reset")
+    rng = np.random.default_rng(4)
+    seen = np.zeros(2, dtype=bool)  # a progress step, a stalled one
+    for t in range(1, 121):
+        # a mix of gains that approach, stall and wander
+        sim.step(rng.uniform(sim.params.gain_low, sim.params.gain_high, (batch, 5, 5)) * 0.3)
+        d = np.linalg.norm(sim.destinations - sim.positions, axis=-1)
+        closer = d <= best - 0.5
+        best = np.where(closer & ~sim.landed, d, best)
+        since = np.where(closer | sim.landed, 0.0, since + 1.0)
+        seen |= [(closer & ~sim.landed).any(), (since > 0).any()]
+        np.testing.assert_allclose(sim.stall[..., 1], since, err_msg=f"step {t}")
+        np.testing.assert_allclose(sim.obs[..., -1], np.minimum(since / 40, 1.0), rtol=1e-6)
+        assert_writer_follows_table(sim, cols, f"after step {t}")
+        if sim.truncated.any() or sim.terminated.any():
+            break
+    assert seen.all()  # both kinds of step were seen
+
+
+def test_a_hovering_drone_stalls_and_an_approaching_one_does_not() -> None:
+    """Two drones 100 m from their goals: one held still (no gains) counts every step, the
+    other flies straight at its goal (1 m per step at v_max) and never counts."""
+    env = {"t_max": 100, "a_max": None, "obs": {"stall": True, "stall_window": 10}}
+    sim = sim_of(2, 1, env, {"name": "uniform"})
+    pos = np.array([[0.0, 0.0], [0.0, 500.0]])
+    dest = pos + np.array([100.0, 0.0])
+    sim.reset([np.random.default_rng(0)], options={"positions": pos, "destinations": dest})
+    gains = np.zeros((1, 2, 5))
+    gains[0, 1, 0] = 20.0  # K_a on the second drone only
+    for t in range(1, 31):
+        sim.step(gains)
+        assert sim.stall[0, 0, 1] == t
+        assert sim.obs[0, 0, -1] == pytest.approx(min(t / 10, 1.0))
+    assert sim.stall[0, 1, 1] <= 1  # the first step is spent gathering speed
+    assert sim.obs[0, 1, -1] <= 0.1
+    assert layout.layout_name("paper", stall=True) == "paper-15+stall"
 
 
 @pytest.mark.parametrize("policy", ["high", "no-damping", "random", "extremes"])

@@ -92,6 +92,14 @@ class ObsConfig(Strict):
     the first obstacle on each ray over beam_range, 1 if none (docs/model.md §11.1)."""
     beam_range: float = Field(default=50.0, gt=0, le=1e6)
     """Range of the beams [m]."""
+    stall: bool = False
+    """Append the steps since the drone last came stall_margin closer to its destination than
+    ever before, over stall_window and capped at 1: a memoryless policy's sign that it is
+    stuck (docs/model.md §4.1)."""
+    stall_window: Int = Field(default=50, ge=1, le=1_000_000)
+    """Steps of no progress at which the stall feature reads 1."""
+    stall_margin: float = Field(default=0.5, ge=0, le=1e6)
+    """Least approach to the destination [m] past the closest so far that counts as progress."""
 
 
 MAX_WIND = 100.0

@@ -105,7 +105,7 @@ class PolicyLayout:
         central = cfg.env.control == "central"
         obs = cfg.env.obs
         features = obstacle_features(cfg.env, cfg.scenario)
-        observation = layout_name(obs.frame, features, obs.wind, obs.beams)
+        observation = layout_name(obs.frame, features, obs.wind, obs.beams, obs.stall)
         n = cfg.env.n_drones if central else None
         return cls(cfg.agent.algo, cfg.env.control, observation, n, cfg.agent.squashed)
 

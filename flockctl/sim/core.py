@@ -19,6 +19,7 @@ from flockctl.sim import kernels as K
 from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
+from flockctl.sim.stages import STALL_BEST, STALL_SINCE
 from flockctl.sim.world import AVO_BEAM, AVO_NEAR, N_AVO, N_OBST_COLS
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
@@ -89,14 +90,16 @@ class FlockSim:
     per §3, among the obstacles and in the wind of §11.
 
     State (float64): ``positions``, ``velocities``, ``destinations`` (B, N, 2), ``landed``
-    (B, N), ``t`` (B,) steps taken, ``obstacles`` (B, M, 5) with ``n_obstacles`` (B,) rows
-    used, ``wind`` (B, 6) (``kernels.WIND_*``). After ``step``: ``obs`` (B, N, D) float32,
-    ``reward`` (B,) team reward, ``terms`` (B, N, 5) per-drone (r_f, r_e, arrival, total,
-    incursion), ``penalty`` (B,), ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and
-    ``u`` (B, N, 2) as applied, ``guidance_prev`` (B, N, 5, 2), ``flockmates_prev`` (B, N)
-    and ``avoidance_prev`` (B, N, 8) that produced this step's control;
-    ``guidance``/``flockmates``/``avoidance`` are those of the current state (``avoidance``
-    columns: V_O x, y, nearest obstacle distance, inside, the four beams; ``flockctl.sim.world``).
+    (B, N), ``t`` (B,) steps taken, ``stall`` (B, N, 2) each drone's stall counter
+    (``stages.STALL_*``, kept with ``env.obs.stall``), ``obstacles`` (B, M, 5) with
+    ``n_obstacles`` (B,) rows used, ``wind`` (B, 6) (``kernels.WIND_*``). After ``step``:
+    ``obs`` (B, N, D) float32, ``reward`` (B,) team reward, ``terms`` (B, N, 6) per-drone
+    (r_f, r_e, arrival, total, incursion, collision), ``penalty`` (B,),
+    ``terminated``/``truncated`` (B,), ``gains`` (B, N, 5) and ``u`` (B, N, 2) as applied,
+    ``guidance_prev`` (B, N, 5, 2), ``flockmates_prev`` (B, N) and ``avoidance_prev``
+    (B, N, 8) that produced this step's control; ``guidance``/``flockmates``/``avoidance``
+    are those of the current state (``avoidance`` columns: V_O x, y, nearest obstacle
+    distance, inside, the four beams; ``flockctl.sim.world``).
 
     ``reset`` and ``step`` run on numba's threads, every core by default (``set_threads``);
     the numbers do not depend on how many.
@@ -117,6 +120,8 @@ class FlockSim:
         self.destinations: FloatArray = np.zeros((b, n, 2))
         self.landed: BoolArray = np.zeros((b, n), dtype=np.bool_)
         self.t: IntArray = np.zeros(b, dtype=np.int64)
+        # Each drone's stall counter (stages.STALL_*), kept while env.obs.stall is on.
+        self.stall: FloatArray = np.zeros((b, n, 2))
         self._order: IntArray = np.tile(np.arange(n, dtype=np.int64), (b, 1))
         self._flock_all: FloatArray = np.zeros((b, n))
         self._flock_mates: FloatArray = np.zeros((b, n))
@@ -157,7 +162,9 @@ class FlockSim:
         # The kernels' arguments after the gains, in their groups (kernels.py, "the argument
         # groups"), for each parity: built once, as a call unpacking 29 attributes cost a
         # (9, 1) step 6 %.
-        state = (self.positions, self.velocities, self.destinations, self.landed, self.t)
+        state = (
+            self.positions, self.velocities, self.destinations, self.landed, self.t, self.stall
+        )  # fmt: skip
         work = (self._order, self._flock_all, self._flock_mates, self._scratch)
         world = (self.obstacles, self.n_obstacles, self.wind, self._noise)
         reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
@@ -241,6 +248,8 @@ class FlockSim:
             self.wind[b, K.WIND_Y] = wind.mean[1] + self.wind[b, K.WIND_GY]
             self.landed[b] = False
             self.t[b] = 0
+            self.stall[b, :, STALL_BEST] = np.hypot(*(dest - pos).T)
+            self.stall[b, :, STALL_SINCE] = 0.0
             self._order[b] = np.arange(self.n)
             mask[b] = True
         self.new_landed[mask] = False

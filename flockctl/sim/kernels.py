@@ -42,6 +42,7 @@ from flockctl.sim.stages import (
     control,
     integrate,
     observe,
+    progress,
     rewards,
     saturate,
 )
@@ -65,6 +66,7 @@ __all__ = [  # re-exported: the stages and the pairwise maths, as the tests and 
     "guidance_split",
     "integrate",
     "observe",
+    "progress",
     "rewards",
     "saturate",
     "sort_by_x",
@@ -149,7 +151,8 @@ def parallel_axis(batch: int, n: int) -> int:
 # as a struct and unpacks it at no cost; every per-flock function is inlined or compiled
 # once for them):
 #
-#   state  (pos, vel, dest, landed, t)                 (B, N, 2) ×3, (B, N) bool, (B,) int
+#   state  (pos, vel, dest, landed, t, stall)          (B, N, 2) ×3, (B, N) bool, (B,) int,
+#                                                      each drone's stall counter (B, N, 2)
 #   fields (v, cnt, avo)                               guidance (B, N, 5, 2), flockmates
 #                                                      (B, N), obstacles' field (B, N, 4)
 #                                                      of one state: the current one, or
@@ -170,7 +173,7 @@ def parallel_axis(batch: int, n: int) -> int:
 # 0.68 compiles an unpacked tuple's writes to nothing, silently (tests/test_kernels.py
 # holds a probe of it). A tuple built inside a parallel kernel loses them too, which is why
 # the tuples are built in the serial entry points.
-S_POS, S_VEL, S_DEST, S_LANDED, S_T = range(5)
+S_POS, S_VEL, S_DEST, S_LANDED, S_T, S_STALL = range(6)
 F_V, F_CNT, F_AVO = range(3)
 K_ORDER, K_ALL, K_MATES, K_SCRATCH = range(4)
 W_OBST, W_N, W_WIND, W_NOISE = range(4)
@@ -202,7 +205,7 @@ def _positions32(pos: np.ndarray, xy32: np.ndarray) -> None:
 def _observe(prm: np.ndarray, b: int, state: Any, fields: Any, world: Any, obs: np.ndarray) -> None:
     observe(
         prm, state[S_POS][b], state[S_VEL][b], state[S_DEST][b], fields[F_V][b],
-        fields[F_CNT][b], obs[b], fields[F_AVO][b], world[W_WIND][b],
+        fields[F_CNT][b], obs[b], fields[F_AVO][b], world[W_WIND][b], state[S_STALL][b],
     )  # fmt: skip
 
 
@@ -286,6 +289,7 @@ def refresh_batch(
     dest: np.ndarray,
     landed: np.ndarray,
     t: np.ndarray,
+    stall: np.ndarray,
     v: np.ndarray,
     cnt: np.ndarray,
     avo: np.ndarray,
@@ -304,7 +308,7 @@ def refresh_batch(
     The arrays are those of the groups above, in their order: state, fields, work, world,
     then the observation.
     """
-    state = (pos, vel, dest, landed, t)
+    state = (pos, vel, dest, landed, t, stall)
     fields = (v, cnt, avo)
     work = (order, flock_all, flock_mates, scratch)
     world = (obst, n_obst, wind, noise)
@@ -374,6 +378,8 @@ def _advance(
     if bad >= 0 and status[0] == STATUS_OK:
         status[0] = STATUS_DIVERGED
         status[1] = bad
+    if prm[P.OBS_STALL] == 1.0:
+        progress(state[S_POS][b], state[S_DEST][b], landed, state[S_STALL][b], prm[P.STALL_MARGIN])
     t[b] += 1
 
 
@@ -428,6 +434,7 @@ def step_batch(
     dest: np.ndarray,
     landed: np.ndarray,
     t: np.ndarray,
+    stall: np.ndarray,
     v: np.ndarray,
     cnt: np.ndarray,
     avo: np.ndarray,
@@ -467,7 +474,7 @@ def step_batch(
     Runs on ``numba.get_num_threads()`` threads, split over flocks or over the drones of one
     flock as ``parallel_axis`` decides; the numbers do not depend on either.
     """
-    state = (pos, vel, dest, landed, t)
+    state = (pos, vel, dest, landed, t, stall)
     now = (v, cnt, avo)
     nxt = (v_new, cnt_new, avo_new)
     work = (order, flock_all, flock_mates, scratch)

@@ -25,7 +25,9 @@ GUIDANCE_NAMES = ("V_E", "V_S", "V_Al", "V_C", "V_d")
 assert len(GUIDANCE_NAMES) == N_GAINS
 
 # Normalising scales of a column (the factors of ``SimParams.obs_scales``; 1 when raw).
-SCALES = ("one", "velocity", "cohesion", "x", "y", "diagonal", "count", "range", "beam", "wind")
+SCALES = (
+    "one", "velocity", "cohesion", "x", "y", "diagonal", "count", "range", "beam", "wind", "window"
+)  # fmt: skip
 # Bounds of a column: a unit vector, unbounded (1/d, positions), the velocity difference of
 # alignment (|v_j − v_i| ≤ 2 v_max), the cohesion vector (inside r_p), a speed, a count.
 BOUNDS = ("unit", "free", "alignment", "cohesion", "speed", "count", "fraction")
@@ -82,26 +84,38 @@ WIND_COLUMNS = (
     ObsColumn("w.y", "wind", "free", "wind acceleration w(t) / a_max"),
 )
 """Appended with ``env.obs.wind`` (docs/model.md §11.2)."""
+STALL_COLUMNS = (
+    ObsColumn("stall", "window", "fraction", "steps since the last progress / stall_window, ≤ 1"),
+)
+"""Appended with ``env.obs.stall`` (docs/model.md §4.1)."""
 
 
 def observation_columns(
-    frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False
+    frame: str,
+    obstacles: bool = False,
+    wind: bool = False,
+    beams: bool = False,
+    stall: bool = False,
 ) -> tuple[ObsColumn, ...]:
     """The per-drone observation of ``frame`` (``paper``: 15 numbers, ``relative``: 13),
-    then the obstacle features (3), the beams (4) and the wind (2) when they are on."""
+    then the obstacle features (3), the beams (4), the wind (2) and the stall (1) when on."""
     count = ObsColumn("|F|", "count", "count", "number of flockmates")
     return (*_axis("x", frame), *_axis("y", frame), count,
             *(OBSTACLE_COLUMNS if obstacles else ()), *(BEAM_COLUMNS if beams else ()),
-            *(WIND_COLUMNS if wind else ()))  # fmt: skip
+            *(WIND_COLUMNS if wind else ()), *(STALL_COLUMNS if stall else ()))  # fmt: skip
 
 
 def layout_name(
-    frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False
+    frame: str,
+    obstacles: bool = False,
+    wind: bool = False,
+    beams: bool = False,
+    stall: bool = False,
 ) -> str:
     """A short name of the layout, as checkpoints record it: ``paper-15``, ``relative-13``,
-    ``paper-15+obstacles``, ``paper-15+obstacles+beams+wind``."""
+    ``paper-15+obstacles``, ``paper-15+obstacles+beams+wind+stall``."""
     base = f"{frame}-{len(observation_columns(frame))}"
-    extras = (("+obstacles", obstacles), ("+beams", beams), ("+wind", wind))
+    extras = (("+obstacles", obstacles), ("+beams", beams), ("+wind", wind), ("+stall", stall))
     return base + "".join(name for name, on in extras if on)
 
 
@@ -127,7 +141,8 @@ def observation_bounds(
         "count": 1.0 if norm else float(n_drones - 1),
         "fraction": 1.0,
     }
-    cols = observation_columns(env.obs.frame, obstacles, env.obs.wind, env.obs.beams)
+    o = env.obs
+    cols = observation_columns(o.frame, obstacles, o.wind, o.beams, o.stall)
     hi = np.array([limit[c.bound] for c in cols], dtype=np.float32)
     lo = np.where([c.bound in ("count", "fraction") for c in cols], 0.0, -hi).astype(np.float32)
     return lo, hi

@@ -70,7 +70,10 @@ COLLISION = 40  # penalty per step and other airborne drone in contact (preset d
 COLLISION_R2 = 41  # squared contact distance: env.collision_radius² [m²]
 OBS_BEAMS = 42  # 1 = the four range readings in the observation
 BEAM_RANGE = 43  # their range [m]
-N_SLOTS = 44
+OBS_STALL = 44  # 1 = the stall feature in the observation (and its counter kept)
+STALL_WINDOW = 45  # steps of no progress at which it reads 1
+STALL_MARGIN = 46  # least new approach to the destination that counts as progress [m]
+N_SLOTS = 47
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -80,10 +83,16 @@ FLOCK_NORMS = ("others", "flockmates")
 FRAMES = ("paper", "relative")
 
 
-def obs_dim(frame: str, obstacles: bool = False, wind: bool = False, beams: bool = False) -> int:
+def obs_dim(
+    frame: str,
+    obstacles: bool = False,
+    wind: bool = False,
+    beams: bool = False,
+    stall: bool = False,
+) -> int:
     """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one,
-    plus 3 obstacle, 4 beam and 2 wind features when on."""
-    return len(observation_columns(frame, obstacles, wind, beams))
+    plus 3 obstacle, 4 beam, 2 wind and 1 stall features when on."""
+    return len(observation_columns(frame, obstacles, wind, beams, stall))
 
 
 def has_obstacles(scenario: ScenarioConfig) -> bool:
@@ -148,7 +157,7 @@ class SimParams:
     def obs_dim(self) -> int:
         """Per-drone observation length."""
         obs = self.env.obs
-        return obs_dim(obs.frame, self.obstacle_features, obs.wind, obs.beams)
+        return obs_dim(obs.frame, self.obstacle_features, obs.wind, obs.beams, obs.stall)
 
     def pack(self) -> FloatArray:
         """The flat parameter vector the kernels read, slots named by this module's constants."""
@@ -193,6 +202,9 @@ class SimParams:
         p[OBS_WIND] = float(e.obs.wind)
         p[OBS_BEAMS] = float(e.obs.beams)
         p[BEAM_RANGE] = e.obs.beam_range
+        p[OBS_STALL] = float(e.obs.stall)
+        p[STALL_WINDOW] = e.obs.stall_window
+        p[STALL_MARGIN] = e.obs.stall_margin
         p[OBS_W] = self.feature_scales()[2]
         return p
 
@@ -209,11 +221,12 @@ class SimParams:
         per_mate = 1.0 / (self.n_drones - 1) if self.n_drones > 1 else 0.0
         return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
 
-    def feature_scales(self) -> tuple[float, float, float]:
-        """Factors (range, beam, wind) of the obstacle, beam and wind features of
-        docs/model.md §11, applied whether or not the rest is normalised: the nearest
-        obstacle's distance by r_o and the beams by their range (both then capped at 1), the
-        wind by a_max (10 m/s² when it is off)."""
+    def feature_scales(self) -> tuple[float, float, float, float]:
+        """Factors (range, beam, wind, window) of the obstacle, beam and wind features of
+        docs/model.md §11 and of the stall feature (§4.1), applied whether or not the rest is
+        normalised: the nearest obstacle's distance by r_o and the beams by their range, the
+        wind by a_max (10 m/s² when it is off), the stall count by its window (all but the
+        wind then capped at 1)."""
         e = self.env
         wind = 1.0 / (10.0 if e.a_max is None else e.a_max)
-        return 1.0 / e.obstacle_range, 1.0 / e.obs.beam_range, wind
+        return 1.0 / e.obstacle_range, 1.0 / e.obs.beam_range, wind, 1.0 / e.obs.stall_window

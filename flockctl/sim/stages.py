@@ -237,6 +237,34 @@ def rewards(
     return penalty, mul(team, 1.0 / n)
 
 
+STALL_BEST, STALL_SINCE = 0, 1
+"""Columns of a drone's stall counter (N, 2): the closest it has come to its destination
+[m], and the steps since it last came ``stall_margin`` closer than that."""
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def progress(
+    pos: np.ndarray, dest: np.ndarray, landed: np.ndarray, stall: np.ndarray, margin: float
+) -> None:
+    """Advance each drone's stall counter after a step (docs/model.md §4.1): a drone at
+    least ``margin`` closer to its destination than its closest so far makes progress (its
+    closest is now this distance, its count 0); any other counts one more step. A landed
+    drone's count stays 0."""
+    for i in range(pos.shape[0]):
+        s = stall[i]
+        if landed[i]:
+            s[STALL_SINCE] = 0.0
+            continue
+        dx = dest[i, 0] - pos[i, 0]
+        dy = dest[i, 1] - pos[i, 1]
+        d = np.sqrt(fma(dy, dy, dx * dx))
+        if d <= s[STALL_BEST] - margin:
+            s[STALL_BEST] = d
+            s[STALL_SINCE] = 0.0
+        else:
+            s[STALL_SINCE] += 1.0
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def observe(
     prm: np.ndarray,
@@ -248,10 +276,12 @@ def observe(
     out: np.ndarray,
     avo: np.ndarray,
     wind: np.ndarray,
+    stall: np.ndarray,
 ) -> None:
     """(N, 15) or (N, 13) float32 observation in the paper's layout (docs/model.md §4.1),
-    then the obstacle features (V_O, nearest distance / r_o capped at 1) and the wind
-    w / a_max when they are on (docs/model.md §11), as ``flockctl.sim.layout`` lists them.
+    then the obstacle features (V_O, nearest distance / r_o capped at 1), the beams, the
+    wind w / a_max (docs/model.md §11) and the stall count / window capped at 1 when they
+    are on, as ``flockctl.sim.layout`` lists them.
 
     Paper frame: ``[V_Ex V_Sx V_Alx V_Cx v_x p_x g_x, (same for y), |F_i|]``; relative frame
     replaces ``p, g`` by ``g − p``. The scales come from ``SimParams.pack`` (all 1 when not
@@ -307,3 +337,6 @@ def observe(
         if prm[P.OBS_WIND] == 1.0:
             o[k] = wind[2] * prm[P.OBS_W]
             o[k + 1] = wind[3] * prm[P.OBS_W]
+            k += 2
+        if prm[P.OBS_STALL] == 1.0:
+            o[k] = min(stall[i, STALL_SINCE] / prm[P.STALL_WINDOW], 1.0)
