@@ -34,7 +34,8 @@ def run_guidance(
     out_v = np.full((n, 5, 2), np.nan)
     cnt = np.full(n, np.nan)
     rfm = np.full(n, np.nan)
-    pairs.guidance(p, v, g, landed, r_p, 0.1, False, np.arange(n, dtype=np.int64), out_v, cnt, rfm)
+    order = np.arange(n, dtype=np.int64)
+    pairs.guidance(p, v, g, landed, r_p, 0.1, False, order, out_v, cnt, rfm, -1.0, np.zeros(n))
     return out_v, cnt
 
 
@@ -195,17 +196,45 @@ def test_guidance_split_equals_the_sweep_for_any_split() -> None:
             out_v = np.full((n, 5, 2), np.nan)
             cnt = np.full(n, np.nan)
             rfm = np.full(n, np.nan)
+            con = np.full(n, np.nan)
             order = np.arange(n, dtype=np.int64)[::-1].copy()
-            args = (p, v, g, landed, 6.0, 0.1, by_mates, order, out_v, cnt, rfm)
+            args = (p, v, g, landed, 6.0, 0.1, by_mates, order, out_v, cnt, rfm, 1.0, con)
             if parts:
                 pairs.guidance_split(*args, parts)
             else:
                 pairs.guidance(*args)
-            outs.append((out_v, cnt, rfm, order))
+            outs.append((out_v, cnt, rfm, con, order))
         for got in outs[1:]:
             for a, b in zip(outs[0], got, strict=True):
                 np.testing.assert_array_equal(a, b)
     assert outs[0][1].max() > 5  # the cluster has many mates
+
+
+@pytest.mark.parametrize("parts", [0, 3])  # serial, split over runs of positions
+def test_the_sweep_counts_contacts_as_every_pair_would(parts: int) -> None:
+    """Contacts (airborne pairs closer than r_c, docs/model.md §3.2) from the neighbour sweep
+    equal a count over all pairs: a dense cluster, a coincident pair, landed drones."""
+    rng = np.random.default_rng(7)
+    n = 400
+    p = rng.uniform(0, 40, (n, 2))
+    p[:60] = rng.normal(20, 0.4, (60, 2))
+    p[70] = p[71]
+    landed = rng.random(n) < 0.2
+    rc = 0.5
+    d2 = ((p[:, None] - p[None]) ** 2).sum(-1)
+    air = ~landed
+    want = ((d2 < rc * rc) & air[None] & air[:, None] & ~np.eye(n, dtype=bool)).sum(1)
+    want = np.where(air, want, 0)
+    con = np.full(n, np.nan)
+    v, g = np.zeros((n, 2)), rng.uniform(0, 40, (n, 2))
+    args = (p, v, g, landed, 5.0, 0.1, False, np.arange(n, dtype=np.int64), np.zeros((n, 5, 2)),
+            np.zeros(n), np.zeros(n), rc * rc, con)  # fmt: skip
+    if parts:
+        pairs.guidance_split(*args, parts)
+    else:
+        pairs.guidance(*args)
+    np.testing.assert_array_equal(np.where(air, con, 0), want)
+    assert want.max() > 3
 
 
 def test_flock_sums_split_equals_the_serial_sums() -> None:

@@ -247,14 +247,17 @@ def test_delivery_airborne_costs_landed_free(scene: tuple[np.ndarray, ...]) -> N
             break
 
 
-def test_the_collision_penalty_by_hand() -> None:
+@pytest.mark.parametrize("r_p", [25.0, 0.2])  # contacts from the neighbour sweep; all pairs
+def test_the_collision_penalty_by_hand(r_p: float) -> None:
     """delivery's reward.collision_penalty: an airborne drone pays it for every other airborne
     drone closer than env.collision_radius (0.5 m) after the step; with it at 0 (the default)
-    the rewards are the same bit for bit, and the paper's preset has no such key."""
+    the rewards are the same bit for bit, and the paper's preset has no such key. Within r_p
+    the guidance's sweep counts the contacts, past it the reward visits every pair."""
     p = np.array([(10.0, 10.0), (10.3, 10.0), (10.0, 10.4), (10.0, 9.8)])
     g = np.array([(90.0, 90.0), (10.0, 90.0), (90.0, 10.0), (10.0, 9.9)])  # drone 3 lands
-    priced = make_sim(4, reward={"collision_penalty": 2.0})
-    free = make_sim(4, reward={"collision_penalty": 0.0})
+    env = {"perception_radius": r_p}
+    priced = make_sim(4, env=env, reward={"collision_penalty": 2.0})
+    free = make_sim(4, env=env, reward={"collision_penalty": 0.0})
     for s in (priced, free):
         pose(s, p, g)
         s.step(zero_gains(s))

@@ -137,6 +137,8 @@ class FlockSim:
         # float32 positions for the flocking sums, one row pair per flock: flocks step on
         # different threads, so a shared buffer would be overwritten mid-sum.
         self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
+        # Each drone's contacts, counted by the neighbour sweep for the collision price.
+        self._contacts: FloatArray = np.zeros((b, n))
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
         # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
         # at least one row, so the kernels' arrays are never empty), the wind state and the
@@ -165,7 +167,7 @@ class FlockSim:
         state = (
             self.positions, self.velocities, self.destinations, self.landed, self.t, self.stall
         )  # fmt: skip
-        work = (self._order, self._flock_all, self._flock_mates, self._scratch)
+        work = (self._order, self._flock_all, self._flock_mates, self._scratch, self._contacts)
         world = (self.obstacles, self.n_obstacles, self.wind, self._noise)
         reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
         out = (*reports, self.terminated, self.truncated, self._status, self.obs)

@@ -39,6 +39,7 @@ from flockctl.sim.stages import (
     TERM_FLOCK,
     TERM_INCURSION,
     TERM_TOTAL,
+    contact_r2,
     control,
     integrate,
     observe,
@@ -157,8 +158,8 @@ def parallel_axis(batch: int, n: int) -> int:
 #                                                      (B, N), obstacles' field (B, N, 4)
 #                                                      of one state: the current one, or
 #                                                      the new one a step computes
-#   work   (order, flock_all, flock_mates, scratch)    sort order, flocking sums, float32
-#                                                      positions (B, 2, N)
+#   work   (order, flock_all, flock_mates, scratch,    sort order, flocking sums, float32
+#           contacts)                                  positions (B, 2, N), contacts (B, N)
 #   world  (obst, n_obst, wind, noise)                 (B, M, 5), (B,), (B, 6), (B, T, 2)
 #   out    (gains, u, new, terms, penalty, team,       what a step reports, and
 #           terminated, truncated, status, obs)        the observation
@@ -175,7 +176,7 @@ def parallel_axis(batch: int, n: int) -> int:
 # the tuples are built in the serial entry points.
 S_POS, S_VEL, S_DEST, S_LANDED, S_T, S_STALL = range(6)
 F_V, F_CNT, F_AVO = range(3)
-K_ORDER, K_ALL, K_MATES, K_SCRATCH = range(4)
+K_ORDER, K_ALL, K_MATES, K_SCRATCH, K_CONTACTS = range(5)
 W_OBST, W_N, W_WIND, W_NOISE = range(4)
 O_GAINS, O_U, O_NEW, O_TERMS, O_PENALTY = range(5)
 O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
@@ -221,6 +222,7 @@ def _refresh_one(
     guidance(
         pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
         by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
+        contact_r2(prm), work[K_CONTACTS][b],
     )  # fmt: skip
     if not by_mates:
         _positions32(pos, scratch)
@@ -255,7 +257,8 @@ def _refresh_split(
     by_mates = prm[P.FLOCK_NORM] == 1.0
     guidance_split(
         pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
-        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b], parts,
+        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
+        contact_r2(prm), work[K_CONTACTS][b], parts,
     )  # fmt: skip
     if not by_mates:
         _positions32(pos, scratch)
@@ -297,6 +300,7 @@ def refresh_batch(
     flock_all: np.ndarray,
     flock_mates: np.ndarray,
     scratch: np.ndarray,
+    contacts: np.ndarray,
     obst: np.ndarray,
     n_obst: np.ndarray,
     wind: np.ndarray,
@@ -310,7 +314,7 @@ def refresh_batch(
     """
     state = (pos, vel, dest, landed, t, stall)
     fields = (v, cnt, avo)
-    work = (order, flock_all, flock_mates, scratch)
+    work = (order, flock_all, flock_mates, scratch, contacts)
     world = (obst, n_obst, wind, noise)
     n = pos.shape[1]
     axis = parallel_axis(which.sum(), n)
@@ -398,7 +402,7 @@ def _conclude(
     out[O_PENALTY][b], out[O_TEAM][b] = rewards(
         prm, state[S_POS][b], state[S_DEST][b], landed, out[O_NEW][b], work[K_ALL][b],
         work[K_MATES][b], fields[F_CNT][b], t, terminated[b] or truncated[b],
-        out[O_TERMS][b], fields[F_AVO][b], world[W_N][b] > 0,
+        out[O_TERMS][b], fields[F_AVO][b], world[W_N][b] > 0, work[K_CONTACTS][b],
     )  # fmt: skip
 
 
@@ -445,6 +449,7 @@ def step_batch(
     flock_all: np.ndarray,
     flock_mates: np.ndarray,
     scratch: np.ndarray,
+    contacts: np.ndarray,
     obst: np.ndarray,
     n_obst: np.ndarray,
     wind: np.ndarray,
@@ -477,7 +482,7 @@ def step_batch(
     state = (pos, vel, dest, landed, t, stall)
     now = (v, cnt, avo)
     nxt = (v_new, cnt_new, avo_new)
-    work = (order, flock_all, flock_mates, scratch)
+    work = (order, flock_all, flock_mates, scratch, contacts)
     world = (obst, n_obst, wind, noise)
     out = (out_gains, out_u, new, terms, penalty, team, terminated, truncated, status, obs)
     n = pos.shape[1]
@@ -502,7 +507,7 @@ def step_batch(
             penalty[b], team[b] = rewards(
                 prm, pos[b], dest[b], landed[b], new[b], flock_all[b], flock_mates[b],
                 cnt_new[b], t[b], terminated[b] or truncated[b], terms[b], avo_new[b],
-                n_obst[b] > 0,
+                n_obst[b] > 0, contacts[b],
             )  # fmt: skip
     for b in range(pos.shape[0]):  # noqa: SIM110 (numba compiles no generator expressions)
         if status[b, 0] != STATUS_OK:

@@ -223,6 +223,9 @@ def _sweep(
     acc_cnt: np.ndarray,
     acc_rfm: np.ndarray,
     by_position: bool,
+    rc2: float,
+    out_con: np.ndarray,
+    acc_con: np.ndarray,
 ) -> None:
     """Guidance of the drones at sorted positions ``lo <= a < hi`` (``order`` already sorted);
     writes those drones only.
@@ -238,7 +241,13 @@ def _sweep(
     ``by_position`` buffers indexed by sorted position, so that a part's running sums are
     one block of memory (by drone they interleave with the other parts' and the threads
     fight over cache lines: no speed-up at all); the last loop writes the outputs.
+
+    With ``rc2 >= 0`` (a squared contact distance no larger than ``r_p²``) the same visit
+    counts each airborne drone's airborne neighbours closer than ``sqrt(rc2)`` into
+    ``out_con``: the contacts the collision price needs (docs/model.md §3.2), at no extra
+    pair pass.
     """
+    contacts = rc2 >= 0.0
     n = pos.shape[0]
     if lo >= hi:
         return
@@ -249,6 +258,8 @@ def _sweep(
             acc_v[s, m, 1] = 0.0
         acc_cnt[s] = 0.0
         acc_rfm[s] = 0.0
+        if contacts:
+            acc_con[s] = 0.0
     # Positions left of lo whose strip reaches lo (x sorted: the first one out ends it).
     x_lo = pos[order[lo], 0]
     a0 = lo
@@ -282,8 +293,12 @@ def _sweep(
                 acc_v[si, 3, 0] += pos[j, 0]
                 acc_v[si, 3, 1] += pos[j, 1]
                 acc_rfm[si] += e
+                if contacts and air_i and d2 < rc2:
+                    acc_con[si] += 1.0
             if air_i and c < hi:  # i is a flockmate of j
                 sj = c if by_position else j
+                if contacts and not landed[j] and d2 < rc2:
+                    acc_con[sj] += 1.0
                 acc_cnt[sj] += 1.0
                 acc_v[sj, 1, 0] = fma(dx, inv, acc_v[sj, 1, 0])
                 acc_v[sj, 1, 1] = fma(dy, inv, acc_v[sj, 1, 1])
@@ -310,6 +325,8 @@ def _sweep(
             coy = fma(coy + pos[i, 1], inv_c1, -pos[i, 1])
         out_cnt[i] = c
         out_rfm[i] = acc_rfm[s]
+        if contacts:
+            out_con[i] = acc_con[s]
         out_v[i, 1, 0] = sx
         out_v[i, 1, 1] = sy
         out_v[i, 2, 0] = alx
@@ -339,9 +356,11 @@ def guidance(
     out_v: np.ndarray,
     out_cnt: np.ndarray,
     out_rfm: np.ndarray,
+    rc2: float,
+    out_con: np.ndarray,
 ) -> None:
     """(N, 5, 2) guidance vectors V_E, V_S, V_Al, V_C, V_d and flockmate counts (docs/model.md
-    §2.2-2.3).
+    §2.2-2.3); with ``rc2 >= 0`` each drone's contacts too (see ``_sweep``).
 
     Flockmates are found by sweep and prune over drones sorted by x (``order``, updated in
     place), so the cost is O(N·k) for k candidates in a strip of width 2·r_p rather than
@@ -351,7 +370,8 @@ def guidance(
     """
     sort_by_x(pos, order)
     _sweep(pos, vel, dest, landed, r_p, k_f, by_mates, order, 0, pos.shape[0],
-           out_v, out_cnt, out_rfm, out_v, out_cnt, out_rfm, False)  # fmt: skip
+           out_v, out_cnt, out_rfm, out_v, out_cnt, out_rfm, False, rc2, out_con,
+           out_con)  # fmt: skip
 
 
 @nb.njit(parallel=True, fastmath=FAST, cache=True)
@@ -367,6 +387,8 @@ def guidance_split(
     out_v: np.ndarray,
     out_cnt: np.ndarray,
     out_rfm: np.ndarray,
+    rc2: float,
+    out_con: np.ndarray,
     parts: int,
 ) -> None:
     """``guidance`` with the sweep split into ``parts`` runs of sorted positions, one per
@@ -381,7 +403,8 @@ def guidance_split(
     acc_v = np.empty((n, 4, 2))
     acc_cnt = np.empty(n)
     acc_rfm = np.empty(n)
+    acc_con = np.empty(n)
     for k in nb.prange(parts):
         _sweep(pos, vel, dest, landed, r_p, k_f, by_mates, order, k * n // parts,
                (k + 1) * n // parts, out_v, out_cnt, out_rfm, acc_v, acc_cnt, acc_rfm,
-               True)  # fmt: skip
+               True, rc2, out_con, acc_con)  # fmt: skip

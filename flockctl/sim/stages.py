@@ -166,6 +166,7 @@ def rewards(
     out_terms: np.ndarray,
     avo: np.ndarray,
     has_obst: bool,
+    swept: np.ndarray,
 ) -> tuple[float, float]:
     """Per-drone reward terms of preset ``paper`` or ``delivery`` (docs/model.md §3): (penalty,
     team).
@@ -177,7 +178,9 @@ def rewards(
     state's) pays ``reward.incursion_penalty`` under both presets (docs/model.md §11.1). Under
     ``delivery`` an airborne drone pays ``reward.collision_penalty`` for every other airborne
     drone closer than ``env.collision_radius`` (§3.2): the pairs are only visited when that
-    penalty is on, so a world without it computes what it did before, bit for bit.
+    penalty is on, so a world without it computes what it did before, bit for bit. The
+    guidance's neighbour sweep has counted them into ``swept`` when ``contact_r2`` allows;
+    otherwise (a contact distance past r_p) every pair is visited here.
     """
     n = pos.shape[0]
     penalty = prm[P.PEN_A] * math.exp(prm[P.K_P] * t)  # r_p(t) = a·exp(k_p t), t ≥ 1
@@ -190,6 +193,7 @@ def rewards(
     n_others = float(n - 1)
     priced = prm[P.COLLISION] > 0.0
     r2 = prm[P.COLLISION_R2]
+    by_sweep = contact_r2(prm) >= 0.0
     team = 0.0
     for i in range(n):
         if by_mates:
@@ -218,7 +222,10 @@ def rewards(
             incursion = prm[P.INCURSION]
             total -= incursion
         collision = 0.0
-        if priced and not landed[i]:
+        if priced and not landed[i] and by_sweep:
+            collision = swept[i] * prm[P.COLLISION]
+            total -= collision
+        elif priced and not landed[i]:
             contacts = 0
             for j in range(n):
                 if j != i and not landed[j]:
@@ -263,6 +270,17 @@ def progress(
             s[STALL_SINCE] = 0.0
         else:
             s[STALL_SINCE] += 1.0
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def contact_r2(prm: np.ndarray) -> float:
+    """The squared contact distance the guidance's neighbour sweep counts contacts within:
+    ``env.collision_radius²`` when the collision price is on and that radius is within r_p
+    (so the sweep visits every pair in contact), else −1 (none counted there)."""
+    r2 = prm[P.COLLISION_R2]
+    if prm[P.COLLISION] > 0.0 and r2 <= prm[P.R_P] * prm[P.R_P]:
+        return r2
+    return -1.0
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
