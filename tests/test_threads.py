@@ -32,6 +32,7 @@ STATE = (
     "destinations",
     "landed",
     "t",
+    "stall",
     "obs",
     "reward",
     "terms",
@@ -102,6 +103,8 @@ def assert_identical(a: dict[str, Any], b: dict[str, Any]) -> None:
         (200, 4, None, None),
         (300, 1, BUSY, {"flock_norm": "flockmates"}),
         (1000, 1, None, None),
+        (1000, 1, None, {"flock_tolerance": 1e-6, "k_f": 0.106}),  # the cut sum, split
+        (200, 4, {"obs": {"stall": True}}, {"flock_tolerance": 1e-3}),  # over flocks
     ],
 )
 def test_one_and_two_threads_give_the_same_numbers(
@@ -124,15 +127,18 @@ def flock(out: dict[str, Any], b: int) -> dict[str, Any]:
 
 @pytest.mark.parametrize(
     ("n", "batch", "env"),
-    [(9, 64, BUSY), (9, 8, None), (300, 2, BUSY), (1000, 2, None)],
+    [(9, 64, BUSY), (9, 8, None), (300, 2, BUSY), (1000, 2, None), (400, 2, "cut")],
 )
 def test_a_flock_steps_the_same_alone_and_in_a_batch(
     restore_threads: None, n: int, batch: int, env: Any
 ) -> None:
     """Alone, a flock runs in the serial or the split-over-drones kernel; in a batch, in the
     parallel-over-flocks one: the same numbers. The random gains of flock 0 are those of
-    the batch of one (both runs draw from the same generator, flock 0 first)."""
-    cfg = world(n, env)
+    the batch of one (both runs draw from the same generator, flock 0 first). ``cut``: the
+    flocking sum to a tolerance, with the stall count."""
+    cut = env == "cut"
+    reward = {"flock_tolerance": 1e-5, "k_f": 0.106} if cut else None
+    cfg = world(n, {"obs": {"stall": True}} if cut else env, reward)
     alone = run(cfg, 1, POOL, seeds=[0])
     assert K.parallel_axis(1, n) == (K.AXIS_SERIAL if n == 9 else K.AXIS_DRONES)
     assert K.parallel_axis(batch, n) == K.AXIS_FLOCKS

@@ -301,6 +301,10 @@ class _RewardBase(Strict):
     """Penalty at t = 0; the penalty grows to 2 at t_max [-]."""
     flock_norm: Literal["others", "flockmates"] = "others"
     """Normaliser of the flocking term: N−1 others, or the drone's flockmates."""
+    flock_tolerance: float = Field(default=0.0, ge=0, lt=1)
+    """ε of the flocking sum under `others`: pairs farther than ln(1/ε)/k_f, which add less
+    than ε each, may be left out, so each r_f moves by less than ε; 0 sums every pair
+    (docs/model.md §3.1). The `flockmates` sum is local already."""
     credit_lambda: float = Field(default=1.0, ge=0, le=1)
     """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (docs/model.md §3.3)."""
     incursion_penalty: float = Field(default=50.0, ge=0)

@@ -16,6 +16,8 @@ import numpy as np
 from flockctl.config.schema import GAIN_NAMES
 from flockctl.errors import UserError
 from flockctl.sim import kernels as K
+from flockctl.sim import params as P
+from flockctl.sim.cells import grid_ints
 from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
@@ -137,8 +139,12 @@ class FlockSim:
         # float32 positions for the flocking sums, one row pair per flock: flocks step on
         # different threads, so a shared buffer would be overwritten mid-sum.
         self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
-        # Each drone's contacts, counted by the neighbour sweep for the collision price.
+        # Each drone's contacts, counted by the neighbour sweep for the collision price, and
+        # the cell grid of the flocking sum cut to reward.flock_tolerance (flockctl.sim.cells;
+        # one int per flock when every pair is summed).
         self._contacts: FloatArray = np.zeros((b, n))
+        cut = self._prm[P.FLOCK_CUT] > 0
+        self._grid: IntArray = np.zeros((b, grid_ints(n) if cut else 1), dtype=np.int64)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
         # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
         # at least one row, so the kernels' arrays are never empty), the wind state and the
@@ -167,7 +173,10 @@ class FlockSim:
         state = (
             self.positions, self.velocities, self.destinations, self.landed, self.t, self.stall
         )  # fmt: skip
-        work = (self._order, self._flock_all, self._flock_mates, self._scratch, self._contacts)
+        work = (
+            self._order, self._flock_all, self._flock_mates, self._scratch, self._contacts,
+            self._grid,
+        )  # fmt: skip
         world = (self.obstacles, self.n_obstacles, self.wind, self._noise)
         reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
         out = (*reports, self.terminated, self.truncated, self._status, self.obs)

@@ -21,6 +21,7 @@ import numpy as np
 from numba.np.ufunc import parallel as _parallel
 
 from flockctl.sim import params as P
+from flockctl.sim.cells import flock_sums_cut, flock_sums_cut_split
 from flockctl.sim.pairs import (
     FAST,
     exp32,
@@ -159,7 +160,8 @@ def parallel_axis(batch: int, n: int) -> int:
 #                                                      of one state: the current one, or
 #                                                      the new one a step computes
 #   work   (order, flock_all, flock_mates, scratch,    sort order, flocking sums, float32
-#           contacts)                                  positions (B, 2, N), contacts (B, N)
+#           contacts, grid)                            positions (B, 2, N), contacts (B, N),
+#                                                      the cut sum's grid (B, cells.grid_ints)
 #   world  (obst, n_obst, wind, noise)                 (B, M, 5), (B,), (B, 6), (B, T, 2)
 #   out    (gains, u, new, terms, penalty, team,       what a step reports, and
 #           terminated, truncated, status, obs)        the observation
@@ -176,7 +178,7 @@ def parallel_axis(batch: int, n: int) -> int:
 # the tuples are built in the serial entry points.
 S_POS, S_VEL, S_DEST, S_LANDED, S_T, S_STALL = range(6)
 F_V, F_CNT, F_AVO = range(3)
-K_ORDER, K_ALL, K_MATES, K_SCRATCH, K_CONTACTS = range(5)
+K_ORDER, K_ALL, K_MATES, K_SCRATCH, K_CONTACTS, K_GRID = range(6)
 W_OBST, W_N, W_WIND, W_NOISE = range(4)
 O_GAINS, O_U, O_NEW, O_TERMS, O_PENALTY = range(5)
 O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
@@ -224,7 +226,9 @@ def _refresh_one(
         by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
         contact_r2(prm), work[K_CONTACTS][b],
     )  # fmt: skip
-    if not by_mates:
+    if not by_mates and prm[P.FLOCK_CUT] > 0.0:  # docs/model.md §3.1, to a tolerance
+        flock_sums_cut(pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b])
+    elif not by_mates:
         _positions32(pos, scratch)
         flock_sums_all(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
     _world(prm, b, state, fields, world)
@@ -260,7 +264,11 @@ def _refresh_split(
         by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
         contact_r2(prm), work[K_CONTACTS][b], parts,
     )  # fmt: skip
-    if not by_mates:
+    if not by_mates and prm[P.FLOCK_CUT] > 0.0:
+        flock_sums_cut_split(
+            pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b]
+        )
+    elif not by_mates:
         _positions32(pos, scratch)
         flock_sums_all_split(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
     _world(prm, b, state, fields, world)
@@ -301,6 +309,7 @@ def refresh_batch(
     flock_mates: np.ndarray,
     scratch: np.ndarray,
     contacts: np.ndarray,
+    grid: np.ndarray,
     obst: np.ndarray,
     n_obst: np.ndarray,
     wind: np.ndarray,
@@ -314,7 +323,7 @@ def refresh_batch(
     """
     state = (pos, vel, dest, landed, t, stall)
     fields = (v, cnt, avo)
-    work = (order, flock_all, flock_mates, scratch, contacts)
+    work = (order, flock_all, flock_mates, scratch, contacts, grid)
     world = (obst, n_obst, wind, noise)
     n = pos.shape[1]
     axis = parallel_axis(which.sum(), n)
@@ -450,6 +459,7 @@ def step_batch(
     flock_mates: np.ndarray,
     scratch: np.ndarray,
     contacts: np.ndarray,
+    grid: np.ndarray,
     obst: np.ndarray,
     n_obst: np.ndarray,
     wind: np.ndarray,
@@ -482,7 +492,7 @@ def step_batch(
     state = (pos, vel, dest, landed, t, stall)
     now = (v, cnt, avo)
     nxt = (v_new, cnt_new, avo_new)
-    work = (order, flock_all, flock_mates, scratch, contacts)
+    work = (order, flock_all, flock_mates, scratch, contacts, grid)
     world = (obst, n_obst, wind, noise)
     out = (out_gains, out_u, new, terms, penalty, team, terminated, truncated, status, obs)
     n = pos.shape[1]

@@ -73,7 +73,8 @@ BEAM_RANGE = 43  # their range [m]
 OBS_STALL = 44  # 1 = the stall feature in the observation (and its counter kept)
 STALL_WINDOW = 45  # steps of no progress at which it reads 1
 STALL_MARGIN = 46  # least new approach to the destination that counts as progress [m]
-N_SLOTS = 47
+FLOCK_CUT = 47  # R of the cut flocking sum [m]; 0 = every pair (reward.flock_tolerance 0)
+N_SLOTS = 48
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -93,6 +94,14 @@ def obs_dim(
     """Length of one drone's observation: 15 in the paper's frame, 13 in the relative one,
     plus 3 obstacle, 4 beam, 2 wind and 1 stall features when on."""
     return len(observation_columns(frame, obstacles, wind, beams, stall))
+
+
+def cut_radius(tolerance: float, k_f: float) -> float:
+    """R past which a pair adds less than ``tolerance`` to the flocking sum: ln(1/ε)/k_f
+    (docs/model.md §3.1); 0, no cut, for a tolerance of 0."""
+    if tolerance <= 0.0 or k_f <= 0.0:
+        return 0.0
+    return math.log(1.0 / tolerance) / k_f
 
 
 def has_obstacles(scenario: ScenarioConfig) -> bool:
@@ -170,6 +179,7 @@ class SimParams:
         p[ARRIVAL] = e.arrival_radius
         p[T_MAX] = e.t_max
         p[K_F] = self.k_f
+        p[FLOCK_CUT] = cut_radius(r.flock_tolerance, self.k_f)
         p[K_E] = self.k_e
         p[PEN_A] = r.a
         p[K_P] = self.k_p

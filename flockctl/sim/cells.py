@@ -1,0 +1,182 @@
+"""A uniform grid over one flock, and the flocking sum cut at a radius on it.
+
+The flocking term of docs/model.md §3.1 sums ``exp(−k_f·d)`` over every other drone. Past
+``R = ln(1/ε)/k_f`` a pair adds less than ε, so with ``reward.flock_tolerance = ε > 0`` the
+sum keeps the pairs of the 3 × 3 block of grid cells (side ≥ R) around each drone: every pair
+within R and some beyond, and drops only pairs farther than R. Each drone's r_f (the sum over
+N − 1) then moves by less than ε times the share of drones dropped (docs/model.md §3.1,
+"the flocking sum to a tolerance"), and the work is O(N·k) for the k drones of a block.
+
+The grid is a counting sort of the drones by cell, rows of cells in order, so a block's
+three runs of cells are three contiguous runs of sorted positions, which the float32 pair
+loop reads as it reads all pairs (and LLVM vectorises it alike). Each drone's sum is its own
+loop in a fixed order, so splitting the drones over threads gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flockctl.sim.pairs import _ONE32, _ZERO32, F32, FAST, exp32
+
+CELL_SLACK = 1.0 + 1e-4
+"""Cells are this much wider than R, so float rounding of a cell index cannot put a pair
+within R two cells apart."""
+
+
+def cells_capacity(n: int) -> int:
+    """Most cells a flock of ``n`` drones' grid may have (the grid widens its cells past R
+    to stay within it): 2N + 16, so memory stays O(N) however far the drones spread."""
+    return 2 * n + 16
+
+
+def grid_ints(n: int) -> int:
+    """Length of a flock's int64 grid buffer: keys (N), order (N), cell starts (cap + 1)."""
+    return 2 * n + cells_capacity(n) + 1
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def build(
+    pos: np.ndarray, radius: float, grid: np.ndarray, xs: np.ndarray, ys: np.ndarray
+) -> tuple[int, int]:
+    """Sort a flock's drones (``pos`` (N, 2)) into square cells of side ≥ ``radius``; returns
+    the grid's (columns, rows).
+
+    ``grid`` (``grid_ints(N)``) receives each drone's cell (``[0, N)``), the drones in cell
+    order (``[N, 2N)``, by drone number within a cell) and where each cell's run starts
+    (``[2N, …)``, one past the last cell too); ``xs``, ``ys`` (N,) float32 the positions in
+    that order.
+    """
+    n = pos.shape[0]
+    cap = grid.shape[0] - 2 * n - 1
+    x0 = x1 = pos[0, 0]
+    y0 = y1 = pos[0, 1]
+    for i in range(1, n):
+        x0 = min(x0, pos[i, 0])
+        x1 = max(x1, pos[i, 0])
+        y0 = min(y0, pos[i, 1])
+        y1 = max(y1, pos[i, 1])
+    side = radius * CELL_SLACK
+    w = x1 - x0
+    h = y1 - y0
+    if w < 1e300 and h < 1e300:  # not inf nor NaN (math.isfinite folds to true under FAST)
+        fx, fy = w / side, h / side
+        while (fx + 1.0) * (fy + 1.0) > cap:  # spread far: wider cells (still ≥ R), O(N) memory
+            side *= 2.0
+            fx, fy = w / side, h / side
+        nx, ny = int(fx) + 1, int(fy) + 1
+        inv = 1.0 / side
+    else:  # a diverged state (the step reports it): one cell, every pair
+        nx, ny = 1, 1
+        inv = 0.0
+    keys = grid[:n]
+    order = grid[n : 2 * n]
+    starts = grid[2 * n :]
+    cells = nx * ny
+    starts[: cells + 1] = 0
+    for i in range(n):
+        fx = (pos[i, 0] - x0) * inv
+        fy = (pos[i, 1] - y0) * inv
+        cx = min(int(fx), nx - 1) if fx >= 0.0 else 0  # NaN: cell 0
+        cy = min(int(fy), ny - 1) if fy >= 0.0 else 0
+        k = cy * nx + cx
+        keys[i] = k
+        starts[k + 1] += 1
+    for k in range(cells):
+        starts[k + 1] += starts[k]
+    # Place drone i at the next free slot of its cell (the starts shift by one cell while
+    # they count, and are back in place at the end).
+    for i in range(n):
+        k = keys[i]
+        a = starts[k]
+        order[a] = i
+        starts[k] = a + 1
+    for k in range(cells, 0, -1):
+        starts[k] = starts[k - 1]
+    starts[0] = 0
+    for a in range(n):
+        i = order[a]
+        xs[a] = pos[i, 0]
+        ys[a] = pos[i, 1]
+    return nx, ny
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _run_sum(
+    xi: np.float32, yi: np.float32, xs: np.ndarray, ys: np.ndarray, kf: np.float32
+) -> np.float32:
+    """``Σ exp(−k_f·d)`` from (xi, yi) over one run of sorted positions. The run is a slice
+    indexed from 0: indexed from a start read off the grid instead, numba checks every index
+    for a negative wrap and the loop does not vectorise (8× slower, benchmarks/swarm.py)."""
+    s = _ZERO32
+    for j in range(xs.shape[0]):
+        dx = xi - xs[j]
+        dy = yi - ys[j]
+        s += exp32(-kf * math.sqrt(dx * dx + dy * dy))
+    return s
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _block_sum(
+    a: int, grid: np.ndarray, xs: np.ndarray, ys: np.ndarray, kf: np.float32, nx: int, ny: int
+) -> np.float32:
+    """``Σ exp(−k_f·d)`` of the drone at sorted position ``a`` over the drones of its 3 × 3
+    block of cells, itself excluded: three runs of sorted positions, one per row of cells."""
+    n = xs.shape[0]
+    starts = grid[2 * n :]
+    k = grid[grid[n + a]]
+    cx = k % nx
+    cy = k // nx
+    xi = xs[a]
+    yi = ys[a]
+    s = _ZERO32
+    for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+        first = starts[row * nx + max(cx - 1, 0)]
+        last = starts[row * nx + min(cx + 1, nx - 1) + 1]
+        s += _run_sum(xi, yi, xs[first:last], ys[first:last], kf)
+    return s - _ONE32  # its own term, exactly 1 (as in pairs._flock_sum)
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def flock_sums_cut(
+    pos: np.ndarray,
+    k_f: float,
+    radius: float,
+    grid: np.ndarray,
+    xy32: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """(N,) ``out[i] = Σ exp(−k_f·||p_i − p_j||)`` over the other drones of i's 3 × 3 block
+    of cells of side ≥ ``radius``: every pair within it, none past ``radius`` dropped that
+    adds more than ``exp(−k_f·radius)``. ``grid`` (``grid_ints(N)``) and ``xy32`` (2, N) are
+    the flock's buffers."""
+    n = pos.shape[0]
+    if n == 0:
+        return
+    nx, ny = build(pos, radius, grid, xy32[0], xy32[1])
+    kf = F32(k_f)
+    for a in range(n):
+        out[grid[n + a]] = _block_sum(a, grid, xy32[0], xy32[1], kf, nx, ny)
+
+
+@nb.njit(parallel=True, fastmath=FAST, cache=True)
+def flock_sums_cut_split(
+    pos: np.ndarray,
+    k_f: float,
+    radius: float,
+    grid: np.ndarray,
+    xy32: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``flock_sums_cut`` with the drones split over numba's threads (one large flock): the
+    grid is built serially (O(N)), each drone's sum is the same loop, hence the same sum."""
+    n = pos.shape[0]
+    if n == 0:
+        return
+    nx, ny = build(pos, radius, grid, xy32[0], xy32[1])
+    kf = F32(k_f)
+    for a in nb.prange(n):
+        out[grid[n + a]] = _block_sum(a, grid, xy32[0], xy32[1], kf, nx, ny)
