@@ -110,7 +110,8 @@ def _run_sum(
 ) -> np.float32:
     """``Σ exp(−k_f·d)`` from (xi, yi) over one run of sorted positions. The run is a slice
     indexed from 0: indexed from a start read off the grid instead, numba checks every index
-    for a negative wrap and the loop does not vectorise (8× slower, benchmarks/swarm.py)."""
+    for a negative wrap and the loop does not vectorise (8× slower on one cell of 1,000
+    drones)."""
     s = _ZERO32
     for j in range(xs.shape[0]):
         dx = xi - xs[j]

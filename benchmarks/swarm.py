@@ -1,0 +1,139 @@
+"""The simulator at swarm sizes: env-steps/s and drone-steps/s from N = 9 to 10⁵, one core.
+
+One flock (B = 1) of N drones on a map scaled by sqrt(N/9), so the density of the default
+9-drone world is kept, flown with random gains on one numba thread. Each N runs with the
+flocking sum over every pair (``reward.flock_tolerance = 0``, today's worlds; skipped past
+``--all-pairs-max`` drones, where it is hopeless) and cut to ε = 1e-6 (docs/model.md §3.1),
+both with the default world's k_f = 0.105915 /m fixed (a derived k_f would shrink with the
+map and the cut radius grow with it). The per-drone column is the cost of a drone-step
+relative to N = 9's. ``--million`` adds a line that allocates an N = 10⁶ flock, steps it
+once and reports the peak memory traced (the scene sampler's reset takes minutes there).
+
+    python benchmarks/swarm.py                  # table
+    python benchmarks/swarm.py --sizes 9,1000   # fewer sizes
+    python benchmarks/swarm.py --json
+
+Medians of ``--repeats`` runs of about ``--seconds`` each, every run from the same state.
+Say whether the machine was idle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import gc
+import json
+import math
+import statistics
+import time
+import tracemalloc
+
+import numba
+import numpy as np
+
+from flockctl.config import Config
+from flockctl.sim import FlockSim, SimParams
+
+K_F = 0.105915
+"""The default world's k_f [1/m] (docs/model.md §3.1), fixed at every N."""
+TOLERANCE = 1e-6
+SIZES = (9, 100, 1000, 10_000, 100_000)
+TARGETS = {1000: 10_000, 10_000: 800, 100_000: 50}
+"""env-steps/s on one core with the cut sum (issue 15)."""
+PER_DRONE_TARGET = 3.0
+"""Most a drone-step may cost, relative to N = 9, up to N = 10⁵."""
+
+
+def make_sim(n: int, tolerance: float) -> FlockSim:
+    """One flock of n drones at the default density, reset; nothing lands mid-run."""
+    side = 100.0 * math.sqrt(n / 9)
+    env = {"n_drones": n, "width": side, "height": side, "t_max": 10**9, "arrival_radius": 0.0}
+    reward = {"flock_tolerance": tolerance, "k_f": K_F}
+    cfg = Config.model_validate({"env": env, "reward": reward})
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
+    sim.reset([np.random.default_rng(0)])
+    return sim
+
+
+def rate(n: int, tolerance: float, repeats: int, seconds: float) -> float:
+    """Median env-steps/s of ``repeats`` runs of about ``seconds`` from the same state."""
+    sim = make_sim(n, tolerance)
+    rng = np.random.default_rng(1)
+    lo, hi = sim.params.gain_low, sim.params.gain_high
+    pool = lo + rng.random((4, 1, n, 5)) * (hi - lo)
+    sim.step(pool[0])  # compile or load, warm the caches
+    start = copy.deepcopy(sim)
+    t0 = time.perf_counter()
+    sim.step(pool[1])
+    steps = max(3, int(seconds / max(time.perf_counter() - t0, 1e-7)))
+    rates = []
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            s = copy.deepcopy(start)
+            t0 = time.perf_counter()
+            for k in range(steps):
+                s.step(pool[k & 3])
+            rates.append(steps / (time.perf_counter() - t0))
+    finally:
+        gc.enable()
+    return statistics.median(rates)
+
+
+def million() -> dict:
+    """Allocate and step an N = 10⁶ flock once: seconds and peak traced memory [GB]."""
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    sim = make_sim(1_000_000, TOLERANCE)
+    made = time.perf_counter() - t0
+    gains = np.full((1, sim.n, 5), 1.0)
+    t0 = time.perf_counter()
+    sim.step(gains)
+    stepped = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"n": 1_000_000, "reset_s": made, "step_s": stepped, "peak_gb": peak / 1e9}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
+    ap.add_argument("--all-pairs-max", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=0.5)
+    ap.add_argument("--million", action="store_true", help="add the N = 10⁶ line (minutes)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    numba.set_num_threads(1)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows = []
+    for n in sizes:
+        row: dict = {"n": n}
+        if n <= args.all_pairs_max:
+            row["all_pairs"] = rate(n, 0.0, args.repeats, args.seconds)
+        row["cut"] = rate(n, TOLERANCE, args.repeats, args.seconds)
+        rows.append(row)
+    big = million() if args.million else None
+    if args.json:
+        print(json.dumps({"rows": rows, "million": big}, indent=2))
+        return
+    base = next((r["cut"] * 9 for r in rows if r["n"] == 9), None)
+    print(f"one flock, one thread, default density; k_f = {K_F} /m, cut eps = {TOLERANCE:g}")
+    print(f"{'N':>8} {'all pairs':>11} {'cut':>11} {'drone-steps/s':>14} {'per drone':>10} target")
+    for r in rows:
+        n, cut = r["n"], r["cut"]
+        allp = f"{r['all_pairs']:>11,.1f}" if "all_pairs" in r else f"{'-':>11}"
+        per = f"{base / (cut * n):>9.2f}x" if base else f"{'-':>10}"
+        goal = TARGETS.get(n)
+        mark = "" if goal is None else f">= {goal:,} {'ok' if cut >= goal else 'MISS'}"
+        print(f"{n:>8,} {allp} {cut:>11,.1f} {cut * n:>14,.0f} {per} {mark}")
+    print(f"per-drone cost target: within {PER_DRONE_TARGET}x of N = 9's up to N = 10^5")
+    if big is not None:
+        print(
+            f"N = 1,000,000: reset {big['reset_s']:.1f} s, one step {big['step_s']:.1f} s, "
+            f"peak {big['peak_gb']:.2f} GB traced (target <= 2 GB)"
+        )
+
+
+if __name__ == "__main__":
+    main()
