@@ -1,9 +1,10 @@
 """What a call into a compiled kernel costs from Python, by how its arrays are passed.
 
-``kernels.step_batch`` takes its 33 arrays one by one and groups them into tuples inside
-(kernels.py, "the argument groups"). This prices the alternative: the same arrays passed as
-six tuples, prebuilt or built per call, against the flat list, each to a kernel that does
-nothing. A (9, 1) step costs about 15 µs, so a few µs here are a tenth of it.
+``kernels.step_batch`` takes its arrays one by one (33 when this was measured, 36 now) and
+groups them into tuples inside (kernels.py, "the argument groups"). This prices the
+alternative: 33 arrays passed as six tuples, prebuilt or built per call, against the flat
+list, each to a kernel that does nothing. A (9, 1) step costs about 15 µs, so a few µs
+here are a tenth of it.
 
     python benchmarks/dispatch.py
 

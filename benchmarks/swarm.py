@@ -6,8 +6,8 @@ flocking sum over every pair (``reward.flock_tolerance = 0``, today's worlds; sk
 ``--all-pairs-max`` drones, where it is hopeless) and cut to ε = 1e-6 (docs/model.md §3.1),
 both with the default world's k_f = 0.105915 /m fixed (a derived k_f would shrink with the
 map and the cut radius grow with it). The per-drone column is the cost of a drone-step
-relative to N = 9's. ``--million`` adds a line that allocates an N = 10⁶ flock, steps it
-once and reports the peak memory traced (the scene sampler's reset takes minutes there).
+relative to N = 9's. (N = 10⁶ is past ``env.n_drones``'s bound of 10⁵, and the scene
+sampler's reset takes 12 s at 10⁵ already: not timed here.)
 
     python benchmarks/swarm.py                  # table
     python benchmarks/swarm.py --sizes 9,1000   # fewer sizes
@@ -26,7 +26,6 @@ import json
 import math
 import statistics
 import time
-import tracemalloc
 
 import numba
 import numpy as np
@@ -80,28 +79,12 @@ def rate(n: int, tolerance: float, repeats: int, seconds: float) -> float:
     return statistics.median(rates)
 
 
-def million() -> dict:
-    """Allocate and step an N = 10⁶ flock once: seconds and peak traced memory [GB]."""
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    sim = make_sim(1_000_000, TOLERANCE)
-    made = time.perf_counter() - t0
-    gains = np.full((1, sim.n, 5), 1.0)
-    t0 = time.perf_counter()
-    sim.step(gains)
-    stepped = time.perf_counter() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return {"n": 1_000_000, "reset_s": made, "step_s": stepped, "peak_gb": peak / 1e9}
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
     ap.add_argument("--all-pairs-max", type=int, default=10_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=0.5)
-    ap.add_argument("--million", action="store_true", help="add the N = 10⁶ line (minutes)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     numba.set_num_threads(1)
@@ -113,9 +96,8 @@ def main() -> None:
             row["all_pairs"] = rate(n, 0.0, args.repeats, args.seconds)
         row["cut"] = rate(n, TOLERANCE, args.repeats, args.seconds)
         rows.append(row)
-    big = million() if args.million else None
     if args.json:
-        print(json.dumps({"rows": rows, "million": big}, indent=2))
+        print(json.dumps({"rows": rows}, indent=2))
         return
     base = next((r["cut"] * 9 for r in rows if r["n"] == 9), None)
     print(f"one flock, one thread, default density; k_f = {K_F} /m, cut eps = {TOLERANCE:g}")
@@ -127,12 +109,10 @@ def main() -> None:
         goal = TARGETS.get(n)
         mark = "" if goal is None else f">= {goal:,} {'ok' if cut >= goal else 'MISS'}"
         print(f"{n:>8,} {allp} {cut:>11,.1f} {cut * n:>14,.0f} {per} {mark}")
-    print(f"per-drone cost target: within {PER_DRONE_TARGET}x of N = 9's up to N = 10^5")
-    if big is not None:
-        print(
-            f"N = 1,000,000: reset {big['reset_s']:.1f} s, one step {big['step_s']:.1f} s, "
-            f"peak {big['peak_gb']:.2f} GB traced (target <= 2 GB)"
-        )
+    if base:
+        worst = max(base / (r["cut"] * r["n"]) for r in rows)
+        ok = "ok" if worst <= PER_DRONE_TARGET else "MISS"
+        print(f"per-drone cost: at most {worst:.2f}x N = 9's (target <= {PER_DRONE_TARGET}x {ok})")
 
 
 if __name__ == "__main__":

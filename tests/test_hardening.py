@@ -89,6 +89,11 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["sweep", "--resume", str(tmp / "nope")], "not a study folder"),
         (["sweep", "--resume", str(pending), "--cell", "scenario=nope"], "has no such cell"),
         (["sweep", STUDY_SMOKE, "--cell", "all"], "give it with --resume"),
+        (
+            ["train", SMOKE, "reward.flock_norm=flockmates", "reward.flock_tolerance=1e-6"],
+            "under flock_norm=flockmates",
+        ),
+        (["train", SMOKE, "env.obs.stall_margin=0"], "stall_margin: must be > 0"),
         (["report", str(tmp / "nope")], "run folder not found"),
         (["report", str(escaped)], "outside the study folder"),
         (["report", str(badmetrics)], "is malformed"),

@@ -172,6 +172,8 @@ def test_a_resume_can_run_only_the_cells_it_names(runs: Path) -> None:
     status = {t.cell: t.status for t in study.trials}
     assert status == {"scenario=uniform": "pending", "scenario=crossing": "done"}
     assert {c.name: c.status for c in study.cells}["scenario=uniform"] == "pending"
+    counts = plan.summary(study)  # of the cell it ran: the other's pending trial is not counted
+    assert counts["done"] == 1 and counts["pending"] == 0
 
 
 LONG = [

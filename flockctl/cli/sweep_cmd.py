@@ -48,8 +48,9 @@ def command(
 
     --resume STUDY re-runs the trials that are not done (from their checkpoints) and the tunes
     that are not done; overrides given with it apply to those trials (e.g. a larger
-    train.total_timesteps); --cell NAME (as the study table names it, e.g.
-    scenario=corridor) re-runs only that cell's.
+    train.total_timesteps); --cell NAME re-runs only that cell's, the name as study.json and
+    the report give it (its swept keys in grid order, quoted when more than one:
+    --cell 'scenario=crossing env.n_drones=25').
 
     Example: flockctl sweep conf/smoke.yaml 'seed=range(2)' --jobs 2
     """
@@ -78,7 +79,7 @@ def command(
     counts = plan.summary(study)
     typer.echo(", ".join(f"{v} {k}" for k, v in counts.items() if v))
     if counts[Status.FAILED]:
-        for t in study.trials:
+        for t in study.focused():
             if t.status == Status.FAILED:
                 note(f"trial {t.id} ({t.run}) failed: {t.error}")
         raise typer.Exit(1)

@@ -98,7 +98,7 @@ class ObsConfig(Strict):
     stuck (docs/model.md §4.1)."""
     stall_window: Int = Field(default=50, ge=1, le=1_000_000)
     """Steps of no progress at which the stall feature reads 1."""
-    stall_margin: float = Field(default=0.5, ge=0, le=1e6)
+    stall_margin: float = Field(default=0.5, gt=0, le=1e6)
     """Least approach to the destination [m] past the closest so far that counts as progress."""
 
 
@@ -157,7 +157,8 @@ class EnvConfig(Strict):
     min_trip: float = Field(default=0.3, ge=0, lt=1)
     """Minimum start-to-destination distance as a fraction of the map diagonal h [-]."""
     collision_radius: float = Field(default=0.5, ge=0)
-    """Distance below which two drones count as colliding, for metrics only [m]."""
+    """Distance below which two drones are in contact: the collision metric and, under
+    `delivery`, the collision price (docs/model.md §3.2) [m]."""
     control: Literal["central", "shared"] = "central"
     """One policy for the whole flock (central) or one per-drone policy shared by all."""
     action: ActionLimits = Field(default_factory=ActionLimits)
@@ -304,12 +305,21 @@ class _RewardBase(Strict):
     flock_tolerance: float = Field(default=0.0, ge=0, lt=1)
     """ε of the flocking sum under `others`: pairs farther than ln(1/ε)/k_f, which add less
     than ε each, may be left out, so each r_f moves by less than ε; 0 sums every pair
-    (docs/model.md §3.1). The `flockmates` sum is local already."""
+    (docs/model.md §3.1). The `flockmates` sum is local already: refused there."""
     credit_lambda: float = Field(default=1.0, ge=0, le=1)
     """Decentralised credit λ in λ·r_i + (1−λ)·mean_j r_j [-] (docs/model.md §3.3)."""
     incursion_penalty: float = Field(default=50.0, ge=0)
     """Subtracted from a drone's reward on every step it spends inside an obstacle
     (docs/model.md §11.1) [-]."""
+
+    @model_validator(mode="after")
+    def _tolerance_under_others(self) -> _RewardBase:
+        if self.flock_tolerance > 0 and self.flock_norm != "others":
+            raise ValueError(
+                "flock_tolerance cuts the sum over all others; under flock_norm=flockmates "
+                "the sum is over flockmates within r_p already: leave it at 0"
+            )
+        return self
 
 
 class PaperReward(_RewardBase):

@@ -168,7 +168,7 @@ class FlockSim:
             fields[K.F_AVO][:, :, AVO_BEAM:] = np.inf
         self._parity = 0
         # The kernels' arguments after the gains, in their groups (kernels.py, "the argument
-        # groups"), for each parity: built once, as a call unpacking 29 attributes cost a
+        # groups"), for each parity: built once, as a call unpacking 29 attributes (32 now) cost a
         # (9, 1) step 6 %.
         state = (
             self.positions, self.velocities, self.destinations, self.landed, self.t, self.stall

@@ -27,6 +27,7 @@ import contextlib
 import multiprocessing
 import os
 import re
+import shlex
 import signal
 import socket
 import time
@@ -305,9 +306,10 @@ def run(
             for s, handler in old.items():
                 signal.signal(s, handler)
     if stopping:
+        again = "".join(f" --cell {shlex.quote(c)}" for c in sorted(cells or ()))
         raise Interrupted(
             f"sweep interrupted; running trials saved a checkpoint. Continue with: "
-            f"flockctl sweep --resume {study.path}"
+            f"flockctl sweep --resume {study.path}{again}"
         )
     return study
 
@@ -325,8 +327,9 @@ def _mark_running(study: Study, items: Any) -> None:
 
 def eta(study: Study, jobs: int) -> float | None:
     """Seconds until the trials still to run are done, from the mean of those done."""
-    took = [t.seconds for t in study.trials if t.status == Status.DONE and t.seconds]
-    left = sum(t.status != Status.DONE for t in study.trials)
+    trials = study.focused()
+    took = [t.seconds for t in trials if t.status == Status.DONE and t.seconds]
+    left = sum(t.status != Status.DONE for t in trials)
     if not took:
         return None
     return left * (sum(took) / len(took)) / max(jobs, 1)

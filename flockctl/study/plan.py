@@ -88,10 +88,13 @@ class Study:
     cells: list[Cell] = field(default_factory=list)
     trials: list[Trial] = field(default_factory=list)
     created: str = ""
+    focus: frozenset[str] | None = None
+    """The cells a resume runs (``sweep --resume --cell``), None for all; not saved. Counts,
+    ETA and the exit status speak of these cells only."""
 
     def save(self) -> None:
         """Rewrite ``study.json`` atomically."""
-        data = {k: v for k, v in asdict(self).items() if k != "path"}
+        data = {k: v for k, v in asdict(self).items() if k not in ("path", "focus")}
         write_json(self.path / STUDY_FILE, {"kind": "sweep", **data})
 
     @classmethod
@@ -131,6 +134,10 @@ class Study:
             if isinstance(item, Trial) and item.cell not in names:
                 raise RunError(f"{path / STUDY_FILE}: trial {item.id} names no cell of the study")
         return study
+
+    def focused(self) -> list[Trial]:
+        """The trials of the cells in focus (all of them without a focus)."""
+        return [t for t in self.trials if self.focus is None or t.cell in self.focus]
 
     def cell(self, name: str) -> Cell:
         """The cell called ``name``."""
@@ -233,6 +240,6 @@ def _is_sweep(raw: str) -> bool:
 def summary(study: Study) -> dict[Status, int]:
     """How many trials are in each status."""
     counts = dict.fromkeys(Status, 0)
-    for t in study.trials:
+    for t in study.focused():
         counts[t.status] = counts.get(t.status, 0) + 1
     return counts

@@ -48,8 +48,9 @@ def sweep(
                     f"--cell {name!r}: {study.path.name} has no such cell; it has "
                     + ", ".join(names)
                 )
+        study.focus = frozenset(cells) if cells else None
         if overrides:  # a typo fails now, even when nothing will re-run
-            for trial in study.trials:
+            for trial in study.focused():
                 Run.open(study.path / trial.run).config(overrides)
     elif cells:
         raise RunError("--cell chooses what a resume re-runs; give it with --resume")
