@@ -263,7 +263,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
         (["train", SMOKE, "experiment=/../../escaped"], "experiment: must be a name"),
         (["train", SMOKE, "agent.params.n_stepz=8"], "PPO takes no such argument"),
         (["train", SMOKE, "train.total_timesteps=2.5"], "train.total_timesteps"),
-        (["train", SMOKE, "env.n_drones=100000"], "more than the"),
+        (["train", SMOKE, "env.n_drones=100000", "train.n_envs=1000"], "more than the"),
         (["train", SMOKE, "scenario=city", "scenario.street=45"], "do not fit the map"),
         (["baseline", "tune", SMOKE, "scenario=city", "scenario.blocks=[9,9]"], "do not fit"),
         (["sweep", SMOKE, "scenario=city", "scenario.street=10,45"], "do not fit the map"),

@@ -152,3 +152,41 @@ def test_the_compiled_step_metrics_follow_the_numpy_definitions() -> None:
         np.testing.assert_allclose(out[:, 0], polarisation(vel, air), rtol=1e-12, equal_nan=True)
         np.testing.assert_allclose(out[:, 1], mean_flockmates(counts, air), rtol=1e-12)
         np.testing.assert_allclose(out[:, 2], cohesion_radius(pos, air), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("landing", [False, True])
+def test_a_large_flocks_pair_metrics_on_the_grid_equal_the_flags(
+    monkeypatch: pytest.MonkeyPatch, landing: bool
+) -> None:
+    """Past ``DENSE_MAX_DRONES`` the closest pair and the new collisions come from the grid
+    and a sorted list of the pairs in contact instead of N² flags: the same numbers, step by
+    step, on a flock that bunches up (many contacts, some kept, some new) and lands."""
+    from flockctl.measure import kernels as M
+
+    n, batch = 300, 2
+    env = {"n_drones": n, "width": 180.0, "height": 180.0, "collision_radius": 1.5, "t_max": 80}
+    if not landing:
+        env["arrival_radius"] = 0.0
+    cfg = Config.model_validate({"env": env})
+    out = []
+    for dense_max in (M.DENSE_MAX_DRONES, 0):
+        monkeypatch.setattr(M, "DENSE_MAX_DRONES", dense_max)
+        sim = FlockSim(SimParams.from_config(cfg), batch=batch)
+        sim.reset([np.random.default_rng([5, b]) for b in range(batch)])
+        acc = EpisodeMetrics(sim, cfg)
+        assert acc._dense == (dense_max > 0)
+        acc.start()
+        steps = [dict(acc.last_step)]
+        gains = np.tile([8.0, 0.0, 1.0, 3.0, 1.0], (batch, n, 1))  # no separation: contact
+        for _ in range(60):
+            sim.step(gains)
+            acc.update(np.ones(batch, dtype=np.bool_))
+            steps.append(dict(acc.last_step))
+        out.append((steps, acc.rows(list(range(batch)))))
+    (dense, dense_rows), (sparse, sparse_rows) = out
+    for t, (a, b) in enumerate(zip(dense, sparse, strict=True)):
+        for key in ("min_distance", "collisions"):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"step {t}: {key}")
+    assert [r["collisions"] for r in dense_rows] == [r["collisions"] for r in sparse_rows]
+    assert all(r["collisions"] > 20 for r in dense_rows)  # contacts came and went
+    assert max(s["collisions"].max() for s in dense[1:]) > 0

@@ -41,7 +41,8 @@ def preflight(cfg: Config, kind: str) -> list[str]:
     machine's memory, a world that cannot be sampled); returns warnings about its cost."""
     b = cfg.baseline
     batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
-    warning = budget.check(cfg.env, max(batch, cfg.eval.episodes), "flocks")
+    flocks = max(batch, cfg.eval.episodes)
+    warning = budget.check(cfg.env, flocks, "flocks", cut=budget.cut_sum(cfg))
     scene.check(cfg.env, cfg.scenario)
     return [warning] if warning else []
 

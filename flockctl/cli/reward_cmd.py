@@ -30,7 +30,7 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
     Example: flockctl reward audit reward=paper audit.episodes=20
     """
     cfg, _ = load(conf, overrides)
-    warning = budget.check(cfg.env, cfg.audit.episodes, "episodes")
+    warning = budget.check(cfg.env, cfg.audit.episodes, "episodes", cut=budget.cut_sum(cfg))
     if warning:
         note(f"warning: {warning}")
     announce_compilation()

@@ -102,7 +102,7 @@ def preflight(cfg: Config) -> list[str]:
             "train.tensorboard=true needs the tensorboard package (pip install -e '.[tensorboard]')"
         )
     batch = max(cfg.train.n_envs, cfg.eval.episodes, cfg.train.eval_episodes)
-    warning = budget.check(cfg.env, batch, "flocks")
+    warning = budget.check(cfg.env, batch, "flocks", cut=budget.cut_sum(cfg))
     scene.check(cfg.env, cfg.scenario)
     return [warning] if warning else []
 

@@ -17,8 +17,9 @@ import numba as nb
 import numpy as np
 
 from flockctl.sim import kernels as K
+from flockctl.sim.cells import build
 
-__all__ = ["accumulate", "pair_stats"]
+__all__ = ["accumulate", "pair_stats", "pair_stats_sparse"]
 
 # Columns of the per-flock term sums and of the step metrics written by ``accumulate``.
 T_FLOCK, T_ENDPOINT, T_ARRIVAL, T_PENALTY, T_COLLISION = range(5)
@@ -271,3 +272,117 @@ def pair_stats(
         for b in range(b_n):
             d_min[b], events[b] = _pair_flock(pos[b], airborne[b], r2, close[b])
     return d_min, events
+
+
+# --------------------------------------------------------------------------------------------
+# The pair metrics of a large flock, on a grid (O(N) time and memory)
+#
+# ``pair_stats`` keeps one flag per pair: N² bytes a flock, 10 GB at N = 10⁵. Past
+# ``DENSE_MAX_DRONES`` the metrics keep instead the sorted list of the pairs in contact (key
+# i·N + j, i < j) and find pairs on the grid of ``flockctl.sim.cells``: the contacts within
+# the 3 × 3 block of cells of side ≥ the contact radius, the closest pair within a block of
+# cells of about the mean spacing (widened until the closest pair found is within a cell
+# side, which makes it the closest of all). The arithmetic is ``_pair_row``'s, so both give
+# the same numbers (tests/test_metrics.py).
+
+DENSE_MAX_DRONES = 1024
+"""N up to which a flock's pair metrics keep the N² flags (1 MB at 1,024)."""
+
+
+@nb.njit(cache=True)
+def _block_pairs(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    side: float,
+    grid: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    r2: float,
+    keys: np.ndarray,
+) -> tuple[float, int]:
+    """On a grid of cells of side ≥ ``side``: the least squared distance among airborne
+    pairs of neighbouring cells, and the airborne pairs closer than sqrt(r2) (every one, if
+    r2 ≤ side²) written to ``keys`` as i·N + j (i < j) while there is room; returns (least
+    d², number of contacts, which may exceed ``keys``' length)."""
+    n = pos.shape[0]
+    nx, ny = build(pos, side, grid, xs, ys)
+    order = grid[n : 2 * n]
+    starts = grid[2 * n :]
+    best = np.inf
+    found = 0
+    for a in range(n):
+        i = order[a]
+        if not airborne[i]:
+            continue
+        k = grid[i]
+        cx = k % nx
+        cy = k // nx
+        for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+            first = starts[row * nx + max(cx - 1, 0)]
+            last = starts[row * nx + min(cx + 1, nx - 1) + 1]
+            for c in range(first, last):
+                j = order[c]
+                if j <= i or not airborne[j]:
+                    continue  # each pair once, from its lower drone
+                dx = pos[i, 0] - pos[j, 0]
+                dy = pos[i, 1] - pos[j, 1]
+                d2 = dx * dx + dy * dy
+                best = min(best, d2)
+                if d2 < r2:
+                    if found < keys.shape[0]:
+                        keys[found] = i * n + j
+                    found += 1
+    return best, found
+
+
+@nb.njit(cache=True)
+def pair_stats_sparse(
+    pos: np.ndarray,
+    airborne: np.ndarray,
+    radius: float,
+    grid: np.ndarray,
+    xy: np.ndarray,
+    prev: np.ndarray,
+    prev_n: int,
+    cur: np.ndarray,
+) -> tuple[float, int, int]:
+    """One flock's ``pair_stats`` without the N² flags: (closest airborne pair's distance,
+    new collisions, contacts now).
+
+    ``prev[:prev_n]`` are the sorted keys of the pairs in contact at the last call; this
+    call's go to ``cur`` (sorted). When they do not fit (``contacts now`` > ``len(cur)``)
+    nothing is counted: the caller grows ``cur`` and calls again with the same ``prev``.
+    ``grid`` (``cells.grid_ints(N)``) and ``xy`` (2, N) are scratch.
+    """
+    n = pos.shape[0]
+    air = 0
+    x0, x1, y0, y1 = np.inf, -np.inf, np.inf, -np.inf
+    for i in range(n):
+        if airborne[i]:
+            air += 1
+            x0, x1 = min(x0, pos[i, 0]), max(x1, pos[i, 0])
+            y0, y1 = min(y0, pos[i, 1]), max(y1, pos[i, 1])
+    if air < 2:
+        return np.inf, 0, 0
+    r2 = radius * radius
+    # Contacts: cells of side ≥ the contact radius hold every pair in contact in a block.
+    spacing = math.sqrt(max((x1 - x0) * (y1 - y0), 1e-12) / air)
+    side = max(radius, spacing, 1e-9)
+    best, found = _block_pairs(pos, airborne, side, grid, xy[0], xy[1], r2, cur)
+    if found > cur.shape[0]:
+        return np.inf, 0, found
+    # The closest pair: exact once it lies within a cell side (a closer pair is in a block).
+    span = max(x1 - x0, y1 - y0)
+    while not best <= side * side and side < 2.0 * span + 1.0:
+        side *= 4.0
+        best, _ = _block_pairs(pos, airborne, side, grid, xy[0], xy[1], -1.0, cur)
+    keys = np.sort(cur[:found])
+    cur[:found] = keys
+    events = 0  # contacts now that were not at the last call: a merge of two sorted lists
+    p = 0
+    for q in range(found):
+        while p < prev_n and prev[p] < keys[q]:
+            p += 1
+        if p >= prev_n or prev[p] != keys[q]:
+            events += 1
+    return math.sqrt(best), events, found

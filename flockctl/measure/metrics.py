@@ -46,8 +46,9 @@ from flockctl.config import Config
 from flockctl.measure import kernels as M
 from flockctl.measure.stats import CI_METHOD, Summary
 from flockctl.sim import GAIN_NAMES, N_GAINS, FlockSim
+from flockctl.sim.cells import grid_ints
 from flockctl.sim.core import OneThreadBelow
-from flockctl.types import BoolArray, FloatArray
+from flockctl.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["CI_METHOD", "EpisodeMetrics", "aggregate", "pair_stats", "paired_difference"]
 pair_stats = M.pair_stats
@@ -101,7 +102,16 @@ class EpisodeMetrics:
         self.sim = sim
         self.cfg = cfg
         self._threads = OneThreadBelow(b * n, ACCUMULATE_MIN_DRONES)
-        self._close = np.zeros((b, n, n), dtype=np.bool_)
+        # Which pairs are in contact, for "a pair that stays close counts once": N² flags
+        # per flock up to M.DENSE_MAX_DRONES, past it the sorted keys of the pairs in contact
+        # (M.pair_stats_sparse), so memory stays O(N).
+        self._dense = n <= M.DENSE_MAX_DRONES
+        self._close = np.zeros((b, n, n) if self._dense else (1, 1, 1), dtype=np.bool_)
+        if not self._dense:
+            self._grid = np.zeros((b, grid_ints(n)), dtype=np.int64)
+            self._xy = np.zeros((b, 2, n), dtype=np.float32)
+            self._contacts = [np.zeros(0, dtype=np.int64) for _ in range(b)]
+            self._room = np.zeros(max(64, n // 4), dtype=np.int64)
         self.ret = np.zeros(b)
         self.term_sums = np.zeros((b, 5))  # flock, endpoint, arrival, penalty, collision (T_*)
         self.steps = np.zeros(b, dtype=np.int64)
@@ -139,9 +149,11 @@ class EpisodeMetrics:
 
     def _pairs(self, live: BoolArray) -> None:
         s = self.sim
-        d_min, events = M.pair_stats(
-            s.positions, ~s.landed, self.cfg.env.collision_radius, self._close
-        )
+        radius = self.cfg.env.collision_radius
+        if self._dense:
+            d_min, events = M.pair_stats(s.positions, ~s.landed, radius, self._close)
+        else:
+            d_min, events = self._sparse_pairs(radius)
         self.last_step = {
             "polarisation": self._last[:, M.S_POLARISATION].copy(),
             "mean_flockmates": self._last[:, M.S_FLOCKMATES].copy(),
@@ -151,6 +163,26 @@ class EpisodeMetrics:
         }
         self.min_distance[live] = np.minimum(self.min_distance[live], d_min[live])
         self.collisions[live] += events[live]
+
+    def _sparse_pairs(self, radius: float) -> tuple[FloatArray, IntArray]:
+        """``pair_stats`` of a large flock per flock, on the grid (``M.pair_stats_sparse``)."""
+        s = self.sim
+        d_min = np.full(s.batch, np.inf)
+        events = np.zeros(s.batch, dtype=np.int64)
+        air = ~s.landed
+        for b in range(s.batch):
+            prev = self._contacts[b]
+            while True:
+                d, ev, now = M.pair_stats_sparse(
+                    s.positions[b], air[b], radius, self._grid[b], self._xy[b], prev,
+                    len(prev), self._room,
+                )  # fmt: skip
+                if now <= len(self._room):
+                    break
+                self._room = np.zeros(2 * now, dtype=np.int64)  # a packed flock: more room
+            d_min[b], events[b] = d, ev
+            self._contacts[b] = self._room[:now].copy()
+        return d_min, events
 
     def update(self, live: BoolArray) -> None:
         """Add the step just taken for the flocks in ``live`` (B,)."""

@@ -1,10 +1,11 @@
 """What a batch of flocks costs before it runs: memory and time per step, estimated.
 
-``env.n_drones=100000`` is a valid config but not a feasible simulation: the collision
-metric keeps one flag per pair of drones (N² bytes per flock, 10 GB at N = 100,000) and the
-flocking reward sums over all pairs (N² exponentials per step). ``check`` refuses a batch
-whose memory exceeds what the machine has free, and returns a warning with the estimated
-time when a step will be slow, so the user learns both before any work starts.
+The flocking reward sums over all pairs (N² exponentials per step) unless
+``reward.flock_tolerance`` cuts it to each drone's neighbourhood (docs/model.md §3.1), and
+the collision metric keeps one flag per pair up to ``measure.kernels.DENSE_MAX_DRONES``
+drones (N² bytes per flock), a sorted list of the pairs in contact past it. ``check`` refuses
+a batch whose memory exceeds what the machine has free, and returns a warning with the
+estimated time when a step will be slow, so the user learns both before any work starts.
 
 The constants are rounded up from ``benchmarks/sim_throughput.py`` on a 2-core machine
 (one core): about 0.7 ns per pair per step for the reward's pair loop, about 1 ns more per
@@ -18,7 +19,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from flockctl.config import EnvConfig
+from flockctl.config import Config, EnvConfig
 from flockctl.errors import UserError
 
 BYTES_PER_DRONE = 600
@@ -27,6 +28,9 @@ SECONDS_PER_PAIR = 2e-9
 """Pair loops of a step (flocking reward, collision metric), per pair of drones [s]."""
 SECONDS_PER_DRONE = 2e-7
 """Everything else in a step, per drone [s]."""
+CUT_PAIRS_PER_DRONE = 300
+"""Pairs a drone's cut flocking sum and grid metrics visit at the default density (a 3 × 3
+block of 130 m cells holds ~140 drones) [-]."""
 SLOW_EPISODE = 600.0
 """An episode estimated to take longer than this is warned about [s]."""
 
@@ -47,10 +51,15 @@ class Budget:
     """Wall time of one step of the whole batch, on one core [s]."""
 
     @classmethod
-    def of(cls, n: int, batch: int, metrics: bool = True) -> Budget:
-        """The estimate for ``batch`` flocks of ``n``; ``metrics`` adds the pair flags."""
-        per_flock = BYTES_PER_DRONE * n + (n * n if metrics else 0)
-        step = SECONDS_PER_PAIR * n * n + SECONDS_PER_DRONE * n
+    def of(cls, n: int, batch: int, metrics: bool = True, cut: bool = False) -> Budget:
+        """The estimate for ``batch`` flocks of ``n``; ``metrics`` adds the pair flags (of a
+        flock small enough to keep them), ``cut`` prices the flocking sum to a tolerance."""
+        from flockctl.measure.kernels import DENSE_MAX_DRONES
+
+        flags = n * n if metrics and n <= DENSE_MAX_DRONES else 0
+        per_flock = BYTES_PER_DRONE * n + flags
+        pairs = n * CUT_PAIRS_PER_DRONE if cut else n * n
+        step = SECONDS_PER_PAIR * pairs + SECONDS_PER_DRONE * n
         return cls(n, batch, float(batch * per_flock), batch * step)
 
 
@@ -82,15 +91,16 @@ def _duration(s: float) -> str:
     return f"{s * 1e3:.1f} ms"
 
 
-def check(env: EnvConfig, batch: int, what: str = "flocks") -> str | None:
+def check(env: EnvConfig, batch: int, what: str = "flocks", cut: bool = False) -> str | None:
     """Refuse (``BudgetError``) a batch that does not fit in memory; return a warning with
-    the numbers when an episode will take longer than ``SLOW_EPISODE``, else None."""
-    est = Budget.of(env.n_drones, batch)
+    the numbers when an episode will take longer than ``SLOW_EPISODE``, else None. ``cut``:
+    the flocking sum is cut to a tolerance (``cut_sum``)."""
+    est = Budget.of(env.n_drones, batch, cut=cut)
     free = available_memory()
     if est.bytes > 0.8 * free:
         raise BudgetError(
-            f"env.n_drones={env.n_drones} with {batch} {what} needs about {_size(est.bytes)} "
-            f"(N² = {env.n_drones**2:,} pair flags per flock), more than the "
+            f"env.n_drones={env.n_drones} with {batch} {what} needs about {_size(est.bytes)}, "
+            f"more than the "
             f"{_size(0.8 * free)} this machine can spare: lower env.n_drones or the batch"
         )
     episode = est.seconds_per_step * env.t_max
@@ -101,3 +111,9 @@ def check(env: EnvConfig, batch: int, what: str = "flocks") -> str | None:
             f"{env.t_max} steps (estimated)"
         )
     return None
+
+
+def cut_sum(cfg: Config) -> bool:
+    """Whether ``cfg``'s flocking sum is cut to a tolerance (docs/model.md §3.1)."""
+    r = cfg.reward
+    return r.flock_tolerance > 0 and r.flock_norm == "others"
