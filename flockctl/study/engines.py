@@ -31,7 +31,7 @@ import shlex
 import signal
 import socket
 import time
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol
 
@@ -214,13 +214,12 @@ def run(
     engine: Engine,
     on_update: Update | None = None,
     overrides: Sequence[str] = (),
-    cells: Collection[str] | None = None,
 ) -> Study:
     """Run every task of ``study`` that is not done; returns the study as it ended.
 
     ``overrides`` change the config of every trial that runs (again), as ``train --resume``
-    does (a larger ``train.total_timesteps``, say). ``cells`` (names), when given, limits
-    the run to those cells' tunes and trials. Raises ``runs.Interrupted`` after Ctrl-C once
+    does (a larger ``train.total_timesteps``, say). A study with a ``focus`` runs only those
+    cells' tunes and trials. Raises ``runs.Interrupted`` after Ctrl-C once
     the running tasks have stopped.
     """
     study.refresh()
@@ -228,7 +227,7 @@ def run(
     submitted: set[str] = set()
 
     def chosen(name: str) -> bool:
-        return cells is None or name in cells
+        return study.focus is None or name in study.focus
 
     def submit_ready() -> None:
         for cell in study.cells:
@@ -306,7 +305,7 @@ def run(
             for s, handler in old.items():
                 signal.signal(s, handler)
     if stopping:
-        again = "".join(f" --cell {shlex.quote(c)}" for c in sorted(cells or ()))
+        again = "".join(f" --cell {shlex.quote(c)}" for c in sorted(study.focus or ()))
         raise Interrupted(
             f"sweep interrupted; running trials saved a checkpoint. Continue with: "
             f"flockctl sweep --resume {study.path}{again}"

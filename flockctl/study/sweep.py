@@ -63,7 +63,5 @@ def sweep(
         if on_start is not None:
             on_start(study, getattr(runner, "jobs", jobs or 1))
         later = list(overrides) if resume is not None else []
-        return engines.run(
-            study, runner, on_update=on_update, overrides=later, cells=set(cells) or None
-        )
+        return engines.run(study, runner, on_update=on_update, overrides=later)
     raise AssertionError("unreachable")  # pragma: no cover (mypy: ExitStack may swallow)
