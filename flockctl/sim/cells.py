@@ -151,9 +151,9 @@ def flock_sums_cut(
     out: np.ndarray,
 ) -> None:
     """(N,) ``out[i] = Σ exp(−k_f·||p_i − p_j||)`` over the other drones of i's 3 × 3 block
-    of cells of side ≥ ``radius``: every pair within it, none past ``radius`` dropped that
-    adds more than ``exp(−k_f·radius)``. ``grid`` (``grid_ints(N)``) and ``xy32`` (2, N) are
-    the flock's buffers."""
+    of cells of side ≥ ``radius``: every drone within ``radius`` of i is there, so the pairs
+    left out are farther, each adding less than ``exp(−k_f·radius)``. ``grid``
+    (``grid_ints(N)``) and ``xy32`` (2, N) are the flock's buffers."""
     n = pos.shape[0]
     if n == 0:
         return
