@@ -420,6 +420,9 @@ def test_report_of_run_folders_groups_them_by_cell(
     assert res.code == 0, res.output
     data = json.loads((tmp_path / "rep" / "results.json").read_text())
     assert len(data["cells"]) == 2  # env.control differs: two cells of one seed each
+    # which reward, and which flocking normaliser, each cell trained under
+    assert {c["reward"] for c in data["cells"]} == {"delivery, r_f over others, N = 9"}
+    assert "r_f over others" in (tmp_path / "rep" / "report.md").read_text()
 
 
 @pytest.mark.slow  # ~2 minutes: every kernel compiled cold, in both workers

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from flockctl.config import ConfigError
 from flockctl.measure.stats import Summary, bootstrap, iqm_rows
 from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
@@ -90,6 +91,9 @@ class CellReport:
     stranded: dict[str, tuple[int, int]] = field(default_factory=dict)
     """Per side, (episodes with a drone not landed at t_max, episodes): the learned side over
     training seeds × episodes, the tuned side over its episodes (the same for every seed)."""
+    reward: str = ""
+    """The reward the cell trained under: preset, the flocking term's normaliser (and its
+    cut, docs/model.md §3.1) and N, e.g. ``delivery, r_f over others, N = 9``."""
 
     @property
     def winner(self) -> str:
@@ -267,7 +271,7 @@ def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
     episodes = {tuple(r.episodes) for r in runs}
     if len(episodes) != 1:
         raise RunError(f"cell {name!r}: its runs were evaluated on different seeds")
-    rep = CellReport(name, sorted(runs, key=lambda r: r.seed))
+    rep = CellReport(name, sorted(runs, key=lambda r: r.seed), reward=_reward_of(runs[0].run))
     for key in EPISODE_METRICS:
         learned_k, tuned_k = _matrix(rep.runs, "learned", key), _matrix(rep.runs[:1], "tuned", key)
         recorded = np.isfinite(learned_k).all() and np.isfinite(tuned_k).all()
@@ -282,6 +286,18 @@ def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
         if np.isfinite(arrived).all():
             rep.stranded[side] = (int((arrived < 1.0).sum()), int(arrived.size))
     return rep
+
+
+def _reward_of(run: Path) -> str:
+    """``CellReport.reward`` of a run's saved config ("" if it has none)."""
+    try:
+        cfg = Run.open(run).config()
+    except (RunError, ConfigError):  # a folder made by hand, or its config edited since
+        return ""
+    r = cfg.reward
+    norm = "others" if r.flock_norm == "others" else "flockmates"
+    cut = f", cut to {r.flock_tolerance:g}" if r.flock_tolerance > 0 else ""
+    return f"{r.preset}, r_f over {norm}{cut}, N = {cfg.env.n_drones}"
 
 
 def build(sources: Sequence[Path]) -> Report:

@@ -104,6 +104,8 @@ def markdown(report: Report) -> str:
             f"- {c.name}: [{', '.join(f'{g:.3g}' for g in r.gains)}] "
             f"({_relative(r.source, report.sources)})"
         )
+    lines += ["", "Reward per cell (the flocking term's normaliser: docs/model.md §3.1):", ""]
+    lines += [f"- {c.name}: {c.reward or 'unknown (no saved config)'}" for c in report.cells]
     if report.generalisation:
         lines += [
             "",
@@ -174,6 +176,7 @@ def rows(report: Report) -> list[dict[str, Any]]:
             k, n = c.stranded.get(side, (None, None))
             row |= {f"{side}_stranded_episodes": k, f"{side}_episodes": n}
         row["tuned_gains"] = " ".join(f"{g:.6g}" for g in c.runs[0].gains)
+        row["reward"] = c.reward
         out.append(row)
     return out
 
