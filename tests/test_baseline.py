@@ -155,3 +155,20 @@ def test_a_tune_holds_in_its_world_whatever_the_control_structure() -> None:
         "scenario.name = 'uniform' there, 'crossing' here"
     )
     assert world_difference(base, load_config(None, ["reward=paper"])) is not None
+
+
+def test_a_large_recording_is_warned_about_before_any_work() -> None:
+    """An evaluation that would write hundreds of MB of MCAP says so first, with the setting
+    that records less (``budget.recording``); a small one, or one that records nothing, not."""
+    from flockctl.baselines.constant import preflight
+    from flockctl.sim import budget
+
+    big = load_config(None, ["env.n_drones=10000", "env.width=3333", "env.height=3333"])
+    text = budget.recording(big, episodes=2)
+    assert text is not None and "2 episode(s) of 10,000 drones" in text and "6.4 GB" in text
+    assert "eval.record_episodes=1" in text
+    assert any("MCAP" in w for w in preflight(big, "constant-gains"))
+    assert not any("MCAP" in w for w in preflight(big, "tune"))  # a tune records nothing
+    off = load_config(None, ["env.n_drones=10000", "eval.record_mcap=false"])
+    assert budget.recording(off) is None
+    assert budget.recording(load_config(None, [])) is None  # 10 episodes of 9 drones: 29 MB

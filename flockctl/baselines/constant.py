@@ -44,7 +44,8 @@ def preflight(cfg: Config, kind: str) -> list[str]:
     flocks = max(batch, cfg.eval.episodes)
     warning = budget.check(cfg.env, flocks, "flocks", cut=budget.cut_sum(cfg))
     scene.check(cfg.env, cfg.scenario)
-    return [warning] if warning else []
+    large = budget.recording(cfg) if kind == "constant-gains" else None
+    return [w for w in (warning, large) if w]
 
 
 def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:

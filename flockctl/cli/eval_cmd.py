@@ -76,8 +76,9 @@ def command(
 
     with progress_bar("episodes", quiet=as_json) as bar:
         ev = evaluate_run(
-            run, items, checkpoint, deterministic, on_start=started, on_episode=bar, against=against
-        )
+            run, items, checkpoint, deterministic, on_start=started, on_episode=bar,
+            against=against, on_warning=lambda w: note(f"warning: {w}"),
+        )  # fmt: skip
     if ev.status.unfinished:
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
     diff = ev.reference.difference

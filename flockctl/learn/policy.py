@@ -28,6 +28,7 @@ from flockctl.runs import (
     save_metrics,
     stamp,
 )
+from flockctl.sim import budget
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ def evaluate_run(
     on_start: Callable[[int], None] | None = None,
     on_episode: Callable[[int], None] | None = None,
     against: Path | None = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> RunEvaluation:
     """Evaluate a training run's policy (default the newest training run) beside
     ``baseline.gains`` — or a tune run's best gains, ``against`` (its folder or
@@ -69,7 +71,8 @@ def evaluate_run(
     ``eval.deterministic``.
 
     ``on_start(episodes)`` is called once every check passed, ``on_episode(k)`` with the
-    number of finished episodes.
+    number of finished episodes, ``on_warning(text)`` before any work with what it will cost
+    (a large recording, ``budget.recording``).
     """
     run = latest_run(kinds=("train",)) if run is None else run
     handle = Run.open(run, kind="train")
@@ -82,6 +85,9 @@ def evaluate_run(
     cfg = fit_observation(cfg, path)
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     load_weights(model, path, cfg)
+    large = budget.recording(cfg)
+    if large and on_warning is not None:
+        on_warning(large)
     folder = make_folder(run / "evals", stamp())
     if on_start is not None:
         on_start(cfg.eval.episodes)

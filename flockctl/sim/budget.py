@@ -117,3 +117,29 @@ def cut_sum(cfg: Config) -> bool:
     """Whether ``cfg``'s flocking sum is cut to a tolerance (docs/model.md §3.1)."""
     r = cfg.reward
     return r.flock_tolerance > 0 and r.flock_norm == "others"
+
+
+MCAP_BYTES_PER_DRONE_STEP = 400
+"""What a recorded episode's MCAP grows by per drone and step [B]: ~500 measured at N = 9
+(the per-step messages weigh more there), ~380 at N = 10,000."""
+LARGE_RECORDING = 500e6
+"""Episodes an evaluation records past this size in all are warned about [B]."""
+
+
+def recording(cfg: Config, episodes: int | None = None) -> str | None:
+    """A warning when the MCAP episodes an evaluation of ``cfg`` records (``episodes`` of
+    them, default ``eval.episodes``, at most ``eval.record_episodes``) may exceed
+    ``LARGE_RECORDING`` in all, with the setting that records less; else None."""
+    e = cfg.eval
+    if not e.record_mcap:
+        return None
+    total = e.episodes if episodes is None else episodes
+    count = total if e.record_episodes is None else min(total, e.record_episodes)
+    size = count * cfg.env.n_drones * cfg.env.t_max * MCAP_BYTES_PER_DRONE_STEP
+    if size <= LARGE_RECORDING:
+        return None
+    return (
+        f"recording {count} episode(s) of {cfg.env.n_drones:,} drones may write up to "
+        f"{_size(size)} of MCAP ({cfg.env.t_max} steps each); eval.record_episodes=1 or "
+        f"eval.record_mcap=false records less"
+    )
