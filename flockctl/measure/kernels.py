@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from flockctl.sim import kernels as K
-from flockctl.sim.cells import build
+from flockctl.sim.cells import build, row_run
 
 __all__ = ["accumulate", "pair_stats", "pair_stats_sparse"]
 
@@ -318,8 +318,7 @@ def _block_pairs(
         cx = k % nx
         cy = k // nx
         for row in range(max(cy - 1, 0), min(cy + 2, ny)):
-            first = starts[row * nx + max(cx - 1, 0)]
-            last = starts[row * nx + min(cx + 1, nx - 1) + 1]
+            first, last = row_run(starts, nx, cx, row)
             for c in range(first, last):
                 j = order[c]
                 if j <= i or not airborne[j]:

@@ -104,6 +104,14 @@ def build(
     return nx, ny
 
 
+@nb.njit(inline="always", cache=True)
+def row_run(starts: np.ndarray, nx: int, cx: int, row: int) -> tuple[int, int]:
+    """[first, last) sorted positions of the cells ``cx − 1 … cx + 1`` of grid row ``row``
+    (those inside the grid): one row of a cell's 3 × 3 block, a contiguous run since cells are
+    numbered row by row."""
+    return starts[row * nx + max(cx - 1, 0)], starts[row * nx + min(cx + 1, nx - 1) + 1]
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _run_sum(
     xi: np.float32, yi: np.float32, xs: np.ndarray, ys: np.ndarray, kf: np.float32
@@ -135,8 +143,7 @@ def _block_sum(
     yi = ys[a]
     s = _ZERO32
     for row in range(max(cy - 1, 0), min(cy + 2, ny)):
-        first = starts[row * nx + max(cx - 1, 0)]
-        last = starts[row * nx + min(cx + 1, nx - 1) + 1]
+        first, last = row_run(starts, nx, cx, row)
         s += _run_sum(xi, yi, xs[first:last], ys[first:last], kf)
     return s - _ONE32  # its own term, exactly 1 (as in pairs._flock_sum)
 
