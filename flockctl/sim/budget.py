@@ -100,8 +100,8 @@ def check(env: EnvConfig, batch: int, what: str = "flocks", cut: bool = False) -
     if est.bytes > 0.8 * free:
         raise BudgetError(
             f"env.n_drones={env.n_drones} with {batch} {what} needs about {_size(est.bytes)}, "
-            f"more than the "
-            f"{_size(0.8 * free)} this machine can spare: lower env.n_drones or the batch"
+            f"more than the {_size(0.8 * free)} this machine can spare: lower env.n_drones "
+            f"or the batch"
         )
     episode = est.seconds_per_step * env.t_max
     if episode > SLOW_EPISODE:

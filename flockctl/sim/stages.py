@@ -222,7 +222,7 @@ def rewards(
             incursion = prm[P.INCURSION]
             total -= incursion
         collision = 0.0
-        if priced and not landed[i] and by_sweep:
+        if by_sweep and not landed[i]:  # the sweep counted them (contact_r2: priced)
             collision = swept[i] * prm[P.COLLISION]
             total -= collision
         elif priced and not landed[i]:
