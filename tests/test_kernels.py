@@ -381,3 +381,37 @@ def test_the_kernels_compile_ahead_in_two_processes() -> None:
     assert compiled()
     with pytest.raises(SystemExit, match=r"usage: python -m flockctl\.sim\.warm"):
         warm.main(["bogus"])
+
+
+def test_cache_is_dropped_when_an_inlined_source_changes(tmp_path, monkeypatch):
+    """numba keys a cached kernel on its own file only; ``sim.freshness`` keys the whole cache
+    on every file the kernels are compiled from, so an edit to an inlined stage (here: a stored
+    hash that no longer matches) deletes the cached kernels of those files, and only those."""
+    from flockctl.sim import freshness
+
+    monkeypatch.setattr(nb.config, "CACHE_DIR", str(tmp_path))
+    folder = freshness.cache_dir(freshness.sources()[0].parent)
+    assert folder.parent == tmp_path and folder.name.startswith("sim_")
+    assert freshness.invalidate_stale() is False  # nothing cached yet: the hash is stored
+    stamp = folder / freshness.STAMP
+    assert stamp.read_text().strip() == freshness.digest(freshness.sources())
+
+    cached = folder / "stages.guidance-1.py311.nbi"
+    other = folder / "core.helper-1.py311.nbi"  # not compiled from a hashed source: kept
+    for path in (cached, other):
+        path.write_bytes(b"machine code")
+    assert freshness.invalidate_stale() is False and cached.exists()  # sources unchanged
+
+    stamp.write_text("the hash of yesterday's stages.py\n")
+    assert freshness.invalidate_stale() is True
+    assert not cached.exists() and other.exists()
+    assert stamp.read_text().strip() == freshness.digest(freshness.sources())
+
+
+def test_source_hash_covers_the_inlined_modules():
+    from flockctl.sim import freshness
+
+    names = {(p.parent.name, p.name) for p in freshness.sources()}
+    for name in ("kernels.py", "stages.py", "pairs.py", "cells.py", "world.py", "params.py"):
+        assert ("sim", name) in names
+    assert ("measure", "kernels.py") in names and ("sim", "freshness.py") not in names
