@@ -96,8 +96,10 @@ def test_every_experiment_composes(name: str) -> None:
 @pytest.mark.parametrize(("group", "option"), GROUP_OPTIONS)
 def test_every_group_option_swaps_into_default(group: str, option: str) -> None:
     cfg = load_config(CONF, [f"{group}={option}"])
-    preset = yaml.safe_load((CONF / group / f"{option}.yaml").read_text()) or {}
-    for key, value in _leaves(preset, f"{group}.").items():
+    text = (CONF / group / f"{option}.yaml").read_text()
+    preset = yaml.safe_load(text) or {}
+    prefix = "" if "# @package _global_" in text else f"{group}."  # a preset of several groups
+    for key, value in _leaves(preset, prefix).items():
         assert _get(cfg, key) == pytest.approx(value), key
 
 

@@ -6,13 +6,16 @@ regions, infeasible scenes, and malformed or partial ``reset`` options.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 import pytest
 from reference import H_DEFAULT, make_cfg, make_sim, pairwise_min
 
+from flockctl.config import ConfigError, load_config
 from flockctl.sim import FlockSim, SceneError, SimParams
+from flockctl.sim.layout import observation_bounds
 from flockctl.sim.scene import regions
 
 # --------------------------------------------------------------------------------------------
@@ -104,3 +107,74 @@ def test_partial_options_sample_the_rest() -> None:
     g = sim.destinations[0]
     assert (np.linalg.norm(g - p, axis=1) >= 0.3 * H_DEFAULT).all()
     np.testing.assert_array_equal(sim.velocities[0], 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# a swarm at any N: density and tiles (docs/model.md §2.8)
+
+
+@pytest.mark.parametrize(("n", "scenario"), [(100, "uniform"), (2_000, "crossing")])
+def test_tiled_trips_stay_in_their_tile(n: int, scenario: str) -> None:
+    cfg = load_config(None, ["env=swarm", f"env.n_drones={n}", f"scenario={scenario}"])
+    e = cfg.env
+    assert e.width == e.height == pytest.approx(1000 * (n / 900) ** 0.5)
+    nx, ny = e.tiles
+    w, h = e.tile_size
+    assert nx == ny == round(e.width / 100) and w == pytest.approx(e.width / nx)
+    params = SimParams.from_config(cfg)
+    assert params.h == pytest.approx(math.hypot(w, h))  # the tile's diagonal sets the scales
+    sim = FlockSim(params)
+    sim.reset([np.random.default_rng(3)])
+    tile = np.arange(n) % (nx * ny)
+    for pts in (sim.positions[0], sim.destinations[0]):
+        local = pts - np.stack([(tile % nx) * w, (tile // nx) * h], axis=1)
+        assert (local >= e.margin).all() and (local[:, 0] <= w - e.margin).all()
+        assert (local[:, 1] <= h - e.margin).all()
+    trips = np.linalg.norm(sim.destinations[0] - sim.positions[0], axis=1)
+    assert (trips >= e.min_trip * params.h).all() and trips.max() < math.hypot(w, h)
+    if scenario == "crossing":  # even drones cross their tile left to right
+        start, dest = regions(e, cfg.scenario)
+        np.testing.assert_allclose(
+            dest[0, 0, 0] - start[0, 1, 0], w - 2 * e.margin - 2 * 0.15 * (w - 2 * e.margin)
+        )
+
+
+def test_swarm_at_nine_drones_is_the_default_world() -> None:
+    """One tile of 100 m: the same scenes, the same reward constants."""
+    swarm = SimParams.from_config(load_config(None, ["env=swarm"]))
+    plain = SimParams.from_config(load_config(None, []))
+    assert swarm.env.tiles == (1, 1) and (swarm.h, swarm.k_f, swarm.k_e) == (
+        plain.h,
+        plain.k_f,
+        plain.k_e,
+    )
+    assert swarm.obs_scales() == plain.obs_scales()
+    a, b = FlockSim(swarm), FlockSim(plain)
+    a.reset([np.random.default_rng(7)])
+    b.reset([np.random.default_rng(7)])
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.destinations, b.destinations)
+
+
+def test_tiled_count_scale_and_bound() -> None:
+    """The flockmate count is scaled by a tile's share of the drones less one, and its space
+    bound holds whatever a drone sees."""
+    cfg = load_config(None, ["env=swarm", "env.n_drones=900", "env.control=shared"])
+    params = SimParams.from_config(cfg)
+    assert params.obs_scales()[5] == pytest.approx(1 / 8)
+    lo, hi = observation_bounds(cfg.env, 900)
+    assert hi[-1] == pytest.approx(899 / 8) and lo[-1] == 0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["env.density=900", "env.width=50"], "width = 50 and density = 900 both set"),
+        (["env=swarm", "scenario=nofly", "env.n_drones=100"], "scenario nofly draws its obstacles"),
+        (["env.tile=8"], "2\\*margin must be < each tile's side"),
+        (["env.density=0"], "density"),
+    ],
+)
+def test_swarm_settings_refused(overrides: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, overrides)

@@ -174,13 +174,59 @@ class EnvConfig(Strict):
     """Weight w_o of the avoidance field next to separation, under K_s [-]."""
     wind: WindConfig = Field(default_factory=WindConfig)
     """Prevailing wind and gusts."""
+    density: PositiveFloat | None = Field(default=None, le=1e6)
+    """Drones per km²: when set, the map is a square of side 1000·sqrt(N/density) m, so a
+    swarm keeps this density at any N (the default world's is 900); width and height then
+    follow from it (docs/model.md §2.8) [1/km²]."""
+    tile: PositiveFloat | None = None
+    """Side of the square tiles the map is cut into, the nearest whole number per side: each
+    drone's trip is drawn in its own tile with the scenario's regions, and the lengths that
+    scale the reward and the observation (h, the flockmate count) are one tile's (docs/model.md
+    §2.8); null = the map is one tile [m]."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _map_from_density(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("density") is None:
+            return data
+        try:
+            side = 1000.0 * math.sqrt(float(data.get("n_drones", 9)) / float(data["density"]))
+        except (TypeError, ValueError, ZeroDivisionError):
+            return data  # the fields' own checks name the problem
+        for key in ("width", "height"):
+            given = data.get(key)
+            if given is not None and not (
+                isinstance(given, int | float) and math.isclose(given, side, rel_tol=1e-9)
+            ):
+                raise ValueError(
+                    f"{key} = {given} and density = {data['density']} both set the "
+                    f"map (density gives a side of {side:.6g} m at N = {data.get('n_drones', 9)}): "
+                    "set one of them"
+                )
+        return {**data, "width": side, "height": side}
+
+    @property
+    def tiles(self) -> tuple[int, int]:
+        """Tiles across and up the map (1 × 1 when ``tile`` is null)."""
+        if self.tile is None:
+            return 1, 1
+        return max(1, round(self.width / self.tile)), max(1, round(self.height / self.tile))
+
+    @property
+    def tile_size(self) -> tuple[float, float]:
+        """Width and height of one tile [m]: the reference map of the reward's and the
+        observation's length scales."""
+        nx, ny = self.tiles
+        return self.width / nx, self.height / ny
 
     @model_validator(mode="after")
     def _margin_fits(self) -> EnvConfig:
-        if not (2 * self.margin < self.width and 2 * self.margin < self.height):
+        w, h = self.tile_size
+        if not (2 * self.margin < w and 2 * self.margin < h):
+            where = "width and < height" if self.tile is None else "each tile's side"
             raise ValueError(
-                f"2*margin must be < width and < height "
-                f"(margin {self.margin}, width {self.width}, height {self.height})"
+                f"2*margin must be < {where} "
+                f"(margin {self.margin}, width {w:g}, height {h:g})"
             )
         return self
 
@@ -573,6 +619,15 @@ class Config(Strict):
         problem = gains_problem(self.baseline.gains, self.env.action)
         if problem:
             raise ValueError(f"baseline.gains: {problem}")
+        return self
+
+    @model_validator(mode="after")
+    def _scenario_tiles(self) -> Config:
+        if self.env.tiles != (1, 1) and self.scenario.name in ("nofly", "city"):
+            raise ValueError(
+                f"scenario {self.scenario.name} draws its obstacles over the whole map and is "
+                "not tiled: with env.tile use uniform, crossing or corridor"
+            )
         return self
 
 

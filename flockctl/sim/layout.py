@@ -132,13 +132,19 @@ def observation_bounds(
     norm = env.obs.normalize
     v_lim = (1.0 if norm else env.v_max) if env.v_max is not None else inf
     c_lim = 1.0 if norm and env.perception_radius > 0 else env.perception_radius
+    # The count is scaled by a tile's share of the drones less one (N − 1 untiled, where the
+    # bound is 1): on a tiled map a drone may see more flockmates than that.
+    share = n_drones / (env.tiles[0] * env.tiles[1])
+    count_lim = float(n_drones - 1)
+    if norm:
+        count_lim = 1.0 if env.tiles == (1, 1) else max(1.0, count_lim / max(share - 1, 1e-12))
     limit = {
         "unit": 1.0,
         "free": inf,
         "alignment": min(2 * v_lim, inf),
         "cohesion": c_lim,
         "speed": v_lim,
-        "count": 1.0 if norm else float(n_drones - 1),
+        "count": count_lim,
         "fraction": 1.0,
     }
     o = env.obs

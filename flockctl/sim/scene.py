@@ -94,8 +94,11 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
     band on the left to one on the right, odd drones from the bottom to the top, so two groups
     cross. ``corridor``: every drone starts in one small box on the left and ends in one on
     the right, the route where flocking pays. Band and box sides are ``spread`` of the map.
+    On a tiled map (``env.tile``) the regions are one tile's, and drone i flies in tile
+    i mod T, tiles numbered row by row from the origin (docs/model.md §2.8).
     """
-    n, m, w, h = env.n_drones, env.margin, env.width, env.height
+    n, m = env.n_drones, env.margin
+    w, h = env.tile_size
     full = np.array([[m, m], [w - m, h - m]])
     start = np.repeat(full[None], n, axis=0)
     dest = start.copy()
@@ -111,6 +114,12 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
         y_lo, y_hi = h / 2 - s * (h - 2 * m) / 2, h / 2 + s * (h - 2 * m) / 2
         start[:] = [[m, y_lo], [m + s * (w - 2 * m), y_hi]]
         dest[:] = [[w - m - s * (w - 2 * m), y_lo], [w - m, y_hi]]
+    nx, ny = env.tiles
+    if nx * ny > 1:
+        tile = np.arange(n) % (nx * ny)
+        offset = np.stack([(tile % nx) * w, (tile // nx) * h], axis=1)[:, None, :]
+        start += offset
+        dest += offset
     return start, dest
 
 
@@ -198,7 +207,7 @@ def check(env: EnvConfig, scenario: ScenarioConfig) -> None:
     """Draw one scene of the world (seed 0) so that a world that cannot be sampled — blocks
     that do not fit, too many drones for the map, circles with no room — is refused
     (``SceneError``) before any work and before a run folder is made."""
-    make_scene(np.random.default_rng(0), env, scenario, math.hypot(env.width, env.height))
+    make_scene(np.random.default_rng(0), env, scenario, math.hypot(*env.tile_size))
 
 
 def make_scene(
