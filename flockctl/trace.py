@@ -110,6 +110,17 @@ class StepFrame:
 
 
 @dataclass
+class Track:
+    """Where the drones were at every recorded step, also between frames: S steps of
+    ``positions`` (S, N, 2) [m, float32] and ``landed`` (S, N) (the swarm layout's
+    ``/flock/points``, docs/model.md §8)."""
+
+    step: IntArray
+    positions: np.ndarray
+    landed: BoolArray
+
+
+@dataclass
 class EpisodeTrace:
     """A recorded episode: every ``StepFrame`` field stacked over T steps.
 
@@ -129,6 +140,14 @@ class EpisodeTrace:
     metadata: dict[str, Any]
     complete: bool = True
     messages: int = 0
+    track: Track | None = None
+    """Positions at every step where the frames are every few steps (swarm layout)."""
+
+    def motion(self) -> Track:
+        """The finest record of the drones' motion: the track, else the frames' positions."""
+        if self.track is not None:
+            return self.track
+        return Track(self.step, self.arrays["positions"], self.arrays["landed"])
 
     def __getattr__(self, name: str) -> np.ndarray:
         """``trace.positions`` etc. for the per-drone fields."""

@@ -163,10 +163,14 @@ def test_a_large_recording_is_warned_about_before_any_work() -> None:
     from flockctl.baselines.constant import preflight
     from flockctl.sim import budget
 
-    big = load_config(None, ["env.n_drones=10000", "env.width=3333", "env.height=3333"])
+    swarm = ["env.n_drones=10000", "env.width=3333", "env.height=3333"]
+    big = load_config(None, [*swarm, "eval.record_layout=full"])
     text = budget.recording(big, episodes=2)
     assert text is not None and "2 episode(s) of 10,000 drones" in text and "6.4 GB" in text
-    assert "eval.record_episodes=1" in text
+    assert "eval.record_episodes=1" in text and "eval.record_layout=swarm" in text
+    # the swarm layout (auto above 1,000 drones): 800 steps of 10^4 drones in <= 100 MB
+    auto = load_config(None, swarm)
+    assert budget.recording(auto, episodes=2) is None and budget.episode_bytes(auto) <= 100e6
     assert any("MCAP" in w for w in preflight(big, "constant-gains"))
     assert not any("MCAP" in w for w in preflight(big, "tune"))  # a tune records nothing
     off = load_config(None, ["env.n_drones=10000", "eval.record_mcap=false"])

@@ -107,6 +107,19 @@ def test_sb3_env_checker(n: int) -> None:
         sb3_check_env(LearnerView(FlockEnv(overrides=[f"env.n_drones={n}"])))
 
 
+def test_checkers_in_the_swarm_world() -> None:
+    """A tiled map of 400 drones (4 × 4 tiles): observations stay inside their bounds, the
+    flockmate count's included, which a tile's share scales and a drone may exceed."""
+    overrides = ["env=swarm", "env.n_drones=400", "env.t_max=20"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(FlockEnv(overrides=overrides), skip_render_check=True)
+        sb3_check_env(LearnerView(FlockEnv(overrides=overrides)))
+    env = FlockEnv(overrides=overrides)
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (400, 13) and env.observation_space.contains(obs)
+
+
 # --------------------------------------------------------------------------------------------
 # info (docs/model.md §10)
 

@@ -522,3 +522,94 @@ def test_an_evaluation_records_its_first_seeds_only(tmp_path: Path) -> None:
     for path, row in zip(result.files, result.rows, strict=False):
         trace = read_episode(path)
         assert trace.complete and len(trace.step) == row["steps"] + 1  # reset, then each step
+
+
+# --------------------------------------------------------------------------------------------
+# the swarm layout: the flock as a point cloud at every step, frames every few steps
+
+
+def write_swarm(path: Path, frames: list[StepFrame], every: int, chunk: int = 32 * 1024) -> None:
+    with EpisodeWriter(path, META, layout="swarm", every=every, chunk_size=chunk) as writer:
+        for frame in frames:
+            if writer.wants_frame(frame.step) or frame is frames[-1]:
+                writer.write(frame)
+            else:
+                writer.write_motion(frame.step, frame.time, frame.positions, frame.landed)
+
+
+def test_swarm_layout_round_trip(tmp_path: Path, frames: list[StepFrame]) -> None:
+    path = tmp_path / "swarm.mcap"
+    write_swarm(path, frames, every=7)
+    trace = read_episode(path)
+    framed = [f for f in frames if f.step % 7 == 0 or f is frames[-1]]
+    assert trace.complete and trace.step.tolist() == [f.step for f in framed]
+    np.testing.assert_array_equal(trace.positions, [f.positions for f in framed])
+    assert trace.metadata == META
+    track = trace.track
+    assert track is not None and track.step.tolist() == [f.step for f in frames]
+    np.testing.assert_array_equal(track.positions, np.float32([f.positions for f in frames]))
+    np.testing.assert_array_equal(track.landed, [f.landed for f in frames])
+    assert trace.motion() is track
+    full = read_episode(record_and_path(tmp_path, frames))
+    assert full.track is None and full.motion().positions is full.positions
+
+
+def record_and_path(tmp_path: Path, frames: list[StepFrame]) -> Path:
+    path = tmp_path / "full.mcap"
+    record_episode(path, frames, META)
+    return path
+
+
+def test_swarm_points_are_a_foxglove_point_cloud(tmp_path: Path, frames: list[StepFrame]) -> None:
+    """The plain mcap reader with mcap-protobuf-support decodes ``/flock/points`` under the
+    schema name Foxglove's 3D panel draws (foxglove.PointCloud), fields x, y and landed."""
+    path = tmp_path / "swarm.mcap"
+    write_swarm(path, frames, every=10)
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = {c.topic: reader.get_summary().schemas[c.schema_id].name  # type: ignore[union-attr]
+                  for c in reader.get_summary().channels.values()}  # type: ignore[union-attr]  # fmt: skip
+        clouds = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/flock/points"])]
+    assert topics["/flock/points"] == "foxglove.PointCloud" and "/scene" not in topics
+    assert len(clouds) == len(frames)
+    last = clouds[-1]
+    assert last.frame_id == "world" and last.point_stride == 9
+    assert [(f.name, f.offset) for f in last.fields] == [("x", 0), ("y", 4), ("landed", 8)]
+    xy = np.frombuffer(last.data, dtype=[("x", "<f4"), ("y", "<f4"), ("l", "u1")])
+    np.testing.assert_array_equal(xy["x"], np.float32(frames[-1].positions[:, 0]))
+
+
+def test_cut_swarm_file_keeps_its_track(tmp_path: Path, frames: list[StepFrame]) -> None:
+    path = tmp_path / "swarm.mcap"
+    write_swarm(path, frames, every=5, chunk=1024)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.warns(UserWarning, match="file ends mid-chunk"):
+        trace = read_episode(cut)
+    assert trace.track is not None and 0 < len(trace.track.step) < len(frames)
+    assert trace.track.step.tolist() == list(range(len(trace.track.step)))
+
+
+def test_swarm_writer_rejects_a_bad_layout(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="layout must be one of"):
+        EpisodeWriter(tmp_path / "x.mcap", META, layout="tiny")
+    with pytest.raises(ValueError, match="every >= 1"):
+        EpisodeWriter(tmp_path / "y.mcap", META, every=0)
+
+
+def test_an_evaluation_records_a_swarm_layout(tmp_path: Path) -> None:
+    """``eval.record_layout=swarm``: points at every step, frames every record_every steps
+    and at the last one, the metrics measured as in the full layout."""
+    from flockctl.measure.evaluation import constant, evaluate
+
+    base = {"env": {"n_drones": 3, "t_max": 30}}
+    cfg = Config.model_validate({**base, "eval": {"record_layout": "swarm", "record_every": 4}})
+    swarm = evaluate(cfg, constant(cfg.baseline.gains), [5], record_dir=tmp_path / "s")
+    full = evaluate(Config.model_validate(base), constant(cfg.baseline.gains), [5],
+                    record_dir=tmp_path / "f")  # fmt: skip
+    assert swarm.rows == full.rows
+    trace, whole = read_episode(swarm.files[0]), read_episode(full.files[0])
+    last = int(whole.step[-1])
+    assert trace.step.tolist() == sorted({*range(0, last + 1, 4), last})
+    assert trace.track is not None and trace.track.step.tolist() == whole.step.tolist()
+    np.testing.assert_array_equal(trace.track.positions, np.float32(whole.positions))

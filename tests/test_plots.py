@@ -509,3 +509,68 @@ def test_run_plots_are_extensible(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     (run / "run.json").write_text(json.dumps({"kind": "train", "label": "r"}))
     plots.plot_runs([run], warn=warnings.append)
     assert warnings == ["r: skipped training.png: no logs/progress.csv"]
+
+
+# --- swarms: thousands of drones as points ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def swarm_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A recorded constant-gain episode of 1,200 drones in the swarm world (swarm layout)."""
+    from flockctl.config import load_config
+    from flockctl.measure.evaluation import constant, evaluate
+
+    cfg = load_config(None, ["env=swarm", "env.n_drones=1200", "env.t_max=60"])
+    folder = tmp_path_factory.mktemp("swarm")
+    meta = {"config": to_yaml(cfg)}
+    result = evaluate(cfg, constant(cfg.baseline.gains), [3], record_dir=folder, metadata=meta)
+    return result.files[0]
+
+
+def test_swarm_trajectories_shade_density_and_sample_paths(swarm_run: Path) -> None:
+    from flockctl.io import read_episode
+    from flockctl.plots._common import trace_config
+    from flockctl.plots.swarm import SAMPLE, as_swarm
+
+    trace = read_episode(swarm_run)
+    assert as_swarm(trace) and trace.track is not None and trace.n_steps == 2  # steps 0, 60
+    cfg = trace_config(trace)
+    assert cfg is not None
+    fig = plots.trajectories(trace, cfg)
+    ax = fig.axes[0]
+    assert "Swarm of 1,200" in ax.get_title()
+    paths = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert len(paths[0].get_segments()) == SAMPLE
+    gains = plots.gains_over_time(trace, cfg)
+    assert any("median" in t.get_text() for a in gains.axes for t in a.get_legend().get_texts())
+
+
+def test_swarm_replay_moves_points_at_every_step(tmp_path: Path, swarm_run: Path) -> None:
+    from flockctl.io import read_episode
+    from flockctl.plots.animate import animation_steps
+
+    trace = read_episode(swarm_run)
+    steps = animation_steps(trace, max_frames=1000)
+    assert len(steps) == 61  # the track, not the two frames
+    out = plots.render_animation(trace, tmp_path / "swarm.gif", max_frames=6, dpi=40)
+    with Image.open(out) as gif:
+        assert gif.n_frames == len(animation_steps(trace, 6))
+        gif.seek(gif.n_frames - 1)
+        assert np.asarray(gif.convert("RGB"), dtype=np.int64).std() > 5.0
+
+
+def test_field_values_under_a_flocking_tolerance_stay_within_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With reward.flock_tolerance, the field keeps the others within the cut radius of each
+    block of points: it moves by at most ε from the all-pairs field."""
+    monkeypatch.setattr(plots.reward, "CHUNK", 2999 * 10)  # blocks of 10 points
+    rng = np.random.default_rng(2)
+    cut = Config.model_validate({"env": {"n_drones": 3000}, "reward": {"flock_tolerance": 1e-6}})
+    exact = Config.model_validate({"env": {"n_drones": 3000}})
+    others = rng.uniform(0, 3000, (2999, 2))
+    points = others[rng.permutation(2999)[:500]] + rng.normal(0, 5, (500, 2))
+    points = points[np.argsort(points[:, 1])]  # blocks of nearby points, as a grid's rows
+    dest = np.array([100.0, 100.0])
+    a, b = (plots.field_values(c, points, others, dest) for c in (cut, exact))
+    assert np.abs(a - b).max() <= 1e-6 and not np.array_equal(a, b)

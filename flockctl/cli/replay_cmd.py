@@ -24,12 +24,13 @@ def command(
     Example: flockctl replay runs/20261212-0800_default_train_s0/episodes/seed_010000.mcap
     """
     from flockctl.io import read_episode
-    from flockctl.plots import check_output, frame_steps, render_animation
+    from flockctl.plots import check_output, render_animation
+    from flockctl.plots.animate import animation_steps
 
     target = episode.with_suffix(".gif") if out is None else out
     trace = read_episode(episode)
     check_output(target, fps)  # before the progress bar and the frames
-    with progress_bar("frames", len(frame_steps(trace.n_steps))) as advance:
+    with progress_bar("frames", len(animation_steps(trace))) as advance:
         render_animation(trace, target, fps=fps, progress=lambda done, _total: advance(done))
     typer.echo(str(target))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flockctl.config.schema import EnvConfig, RewardConfig
+from flockctl.config.schema import EnvConfig, EvalConfig, RewardConfig
 
 
 @dataclass(frozen=True)
@@ -32,3 +32,19 @@ def reward_constants(env: EnvConfig, reward: RewardConfig) -> RewardConstants:
     k_e = reward.k_e if reward.k_e is not None else decay / (reward.endpoint_frac * h)
     k_p = math.log(2.0 / reward.a) / env.t_max
     return RewardConstants(h=h, k_f=k_f, k_e=k_e, k_p=k_p)
+
+
+SWARM_RECORDING_ABOVE = 1000
+"""``eval.record_layout=auto`` records a flock of more drones than this in the swarm layout."""
+SWARM_FRAMES_EVERY = 100
+"""Steps between frames of the swarm layout when ``eval.record_every`` is null: an episode of
+10⁴ drones then stays near 100 MB (docs/model.md §8)."""
+
+
+def recording_layout(ev: EvalConfig, n_drones: int) -> tuple[str, int]:
+    """The MCAP layout and the steps between frames that ``ev`` gives a flock of ``n_drones``."""
+    layout = ev.record_layout
+    if layout == "auto":
+        layout = "swarm" if n_drones > SWARM_RECORDING_ABOVE else "full"
+    every = ev.record_every or (SWARM_FRAMES_EVERY if layout == "swarm" else 1)
+    return layout, every

@@ -225,8 +225,7 @@ class EnvConfig(Strict):
         if not (2 * self.margin < w and 2 * self.margin < h):
             where = "width and < height" if self.tile is None else "each tile's side"
             raise ValueError(
-                f"2*margin must be < {where} "
-                f"(margin {self.margin}, width {w:g}, height {h:g})"
+                f"2*margin must be < {where} (margin {self.margin}, width {w:g}, height {h:g})"
             )
         return self
 
@@ -532,6 +531,13 @@ class EvalConfig(Strict):
     """Record evaluation episodes as MCAP files."""
     record_episodes: Int | None = Field(default=10, ge=1)
     """Episodes of an evaluation recorded to MCAP, the first seeds; null records all [-]."""
+    record_layout: Literal["auto", "full", "swarm"] = "auto"
+    """MCAP layout: full (every channel and the /scene drawing at each frame) or swarm (the
+    flock as one point cloud at every step, the frames every record_every steps); auto =
+    swarm above 1,000 drones (docs/model.md §8)."""
+    record_every: Int | None = Field(default=None, ge=1)
+    """Steps between recorded frames (the episode's last step is always one); null = 1 in
+    the full layout, 100 in the swarm layout [steps]."""
 
 
 class BaselineConfig(Strict):

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 import zstandard
 from mcap.exceptions import McapError, RecordLengthLimitExceeded
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
@@ -26,8 +27,8 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 
 from flockctl.errors import UserError
 from flockctl.io.codec import Payload, build_trace
-from flockctl.io.schemas import DATA_TOPICS, METADATA_NAME
-from flockctl.trace import EpisodeTrace
+from flockctl.io.schemas import DATA_TOPICS, METADATA_NAME, POINTS_TOPIC
+from flockctl.trace import EpisodeTrace, Track
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
@@ -239,6 +240,37 @@ def read_episode(path: str | Path) -> EpisodeTrace:
             stacklevel=2,
         )
     try:
-        return build_trace(steps, scan.metadata, complete=scan.data_end and not dropped, messages=k)
+        complete = scan.data_end and not dropped
+        trace = build_trace(steps, scan.metadata, complete=complete, messages=k)
     except (KeyError, ValueError, TypeError) as exc:
         raise CorruptEpisodeError(f"{path}: a message does not fit its schema ({exc})") from None
+    trace.track = _track(path, scan.messages)
+    return trace
+
+
+def _track(path: Path, messages: list[RawMessage]) -> Track | None:
+    """The ``/flock/points`` clouds of a swarm-layout file stacked into a ``Track`` (None
+    when the file has none)."""
+    from flockctl.io.points import decode_points
+
+    clouds = [m for m in messages if m.topic == POINTS_TOPIC]
+    if not clouds:
+        return None
+    steps: list[int] = []
+    positions: list[np.ndarray] = []
+    landed: list[np.ndarray] = []
+    for msg in clouds:
+        try:
+            pos, down = decode_points(msg.data)
+        except Exception as exc:  # protobuf's DecodeError is not a ValueError
+            raise CorruptEpisodeError(
+                f"{path}: bad point cloud on {POINTS_TOPIC} at step {msg.sequence} ({exc})"
+            ) from None
+        if positions and pos.shape != positions[0].shape:
+            raise CorruptEpisodeError(
+                f"{path}: step {msg.sequence} has {len(pos)} points, earlier {len(positions[0])}"
+            )
+        steps.append(msg.sequence)
+        positions.append(pos)
+        landed.append(down)
+    return Track(np.array(steps, dtype=np.int64), np.stack(positions), np.stack(landed))

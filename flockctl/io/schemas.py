@@ -25,12 +25,17 @@ METADATA_NAME = "flockctl"  # the metadata record holding config, seed, versions
 FRAME_ID = "world"  # coordinate frame of every scene entity
 
 SCENE_TOPIC = "/scene"
+POINTS_TOPIC = "/flock/points"
 STATE_TOPIC = "/flock/state"
 CONTROL_TOPIC = "/flock/control"
 REWARD_TOPIC = "/flock/reward"
 METRICS_TOPIC = "/flock/metrics"
 
 SCENE_SCHEMA = "foxglove.SceneUpdate"
+POINTS_SCHEMA = "foxglove.PointCloud"
+LAYOUTS = ("full", "swarm")
+"""``full``: every channel at every recorded frame, ``/scene`` drawing each drone. ``swarm``:
+``/flock/points`` at every step, the ``/flock/*`` frames every few steps, no ``/scene``."""
 STATE_SCHEMA = "flockctl.FlockState"
 CONTROL_SCHEMA = "flockctl.FlockControl"
 REWARD_SCHEMA = "flockctl.RewardTerms"

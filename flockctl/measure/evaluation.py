@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import Config
+from flockctl.config.derived import recording_layout
 from flockctl.measure.metrics import EpisodeMetrics, aggregate, paired_difference
 from flockctl.measure.stats import Summary
 from flockctl.sim import N_GAINS, FlockSim, SimParams
@@ -142,6 +143,8 @@ def evaluate(
             from flockctl.io import EpisodeWriter  # mcap is only needed when recording
             from flockctl.io.scene import obstacle_entities
 
+            layout, every = recording_layout(cfg.eval, cfg.env.n_drones)
+
             for b, (path, seed) in enumerate(zip(files, recorded, strict=True)):
                 path.parent.mkdir(parents=True, exist_ok=True)
                 rows = sim.obstacles[b, : sim.n_obstacles[b]]
@@ -150,7 +153,9 @@ def evaluate(
                     "seed": str(seed),
                     "obstacles": json.dumps(rows.tolist()),
                 }
-                writer = EpisodeWriter(path, meta, scene_static=obstacle_entities(rows))
+                writer = EpisodeWriter(
+                    path, meta, scene_static=obstacle_entities(rows), layout=layout, every=every
+                )
                 writers.append(stack.enter_context(writer))
         for b, w in enumerate(writers):
             w.write(StepFrame.from_sim(sim, b, _step_metrics(acc, b)))
@@ -159,9 +164,13 @@ def evaluate(
         while live.any():
             sim.step(controller(sim))
             acc.update(live)
-            for k in np.flatnonzero(live[: len(writers)]):
-                writers[k].write(StepFrame.from_sim(sim, int(k), _step_metrics(acc, int(k))))
             ended = live & (sim.terminated | sim.truncated)
+            for k in np.flatnonzero(live[: len(writers)]):
+                w, t = writers[k], int(sim.t[k])
+                if ended[k] or w.wants_frame(t):  # the last step is always a frame
+                    w.write(StepFrame.from_sim(sim, int(k), _step_metrics(acc, int(k))))
+                else:
+                    w.write_motion(t, t * cfg.env.dt, sim.positions[k], sim.landed[k])
             for k in np.flatnonzero(ended):
                 if k < len(writers):
                     writers[k].close()

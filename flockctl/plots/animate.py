@@ -26,6 +26,7 @@ from flockctl.plots._common import (
     rgba,
     trace_config,
 )
+from flockctl.plots.swarm import SwarmScene, as_swarm
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -48,6 +49,13 @@ def frame_steps(n_steps: int, max_frames: int = MAX_FRAMES) -> list[int]:
     if steps[-1] != n_steps - 1:
         steps.append(n_steps - 1)
     return steps
+
+
+def animation_steps(trace: EpisodeTrace, max_frames: int = MAX_FRAMES) -> list[int]:
+    """The step indices an animation of ``trace`` draws: of its frames, or of its track for
+    a swarm (``flockctl.plots.swarm``)."""
+    n = trace.motion().step.shape[0] if as_swarm(trace) else trace.n_steps
+    return frame_steps(n, max_frames)
 
 
 def _writer(out: Path, fps: int) -> MovieWriter | PillowWriter:
@@ -183,7 +191,8 @@ def render_animation(
 ) -> Path:
     """Write ``trace`` as an animation to ``out`` (.gif via Pillow, .mp4 via ffmpeg).
 
-    At most ``max_frames`` frames (every ``stride``-th step, see ``frame_steps``).
+    At most ``max_frames`` frames (every ``stride``-th step, see ``frame_steps``); a swarm
+    is drawn as points (``flockctl.plots.swarm``).
     ``progress(done, total)`` is called after each frame. The map comes from ``cfg``, else
     from the config in the trace's metadata, else the defaults. Raises ``AnimationError``
     for an unknown suffix or when ffmpeg is missing for .mp4.
@@ -194,11 +203,11 @@ def render_animation(
         raise AnimationError("the episode holds no recorded step to draw")
     cfg = cfg or trace_config(trace) or Config()
     fig = new_figure(6.4, 6.4, square=True)
-    scene = _Scene(fig, trace, cfg)
+    scene = SwarmScene(fig, trace, cfg) if as_swarm(trace) else _Scene(fig, trace, cfg)
     scene.draw(0)
     fig.draw_without_rendering()  # lay out once, then freeze: frames only move artists
     fig.set_layout_engine("none")
-    steps = frame_steps(trace.n_steps, max_frames)
+    steps = animation_steps(trace, max_frames)
     anim = FuncAnimation(
         fig,
         scene.draw,

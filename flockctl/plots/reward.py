@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike
 
 from flockctl.config import Config, reward_constants
 from flockctl.plots._common import draw_map, draw_obstacles, fit_view, new_figure, obstacles_of
+from flockctl.sim.params import cut_radius
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -31,10 +32,20 @@ def field_values(
     r = cfg.reward
     k = reward_constants(cfg.env, r)
     r_f = np.zeros(len(points))
+    # Under a flocking tolerance the sum keeps, for each block of points, the others within
+    # the cut radius R of the block's bounds, as the simulator's cut sum does (§3.1).
+    cut = cut_radius(r.flock_tolerance, k.k_f) if r.flock_norm == "others" else 0.0
     # Blocks of points keep the (block, N−1) distance matrix small for large flocks.
     block = max(1, CHUNK // max(len(others), 1))
     for a in range(0, len(points) if len(others) else 0, block):
-        d = np.linalg.norm(points[a : a + block, None, :] - others[None, :, :], axis=-1)
+        near = others
+        if cut > 0:
+            lo, hi = (
+                points[a : a + block].min(axis=0) - cut,
+                points[a : a + block].max(axis=0) + cut,
+            )
+            near = others[((others >= lo) & (others <= hi)).all(axis=1)]
+        d = np.linalg.norm(points[a : a + block, None, :] - near[None, :, :], axis=-1)
         pair = np.exp(-k.k_f * d)
         if r.flock_norm == "flockmates":
             mates = d <= cfg.env.perception_radius
@@ -42,7 +53,7 @@ def field_values(
             total = np.where(mates, pair, 0.0).sum(axis=1)
             r_f[a : a + block] = np.divide(total, count, out=np.zeros(len(d)), where=count > 0)
         else:
-            r_f[a : a + block] = pair.mean(axis=1)  # 1/(N−1) Σ_j (docs/model.md §3.1)
+            r_f[a : a + block] = pair.sum(axis=1) / len(others)  # 1/(N−1) Σ_j (§3.1)
     r_e = np.exp(-k.k_e * np.linalg.norm(points - dest, axis=-1))
     if r.preset == "delivery":
         w_f, w_e = r.flock_weight, r.endpoint_weight

@@ -11,6 +11,7 @@ from matplotlib.lines import Line2D
 
 from flockctl.config import GAIN_NAMES, Config
 from flockctl.plots._common import drone_colors, new_figure, outcome, rgba, time_axis
+from flockctl.plots.swarm import SWARM_ABOVE
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -33,7 +34,8 @@ METRIC_LABELS: dict[str, str] = {
 
 
 def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
-    """One panel per gain (K_a … K_d), one line per drone over time [s].
+    """One panel per gain (K_a … K_d), one line per drone over time [s] (above
+    ``SWARM_ABOVE`` drones the median and the 5–95 % and 25–75 % bands over airborne drones).
 
     Step 0 (the reset, no control) is left out, and a drone's line ends where it landed: its
     gains are ignored from then on (docs/model.md §2.5). With ``cfg`` the limits
@@ -45,7 +47,7 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     gains, and the wind ``w(t)``, so that a gain rising near an obstacle or in a gust shows.
     """
     gains = np.asarray(trace.gains, dtype=np.float64)[1:].copy()  # (T−1, N, 5)
-    landed_before = np.asarray(trace.landed, dtype=bool)[:-1]  # pre-step state of steps 1..
+    landed_before = _landed_before(trace)  # pre-step state of the frames' steps 1..
     gains[landed_before] = np.nan
     t = time_axis(trace)[1:]
     n = gains.shape[1]
@@ -63,8 +65,11 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
     if context:
         _context(axes[-1], t, np.where(landed_before, np.nan, avoid), wind, colors, alpha)
     for k, (ax, name) in enumerate(zip(axes, GAIN_NAMES, strict=False)):
-        ax.set_prop_cycle(color=colors)
-        ax.plot(t, gains[:, :, k], lw=1.2, alpha=alpha)
+        if n > SWARM_ABOVE:
+            _bands(ax, t, gains[:, :, k])
+        else:
+            ax.set_prop_cycle(color=colors)
+            ax.plot(t, gains[:, :, k], lw=1.2, alpha=alpha)
         if cfg is not None:
             _limits(ax, cfg.env.action.low[k], cfg.env.action.high[k], gains[:, :, k])
         ax.set_ylabel(GAIN_LABELS[name], fontsize=9)
@@ -76,6 +81,29 @@ def gains_over_time(trace: EpisodeTrace, cfg: Config | None = None) -> Figure:
         fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
     fig.suptitle(f"Applied gains per drone: {outcome(trace)}", fontsize=11)
     return fig
+
+
+def _landed_before(trace: EpisodeTrace) -> np.ndarray:
+    """(T−1, N): which drones were landed before the step of each frame after the first —
+    the previous frame's state, or the track's when frames are every few steps."""
+    track = trace.track
+    if track is None:
+        return np.asarray(trace.landed, dtype=bool)[:-1]
+    at = np.searchsorted(track.step, np.asarray(trace.step)[1:] - 1)
+    return np.asarray(track.landed, dtype=bool)[np.clip(at, 0, len(track.step) - 1)]
+
+
+def _bands(ax: Axes, t: FloatArray, values: FloatArray) -> None:
+    """A swarm's gain over time: the median over airborne drones, with the 5–95 % and
+    25–75 % bands (one line per drone would be thousands)."""
+    air = np.isfinite(values).any(axis=1)
+    if not air.any():
+        return
+    q = np.nanpercentile(values[air], [5, 25, 50, 75, 95], axis=1)
+    ax.fill_between(t[air], q[0], q[4], color="tab:blue", alpha=0.15, lw=0, label="5–95 %")
+    ax.fill_between(t[air], q[1], q[3], color="tab:blue", alpha=0.3, lw=0, label="25–75 %")
+    ax.plot(t[air], q[2], color="tab:blue", lw=1.2, label="median")
+    ax.legend(loc="upper left", fontsize=7, frameon=False, ncols=3)
 
 
 def _context(

@@ -20,6 +20,7 @@ from flockctl.plots._common import (
     outcome,
     rgba,
 )
+from flockctl.plots.swarm import as_swarm, swarm_trajectories
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 
@@ -35,8 +36,10 @@ def trajectories(
     Drones still airborne at the end get a hollow square. Faint circles show the perception
     radius r_p around every airborne drone at recorded step index ``moment`` (default: the
     middle of the episode), with the drones' positions then as small dots. ``label`` (e.g.
-    the run and seed) heads the title.
+    the run and seed) heads the title. A swarm is drawn as ``swarm_trajectories`` does.
     """
+    if as_swarm(trace):
+        return swarm_trajectories(trace, cfg, label)
     pos = np.asarray(trace.positions, dtype=np.float64)
     n_steps, n = pos.shape[:2]
     colors = drone_colors(n)

@@ -120,10 +120,26 @@ def cut_sum(cfg: Config) -> bool:
 
 
 MCAP_BYTES_PER_DRONE_STEP = 400
-"""What a recorded episode's MCAP grows by per drone and step [B]: ~500 measured at N = 9
+"""What a full-layout MCAP grows by per drone and framed step [B]: ~500 measured at N = 9
 (the per-step messages weigh more there), ~380 at N = 10,000."""
+SWARM_BYTES_PER_DRONE_STEP = 8.2
+"""The swarm layout's point cloud per drone and step [B], measured at N = 10,000."""
+SWARM_BYTES_PER_DRONE_FRAME = 140.0
+"""The swarm layout's frame (the /flock/* channels, no /scene) per drone [B], N = 10,000."""
 LARGE_RECORDING = 500e6
 """Episodes an evaluation records past this size in all are warned about [B]."""
+
+
+def episode_bytes(cfg: Config) -> float:
+    """The largest MCAP one recorded episode of ``cfg`` may write (``t_max`` steps) [B]."""
+    from flockctl.config.derived import recording_layout
+
+    n, steps = cfg.env.n_drones, cfg.env.t_max
+    layout, every = recording_layout(cfg.eval, n)
+    frames = steps // every + 2  # step 0, every every-th step, the last one
+    if layout == "full":
+        return n * min(frames, steps + 1) * MCAP_BYTES_PER_DRONE_STEP
+    return n * ((steps + 1) * SWARM_BYTES_PER_DRONE_STEP + frames * SWARM_BYTES_PER_DRONE_FRAME)
 
 
 def recording(cfg: Config, episodes: int | None = None) -> str | None:
@@ -135,11 +151,11 @@ def recording(cfg: Config, episodes: int | None = None) -> str | None:
         return None
     total = e.episodes if episodes is None else episodes
     count = total if e.record_episodes is None else min(total, e.record_episodes)
-    size = count * cfg.env.n_drones * cfg.env.t_max * MCAP_BYTES_PER_DRONE_STEP
+    size = count * episode_bytes(cfg)
     if size <= LARGE_RECORDING:
         return None
     return (
         f"recording {count} episode(s) of {cfg.env.n_drones:,} drones may write up to "
-        f"{_size(size)} of MCAP ({cfg.env.t_max} steps each); eval.record_episodes=1 or "
-        f"eval.record_mcap=false records less"
+        f"{_size(size)} of MCAP ({cfg.env.t_max} steps each); eval.record_episodes=1, "
+        f"eval.record_layout=swarm or eval.record_mcap=false records less"
     )
