@@ -7,6 +7,7 @@ regions, infeasible scenes, and malformed or partial ``reset`` options.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -178,3 +179,24 @@ def test_tiled_count_scale_and_bound() -> None:
 def test_swarm_settings_refused(overrides: list[str], message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_config(None, overrides)
+
+
+def test_a_saved_swarm_config_recomposes_at_another_n(tmp_path: Path) -> None:
+    """Under a density the saved config leaves the map out, so a run trained at N = 9 is
+    flown at N = 10^4 (`flockctl eval RUN env.n_drones=10000`); a save that kept the map
+    derived for its own N recomposes too."""
+    import yaml
+
+    from flockctl.config import to_yaml
+    from flockctl.config.compose import compose_saved
+
+    text = to_yaml(load_config(None, ["env=swarm"]))
+    assert "width" not in yaml.safe_load(text)["env"]
+    older = yaml.safe_load(text)
+    older["env"] |= {"width": 100.0, "height": 100.0}
+    for i, saved in enumerate((yaml.safe_load(text), older)):
+        path = tmp_path / f"c{i}" / "config.yaml"
+        path.parent.mkdir()
+        path.write_text(yaml.safe_dump(saved))
+        cfg = compose_saved(path, ["env.n_drones=10000"])[0]
+        assert cfg.env.width == pytest.approx(1000 * (10000 / 900) ** 0.5)

@@ -20,6 +20,14 @@ def command(
         str | None,
         typer.Option("--eval-n", help="Fly the shared policies at these N too, e.g. 3,5,9,25,50."),
     ] = None,
+    eval_set: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--eval-set",
+            help="An override for the flights at other N (repeat), e.g. a tune that fits "
+            "there: baseline.tune_budget=32.",
+        ),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Output folder (default: the first study's report/)."),
@@ -32,6 +40,10 @@ def command(
     interval excludes 0. Writes
     report.md, results.csv, results.json and figures (curves, differences, generalisation).
 
+    At each N of --eval-n the constant gains are tuned again, starting from the cell's own
+    tuned gains (flown there too, the "transferred" column); --eval-set sets what a large N
+    needs (a smaller tune, fewer episodes).
+
     Example: flockctl report runs/20261213-0900_study_sweep --eval-n 3,5,9,25,50
     """
     from flockctl.plots.study import study_figures  # torch and SB3 load only for this command
@@ -39,10 +51,15 @@ def command(
 
     ns = _ns(eval_n)
     report = gather.build(sources)  # every check before the output folder exists
-    worlds = generalise.generalisation_worlds(report, ns)
+    overrides = list(eval_set or [])
+    if overrides and not ns:
+        raise typer.BadParameter("--eval-set applies to the flights of --eval-n: give --eval-n")
+    worlds = generalise.generalisation_worlds(report, ns, overrides)
     target = output.output_folder(sources, out)
     if worlds:
-        report = generalise.generalise(report, worlds, target / "tunes", progress=note)
+        report = generalise.generalise(
+            report, worlds, target / "tunes", progress=note, overrides=overrides
+        )
     for path in [*output.write(report, target), *study_figures(report, target)]:
         typer.echo(str(path))
     for line in report.skipped:

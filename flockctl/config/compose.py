@@ -135,6 +135,15 @@ def _saved_scenario_keys(saved: dict[str, Any]) -> dict[str, Any]:
     return {**saved, "scenario": {k: v for k, v in scenario.items() if k not in others}}
 
 
+def _saved_map_keys(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved config whose map follows ``env.density``, without the width and height an
+    earlier save derived from it for its own N (so the run recomposes at another N)."""
+    env = saved.get("env")
+    if isinstance(env, dict) and env.get("density") is not None:
+        saved = {**saved, "env": {k: v for k, v in env.items() if k not in ("width", "height")}}
+    return saved
+
+
 def _is_config_dir(folder: Path) -> bool:
     """A folder with a ``default.yaml`` and group folders of YAML files beside it."""
     return (folder / "default.yaml").is_file() and any(
@@ -326,7 +335,7 @@ def compose_saved(
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
-    saved = _saved_scenario_keys(_load_mapping(path))
+    saved = _saved_map_keys(_saved_scenario_keys(_load_mapping(path)))
     source = ConfigSource(path.resolve().parent, path.stem, tuple(overrides))
     parsed = [_parse(raw, groups_dir) for raw in overrides]
     swaps = {p.group: p.option for p in parsed if p.group is not None}

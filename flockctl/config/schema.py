@@ -17,8 +17,11 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    SerializationInfo,
+    SerializerFunctionWrapHandler,
     Tag,
     field_validator,
+    model_serializer,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -204,6 +207,18 @@ class EnvConfig(Strict):
                     "set one of them"
                 )
         return {**data, "width": side, "height": side}
+
+    @model_serializer(mode="wrap")
+    def _derived_map_left_out(
+        self, handler: SerializerFunctionWrapHandler, info: SerializationInfo
+    ) -> dict[str, Any]:
+        # Under a density the map follows N: a saved config without width and height
+        # recomposes at another N (`flockctl eval RUN env.n_drones=10000`).
+        data: dict[str, Any] = handler(self)
+        if self.density is not None:
+            data.pop("width", None)
+            data.pop("height", None)
+        return data
 
     @property
     def tiles(self) -> tuple[int, int]:

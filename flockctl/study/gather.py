@@ -30,6 +30,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -151,6 +152,14 @@ class GeneralisationRow:
     tuned: Summary
     difference: Summary
     tuned_gains: tuple[float, ...]
+    transferred: Summary | None = None
+    """The cell's gains tuned at its own N, flown at this N (the re-tune's starting point)."""
+    arrival: tuple[float, float] = (math.nan, math.nan)
+    """Mean share of drones landed by t_max: learned, tuned at N."""
+    stranded: tuple[float, float] = (math.nan, math.nan)
+    """Share of episodes with a drone not landed at t_max: learned, tuned at N."""
+    seconds: float = math.nan
+    """Wall time of this row: the tune at N and every evaluation [s]."""
 
     @property
     def winner(self) -> str:

@@ -8,6 +8,7 @@ checked (memory, a world that can be sampled) before the first tune starts.
 from __future__ import annotations
 
 import hashlib
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -47,9 +48,13 @@ def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
     return tune_run(cfg, run).search.best.gains
 
 
-def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[Config]]:
-    """Each shared-policy cell's config at every N of ``ns``, checked (composes, fits in
-    memory, the world can be sampled) before anything is tuned or flown."""
+def generalisation_worlds(
+    report: Report, ns: Sequence[int], overrides: Sequence[str] = ()
+) -> dict[str, list[Config]]:
+    """Each shared-policy cell's config at every N of ``ns``, with ``overrides`` (a smaller
+    tune or fewer episodes where N is large, e.g. ``baseline.tune_budget=32``) applied,
+    checked (composes, fits in memory, the world can be sampled) before anything is tuned
+    or flown."""
     from flockctl.baselines.constant import preflight
 
     worlds: dict[str, list[Config]] = {}
@@ -59,10 +64,23 @@ def generalisation_worlds(report: Report, ns: Sequence[int]) -> dict[str, list[C
         first = Run.open(cell.runs[0].run)
         if first.config().env.control != "shared":
             continue
-        worlds[cell.name] = [first.config([f"env.n_drones={n}"]) for n in ns]
+        worlds[cell.name] = [first.config([f"env.n_drones={n}", *overrides]) for n in ns]
         for cfg_n in worlds[cell.name]:
             preflight(cfg_n, "tune")
     return worlds
+
+
+def _warm_start(cfg: Config, gains: Sequence[float]) -> Config:
+    """``cfg`` whose tune starts from ``gains`` (round 1 holds them: never worse on the
+    tuning seeds than the gains tuned at the cell's own N)."""
+    baseline = cfg.baseline.model_copy(update={"gains": tuple(float(g) for g in gains)})
+    return cfg.model_copy(update={"baseline": baseline})
+
+
+def _tail(rows: Sequence[dict[str, float]]) -> tuple[float, float]:
+    """Mean share of drones landed, and share of episodes that stranded a drone."""
+    arrived = [float(r["arrival_fraction"]) for r in rows]
+    return float(np.mean(arrived)), float(np.mean([a < 1.0 for a in arrived]))
 
 
 def generalise(
@@ -70,11 +88,13 @@ def generalise(
     worlds: dict[str, list[Config]],
     cache: Path,
     progress: Callable[[str], None] | None = None,
+    overrides: Sequence[str] = (),
 ) -> Report:
     """Fly every shared policy of the report in its cell's ``worlds`` (its config at other
-    N, from ``generalisation_worlds``; no retraining), beside constant gains re-tuned at
-    that N, on the evaluation seeds; fills ``report.generalisation``. Cells of central
-    policies are left out (their network is sized for one N)."""
+    N with ``overrides``, from ``generalisation_worlds``; no retraining), beside constant
+    gains re-tuned at that N (the search started from the cell's own tuned gains, which are
+    flown there too), on the evaluation seeds; fills ``report.generalisation``. Cells of
+    central policies are left out (their network is sized for one N)."""
     from flockctl.envs.vec import make_vec_env
     from flockctl.learn.agents import build_model, controller, load_weights
     from flockctl.measure.evaluation import constant, eval_seeds, evaluate
@@ -83,22 +103,30 @@ def generalise(
         if cell.name not in worlds:
             report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
             continue
-        for cfg_n in worlds[cell.name]:
+        own = cell.runs[0].gains
+        for world in worlds[cell.name]:
+            start = time.perf_counter()
+            cfg_n = _warm_start(world, own)
             n = cfg_n.env.n_drones
             if progress is not None:
                 progress(f"{cell.name}: N = {n}")
             gains = cached_tune(cfg_n, cache)
             seeds = eval_seeds(cfg_n)
-            tuned = [r["return"] for r in evaluate(cfg_n, constant(gains), seeds).rows]
-            learned = []
+            tuned_rows = evaluate(cfg_n, constant(gains), seeds).rows
+            moved = [r["return"] for r in evaluate(cfg_n, constant(own), seeds).rows]
+            tuned = [r["return"] for r in tuned_rows]
+            learned, learned_rows = [], []
             for seed_run_ in cell.runs:
-                cfg = Run.open(seed_run_.run).config([f"env.n_drones={n}"])
+                cfg = Run.open(seed_run_.run).config([f"env.n_drones={n}", *overrides])
                 weights = seed_run_.run / f"{cfg.train.final_checkpoint}.zip"
                 model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
                 load_weights(model, weights, cfg)
                 rows = evaluate(cfg, controller(model, cfg), seeds).rows
                 learned.append([r["return"] for r in rows])
+                learned_rows += rows
             m, t = np.array(learned), np.array(tuned)
+            l_arr, l_str = _tail(learned_rows)
+            t_arr, t_str = _tail(tuned_rows)
             report.generalisation.append(
                 GeneralisationRow(
                     cell.name,
@@ -107,6 +135,10 @@ def generalise(
                     Summary.of(list(t)),
                     Summary.of_matrix(m - t[None, :]),
                     gains,
+                    transferred=Summary.of(moved),
+                    arrival=(l_arr, t_arr),
+                    stranded=(l_str, t_str),
+                    seconds=time.perf_counter() - start,
                 )
             )
     return report

@@ -111,13 +111,22 @@ def markdown(report: Report) -> str:
             "",
             "## Generalisation to other N (shared policies, no retraining)",
             "",
-            "| cell | N | learned return | tuned at N | learned − tuned | winner |",
-            "|---|---|---|---|---|---|",
+            "Constant gains are tuned again at each N, the search started from the cell's "
+            "own tuned gains (flown unchanged in the 'transferred' column). Arrival: mean "
+            "share landed, learned / tuned; stranded: share of episodes with a drone not "
+            "landed at t_max.",
+            "",
+            "| cell | N | learned return | tuned at N | learned − tuned | winner | "
+            "transferred | arrival | stranded | wall time |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for g in report.generalisation:
+            moved = _ci(g.transferred) if g.transferred is not None else "–"
             lines.append(
-                f"| {g.cell} | {g.n} | {_ci(g.learned)} | {_ci(g.tuned)} | "
-                f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} |"
+                f"| {g.cell} | {g.n:,} | {_ci(g.learned)} | {_ci(g.tuned)} | "
+                f"{_ci(g.difference, signed=True)} | {_verdict(g.winner)} | {moved} | "
+                f"{g.arrival[0]:.3f} / {g.arrival[1]:.3f} | "
+                f"{g.stranded[0]:.2f} / {g.stranded[1]:.2f} | {g.seconds / 60:.1f} min |"
             )
     if report.skipped:
         lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
@@ -235,6 +244,12 @@ def write(report: Report, out: Path) -> list[Path]:
                     **{f"tuned_{k}": v for k, v in g.tuned.as_dict().items()},
                     **{f"difference_{k}": v for k, v in g.difference.as_dict().items()},
                     "winner": g.winner,
+                    "transferred_mean": g.transferred.mean if g.transferred else None,
+                    "learned_arrival": g.arrival[0],
+                    "tuned_arrival": g.arrival[1],
+                    "learned_stranded": g.stranded[0],
+                    "tuned_stranded": g.stranded[1],
+                    "seconds": g.seconds,
                 }
                 for g in report.generalisation
             ]
