@@ -5,8 +5,10 @@ One flock (B = 1) of N drones on a map scaled by sqrt(N/9), so the density of th
 flocking sum over every pair (``reward.flock_tolerance = 0``, today's worlds; skipped past
 ``--all-pairs-max`` drones, where it is hopeless) and cut to ε = 1e-6 (docs/model.md §3.1),
 both with the default world's k_f = 0.105915 /m fixed (a derived k_f would shrink with the
-map and the cut radius grow with it). The per-drone column is the cost of a drone-step
-relative to N = 9's. (N = 10⁶ is past ``env.n_drones``'s bound of 10⁵, and the scene
+map and the cut radius grow with it), and flockmates found as ``env.neighbours=auto`` finds
+them: on a grid of r_p cells above 1,000 drones, where the column "cut, sweep" times the cut
+sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
+a drone-step relative to N = 9's. (N = 10⁶ is past ``env.n_drones``'s bound of 10⁵, and the scene
 sampler's reset takes 12 s at 10⁵ already: not timed here.)
 
     python benchmarks/swarm.py                  # table
@@ -32,6 +34,7 @@ import numpy as np
 
 from flockctl.config import Config
 from flockctl.sim import FlockSim, SimParams
+from flockctl.sim.params import GRID_ABOVE
 
 K_F = 0.105915
 """The default world's k_f [1/m] (docs/model.md §3.1), fixed at every N."""
@@ -43,10 +46,11 @@ PER_DRONE_TARGET = 3.0
 """Most a drone-step may cost, relative to N = 9, up to N = 10⁵."""
 
 
-def make_sim(n: int, tolerance: float) -> FlockSim:
+def make_sim(n: int, tolerance: float, neighbours: str = "auto") -> FlockSim:
     """One flock of n drones at the default density, reset; nothing lands mid-run."""
     side = 100.0 * math.sqrt(n / 9)
-    env = {"n_drones": n, "width": side, "height": side, "t_max": 10**9, "arrival_radius": 0.0}
+    env = {"n_drones": n, "width": side, "height": side, "t_max": 10**9, "arrival_radius": 0.0,
+           "neighbours": neighbours}  # fmt: skip
     reward = {"flock_tolerance": tolerance, "k_f": K_F}
     cfg = Config.model_validate({"env": env, "reward": reward})
     sim = FlockSim(SimParams.from_config(cfg), batch=1)
@@ -54,9 +58,9 @@ def make_sim(n: int, tolerance: float) -> FlockSim:
     return sim
 
 
-def rate(n: int, tolerance: float, repeats: int, seconds: float) -> float:
+def rate(n: int, tolerance: float, repeats: int, seconds: float, neighbours: str = "auto") -> float:
     """Median env-steps/s of ``repeats`` runs of about ``seconds`` from the same state."""
-    sim = make_sim(n, tolerance)
+    sim = make_sim(n, tolerance, neighbours)
     rng = np.random.default_rng(1)
     lo, hi = sim.params.gain_low, sim.params.gain_high
     pool = lo + rng.random((4, 1, n, 5)) * (hi - lo)
@@ -95,20 +99,24 @@ def main() -> None:
         if n <= args.all_pairs_max:
             row["all_pairs"] = rate(n, 0.0, args.repeats, args.seconds)
         row["cut"] = rate(n, TOLERANCE, args.repeats, args.seconds)
+        if n > GRID_ABOVE:  # what the grid neighbour search (auto here) saves over the sweep
+            row["cut_sweep"] = rate(n, TOLERANCE, args.repeats, args.seconds, "sweep")
         rows.append(row)
     if args.json:
         print(json.dumps({"rows": rows}, indent=2))
         return
     base = next((r["cut"] * 9 for r in rows if r["n"] == 9), None)
     print(f"one flock, one thread, default density; k_f = {K_F} /m, cut eps = {TOLERANCE:g}")
-    print(f"{'N':>8} {'all pairs':>11} {'cut':>11} {'drone-steps/s':>14} {'per drone':>10} target")
+    head = f"{'N':>8} {'all pairs':>11} {'cut':>11} {'cut, sweep':>11}"
+    print(f"{head} {'drone-steps/s':>14} {'per drone':>10} target")
     for r in rows:
         n, cut = r["n"], r["cut"]
         allp = f"{r['all_pairs']:>11,.1f}" if "all_pairs" in r else f"{'-':>11}"
+        sweep = f"{r['cut_sweep']:>11,.1f}" if "cut_sweep" in r else f"{'-':>11}"
         per = f"{base / (cut * n):>9.2f}x" if base else f"{'-':>10}"
         goal = TARGETS.get(n)
         mark = "" if goal is None else f">= {goal:,} {'ok' if cut >= goal else 'MISS'}"
-        print(f"{n:>8,} {allp} {cut:>11,.1f} {cut * n:>14,.0f} {per} {mark}")
+        print(f"{n:>8,} {allp} {cut:>11,.1f} {sweep} {cut * n:>14,.0f} {per} {mark}")
     if base:
         worst = max(base / (r["cut"] * r["n"]) for r in rows)
         ok = "ok" if worst <= PER_DRONE_TARGET else "MISS"

@@ -125,3 +125,79 @@ def test_the_reward_with_a_tolerance_moves_each_r_f_by_less_than_it() -> None:
         assert sim._prm[FLOCK_CUT] == pytest.approx(cut_radius(tol, K_F))
     gap = np.abs(rewards[1] - rewards[0])
     assert gap.max() <= eps + 1e-7 and gap.max() > 0
+
+
+# --- flockmates on the grid (env.neighbours) -----------------------------------------------
+
+
+def _guidance(p: np.ndarray, landed: np.ndarray, how: str, threads: int = 1) -> tuple:
+    """(guidance, counts, Σ exp over flockmates, contacts) by sweep or on the grid."""
+    import numba
+
+    from flockctl.sim.cells import guidance_grid, guidance_grid_split
+
+    n = len(p)
+    rng = np.random.default_rng(5)
+    vel, dest = rng.normal(0, 3, (n, 2)), rng.uniform(0, 300, (n, 2))
+    out_v, cnt, rfm, con = np.zeros((n, 5, 2)), np.zeros(n), np.zeros(n), np.zeros(n)
+    r_p, rc2 = 25.0, 0.5**2
+    if how == "sweep":
+        order = np.arange(n, dtype=np.int64)
+        pairs.guidance(p, vel, dest, landed, r_p, K_F, True, order, out_v, cnt, rfm, rc2, con)
+    else:
+        grid, xy32 = np.zeros(grid_ints(n), dtype=np.int64), np.zeros((2, n), dtype=np.float32)
+        fn = guidance_grid if how == "grid" else guidance_grid_split
+        before = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            fn(p, vel, dest, landed, r_p, K_F, True, grid, xy32, out_v, cnt, rfm, rc2, con)
+        finally:
+            numba.set_num_threads(before)
+    return out_v, cnt, rfm, con
+
+
+@pytest.mark.parametrize("kind", ["random", "clustered", "coincident"])
+def test_grid_flockmates_are_the_sweeps(kind: str) -> None:
+    """The grid finds every drone's flockmates as the sweep does (the same counts and
+    contacts, landed drones left out), its sums equal to float rounding; split over threads
+    it is the serial grid bit for bit."""
+    rng = np.random.default_rng(11)
+    p = layout(kind, 1_500, rng)
+    landed = rng.random(len(p)) < 0.2
+    sweep = _guidance(p, landed, "sweep")
+    grid = _guidance(p, landed, "grid")
+    np.testing.assert_array_equal(grid[1], sweep[1])  # flockmate counts
+    np.testing.assert_array_equal(grid[3], sweep[3])  # contacts
+    if kind != "random":  # the layouts hold crowds and contacts to find
+        assert sweep[1].max() > 2 and sweep[3].sum() > 0
+    scale = np.abs(sweep[0]).max(axis=0, keepdims=True) + 1e-300
+    np.testing.assert_allclose(grid[0] / scale, sweep[0] / scale, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(grid[2], sweep[2], rtol=1e-12, atol=1e-15)
+    for threads in (1, 2):
+        split = _guidance(p, landed, "split", threads)
+        for a, b in zip(split, grid, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_sim_on_the_grid_flies_as_on_the_sweep() -> None:
+    """``env.neighbours=grid`` against ``sweep``: 40 steps of 400 drones stay together to
+    float rounding (the sums' order is all that differs), and auto takes the grid past
+    1,000 drones only."""
+    from flockctl.config import Config
+    from flockctl.sim import FlockSim, SimParams
+
+    def fly(how: str) -> np.ndarray:
+        env = {"n_drones": 400, "width": 667, "height": 667, "neighbours": how}
+        sim = FlockSim(SimParams.from_config(Config.model_validate({"env": env})))
+        sim.reset([np.random.default_rng(2)])
+        gains = np.tile(np.array([5.0, 20.0, 1.0, 0.1, 0.25]), (1, 400, 1))
+        for _ in range(40):
+            sim.step(gains)
+        return sim.positions[0].copy()
+
+    np.testing.assert_allclose(fly("grid"), fly("sweep"), rtol=0, atol=1e-7)
+    small = SimParams.from_config(Config.model_validate({"env": {"n_drones": 1000}}))
+    big = SimParams.from_config(
+        Config.model_validate({"env": {"n_drones": 1001, "width": 1000, "height": 1000}})
+    )
+    assert not small.grid_guidance and big.grid_guidance

@@ -1,4 +1,4 @@
-"""A uniform grid over one flock, and the flocking sum cut at a radius on it.
+"""A uniform grid over one flock: the flocking sum cut at a radius on it, and flockmates.
 
 The flocking term of docs/model.md §3.1 sums ``exp(−k_f·d)`` over every other drone. Past
 ``R = ln(1/ε)/k_f`` a pair adds less than ε, so with ``reward.flock_tolerance = ε > 0`` the
@@ -11,6 +11,10 @@ The grid is a counting sort of the drones by cell, rows of cells in order, so a 
 three runs of cells are three contiguous runs of sorted positions, which the float32 pair
 loop reads as it reads all pairs (and LLVM vectorises it alike). Each drone's sum is its own
 loop in a fixed order, so splitting the drones over threads gives the same numbers.
+
+The same grid with cells of side ≥ r_p finds each drone's flockmates in its 3 × 3 block
+(``guidance_grid``, ``env.neighbours``): O(N·k) at any N, where the sweep and prune of
+``flockctl.sim.pairs`` scans a strip whose drones grow as sqrt(N) on a square map.
 """
 
 from __future__ import annotations
@@ -20,7 +24,16 @@ import math
 import numba as nb
 import numpy as np
 
-from flockctl.sim.pairs import _ONE32, _ZERO32, F32, FAST, exp32
+from flockctl.sim.pairs import (
+    _ONE32,
+    _ZERO32,
+    COINCIDENT2,
+    F32,
+    FAST,
+    exp32,
+    finish_guidance,
+    fma,
+)
 
 CELL_SLACK = 1.0 + 1e-4
 """Cells are this much wider than R, so float rounding of a cell index cannot put a pair
@@ -188,3 +201,129 @@ def flock_sums_cut_split(
     kf = F32(k_f)
     for a in nb.prange(n):
         out[grid[n + a]] = _block_sum(a, grid, xy32[0], xy32[1], kf, nx, ny)
+
+
+# --------------------------------------------------------------------------------------------
+# flockmates and guidance on the grid (docs/model.md §2.2–2.3)
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _gather(
+    a: int,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    rp2: float,
+    k_f: float,
+    by_mates: bool,
+    grid: np.ndarray,
+    nx: int,
+    ny: int,
+    out_v: np.ndarray,
+    out_cnt: np.ndarray,
+    out_rfm: np.ndarray,
+    rc2: float,
+    out_con: np.ndarray,
+) -> None:
+    """Guidance of the drone at sorted position ``a`` from the airborne drones of its 3 × 3
+    block of cells (side ≥ r_p) within r_p: its flockmates, summed in cell order, the same
+    for any split of the drones. Writes that drone only."""
+    n = pos.shape[0]
+    order = grid[n : 2 * n]
+    starts = grid[2 * n :]
+    i = order[a]
+    k = grid[i]
+    cx = k % nx
+    cy = k // nx
+    xi = pos[i, 0]
+    yi = pos[i, 1]
+    air_i = not landed[i]
+    c = sx = sy = alx = aly = cox = coy = rfm = con = 0.0
+    for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+        first, last = row_run(starts, nx, cx, row)
+        for b in range(first, last):
+            j = order[b]
+            if j == i or landed[j]:
+                continue
+            dx = pos[j, 0] - xi
+            dy = pos[j, 1] - yi
+            d2 = fma(dy, dy, dx * dx)
+            if d2 > rp2:
+                continue
+            inv = 1.0 / d2 if d2 > COINCIDENT2 else 0.0
+            c += 1.0
+            sx = fma(-dx, inv, sx)  # V_S −= (p_j − p_i)/d²
+            sy = fma(-dy, inv, sy)
+            alx += vel[j, 0]
+            aly += vel[j, 1]
+            cox += pos[j, 0]
+            coy += pos[j, 1]
+            if by_mates:
+                rfm += math.exp(-k_f * math.sqrt(d2))
+            if air_i and d2 < rc2:
+                con += 1.0
+    out_rfm[i] = rfm
+    if rc2 >= 0.0:
+        out_con[i] = con
+    finish_guidance(i, pos, vel, dest, c, sx, sy, alx, aly, cox, coy, out_v, out_cnt)
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def guidance_grid(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    r_p: float,
+    k_f: float,
+    by_mates: bool,
+    grid: np.ndarray,
+    xy32: np.ndarray,
+    out_v: np.ndarray,
+    out_cnt: np.ndarray,
+    out_rfm: np.ndarray,
+    rc2: float,
+    out_con: np.ndarray,
+) -> None:
+    """``pairs.guidance`` with the flockmates found on a grid of cells of side ≥ r_p instead
+    of by sweep and prune: O(N·k) for the k drones of a 3 × 3 block at any N, where the
+    sweep's strip grows as sqrt(N) on a square map. The same sets of flockmates, sums in
+    another order (equal to float rounding). ``grid`` and ``xy32`` are the flock's grid
+    buffers (the cut flocking sum builds its own grid in them afterwards); r_p > 0."""
+    n = pos.shape[0]
+    if n == 0:
+        return
+    nx, ny = build(pos, r_p, grid, xy32[0], xy32[1])
+    for a in range(n):
+        _gather(a, pos, vel, dest, landed, r_p * r_p, k_f, by_mates, grid, nx, ny,
+                out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip
+
+
+@nb.njit(parallel=True, fastmath=FAST, cache=True)
+def guidance_grid_split(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    r_p: float,
+    k_f: float,
+    by_mates: bool,
+    grid: np.ndarray,
+    xy32: np.ndarray,
+    out_v: np.ndarray,
+    out_cnt: np.ndarray,
+    out_rfm: np.ndarray,
+    rc2: float,
+    out_con: np.ndarray,
+) -> None:
+    """``guidance_grid`` with the drones split over threads (one large flock): each drone's
+    sums are its own loop, so the numbers do not depend on the split."""
+    n = pos.shape[0]
+    if n == 0:
+        return
+    nx, ny = build(pos, r_p, grid, xy32[0], xy32[1])
+    rp2 = r_p * r_p
+    for a in nb.prange(n):
+        _gather(a, pos, vel, dest, landed, rp2, k_f, by_mates, grid, nx, ny,
+                out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip

@@ -139,12 +139,12 @@ class FlockSim:
         # float32 positions for the flocking sums, one row pair per flock: flocks step on
         # different threads, so a shared buffer would be overwritten mid-sum.
         self._scratch: Float32Array = np.zeros((b, 2, n), dtype=np.float32)
-        # Each drone's contacts, counted by the neighbour sweep for the collision price, and
-        # the cell grid of the flocking sum cut to reward.flock_tolerance (flockctl.sim.cells;
-        # one int per flock when every pair is summed).
+        # Each drone's contacts, counted by the neighbour search for the collision price, and
+        # the cell grid of the flocking sum cut to reward.flock_tolerance and of the grid
+        # neighbour search (flockctl.sim.cells; one int per flock when neither is used).
         self._contacts: FloatArray = np.zeros((b, n))
-        cut = self._prm[P.FLOCK_CUT] > 0
-        self._grid: IntArray = np.zeros((b, grid_ints(n) if cut else 1), dtype=np.int64)
+        gridded = self._prm[P.FLOCK_CUT] > 0 or self._prm[P.GRID_GUIDANCE] == 1.0
+        self._grid: IntArray = np.zeros((b, grid_ints(n) if gridded else 1), dtype=np.int64)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
         # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
         # at least one row, so the kernels' arrays are never empty), the wind state and the

@@ -21,7 +21,12 @@ import numpy as np
 from numba.np.ufunc import parallel as _parallel
 
 from flockctl.sim import params as P
-from flockctl.sim.cells import flock_sums_cut, flock_sums_cut_split
+from flockctl.sim.cells import (
+    flock_sums_cut,
+    flock_sums_cut_split,
+    guidance_grid,
+    guidance_grid_split,
+)
 from flockctl.sim.pairs import (
     FAST,
     exp32,
@@ -221,11 +226,18 @@ def _refresh_one(
     pos = state[S_POS][b]
     scratch = work[K_SCRATCH][b]
     by_mates = prm[P.FLOCK_NORM] == 1.0
-    guidance(
-        pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
-        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
-        contact_r2(prm), work[K_CONTACTS][b],
-    )  # fmt: skip
+    if prm[P.GRID_GUIDANCE] == 1.0:  # flockmates on a grid of r_p cells (env.neighbours)
+        guidance_grid(
+            pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P],
+            prm[P.K_F], by_mates, work[K_GRID][b], scratch, fields[F_V][b], fields[F_CNT][b],
+            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b],
+        )  # fmt: skip
+    else:
+        guidance(
+            pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P],
+            prm[P.K_F], by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b],
+            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b],
+        )  # fmt: skip
     if not by_mates and prm[P.FLOCK_CUT] > 0.0:  # docs/model.md §3.1, to a tolerance
         flock_sums_cut(pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b])
     elif not by_mates:
@@ -259,11 +271,18 @@ def _refresh_split(
     pos = state[S_POS][b]
     scratch = work[K_SCRATCH][b]
     by_mates = prm[P.FLOCK_NORM] == 1.0
-    guidance_split(
-        pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P], prm[P.K_F],
-        by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b], work[K_MATES][b],
-        contact_r2(prm), work[K_CONTACTS][b], parts,
-    )  # fmt: skip
+    if prm[P.GRID_GUIDANCE] == 1.0:
+        guidance_grid_split(
+            pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P],
+            prm[P.K_F], by_mates, work[K_GRID][b], scratch, fields[F_V][b], fields[F_CNT][b],
+            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b],
+        )  # fmt: skip
+    else:
+        guidance_split(
+            pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P],
+            prm[P.K_F], by_mates, work[K_ORDER][b], fields[F_V][b], fields[F_CNT][b],
+            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b], parts,
+        )  # fmt: skip
     if not by_mates and prm[P.FLOCK_CUT] > 0.0:
         flock_sums_cut_split(
             pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b]

@@ -310,37 +310,56 @@ def _sweep(
     for a in range(lo, hi):
         i = order[a]
         s = a if by_position else i
-        c = acc_cnt[s]
-        sx, sy = acc_v[s, 1, 0], acc_v[s, 1, 1]
-        alx, aly = acc_v[s, 2, 0], acc_v[s, 2, 1]
-        cox, coy = acc_v[s, 3, 0], acc_v[s, 3, 1]
-        if c > 0.0:
-            # V_Al = mean of mates' velocities − own (eq. 8);
-            # V_C = mean position over F_i ∪ {i} − own (eq. 9).
-            inv_c = 1.0 / c
-            alx = fma(alx, inv_c, -vel[i, 0])
-            aly = fma(aly, inv_c, -vel[i, 1])
-            inv_c1 = 1.0 / (c + 1.0)
-            cox = fma(cox + pos[i, 0], inv_c1, -pos[i, 0])
-            coy = fma(coy + pos[i, 1], inv_c1, -pos[i, 1])
-        out_cnt[i] = c
         out_rfm[i] = acc_rfm[s]
         if contacts:
             out_con[i] = acc_con[s]
-        out_v[i, 1, 0] = sx
-        out_v[i, 1, 1] = sy
-        out_v[i, 2, 0] = alx
-        out_v[i, 2, 1] = aly
-        out_v[i, 3, 0] = cox
-        out_v[i, 3, 1] = coy
-        gx = dest[i, 0] - pos[i, 0]
-        gy = dest[i, 1] - pos[i, 1]
-        gn = math.sqrt(fma(gy, gy, gx * gx))
-        inv_g = 1.0 / gn if gn > 0.0 else 0.0
-        out_v[i, 0, 0] = gx * inv_g  # V_E, unit vector to the destination (eq. 4)
-        out_v[i, 0, 1] = gy * inv_g
-        out_v[i, 4, 0] = vel[i, 0]  # V_d = v_i, damped by −K_d (eq. 16)
-        out_v[i, 4, 1] = vel[i, 1]
+        finish_guidance(i, pos, vel, dest, acc_cnt[s], acc_v[s, 1, 0], acc_v[s, 1, 1],
+                        acc_v[s, 2, 0], acc_v[s, 2, 1], acc_v[s, 3, 0], acc_v[s, 3, 1],
+                        out_v, out_cnt)  # fmt: skip
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def finish_guidance(
+    i: int,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    dest: np.ndarray,
+    c: float,
+    sx: float,
+    sy: float,
+    alx: float,
+    aly: float,
+    cox: float,
+    coy: float,
+    out_v: np.ndarray,
+    out_cnt: np.ndarray,
+) -> None:
+    """Drone i's guidance vectors from its sums over its ``c`` flockmates: separation
+    (``sx, sy``), their velocities (``alx, aly``) and positions (``cox, coy``)."""
+    if c > 0.0:
+        # V_Al = mean of mates' velocities − own (eq. 8);
+        # V_C = mean position over F_i ∪ {i} − own (eq. 9).
+        inv_c = 1.0 / c
+        alx = fma(alx, inv_c, -vel[i, 0])
+        aly = fma(aly, inv_c, -vel[i, 1])
+        inv_c1 = 1.0 / (c + 1.0)
+        cox = fma(cox + pos[i, 0], inv_c1, -pos[i, 0])
+        coy = fma(coy + pos[i, 1], inv_c1, -pos[i, 1])
+    out_cnt[i] = c
+    out_v[i, 1, 0] = sx
+    out_v[i, 1, 1] = sy
+    out_v[i, 2, 0] = alx
+    out_v[i, 2, 1] = aly
+    out_v[i, 3, 0] = cox
+    out_v[i, 3, 1] = coy
+    gx = dest[i, 0] - pos[i, 0]
+    gy = dest[i, 1] - pos[i, 1]
+    gn = math.sqrt(fma(gy, gy, gx * gx))
+    inv_g = 1.0 / gn if gn > 0.0 else 0.0
+    out_v[i, 0, 0] = gx * inv_g  # V_E, unit vector to the destination (eq. 4)
+    out_v[i, 0, 1] = gy * inv_g
+    out_v[i, 4, 0] = vel[i, 0]  # V_d = v_i, damped by −K_d (eq. 16)
+    out_v[i, 4, 1] = vel[i, 1]
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)

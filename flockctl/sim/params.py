@@ -74,7 +74,8 @@ OBS_STALL = 44  # 1 = the stall feature in the observation (and its counter kept
 STALL_WINDOW = 45  # steps of no progress at which it reads 1
 STALL_MARGIN = 46  # least new approach to the destination that counts as progress [m]
 FLOCK_CUT = 47  # R of the cut flocking sum [m]; 0 = every pair (reward.flock_tolerance 0)
-N_SLOTS = 48
+GRID_GUIDANCE = 48  # 1 = flockmates found on a grid of r_p cells (env.neighbours), 0 = sweep
+N_SLOTS = 49
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -102,6 +103,17 @@ def cut_radius(tolerance: float, k_f: float) -> float:
     if tolerance <= 0.0 or k_f <= 0.0:
         return 0.0
     return math.log(1.0 / tolerance) / k_f
+
+
+GRID_ABOVE = 1000
+"""``env.neighbours=auto`` finds the flockmates of a flock of more drones than this on a grid."""
+
+
+def grid_guidance(env: EnvConfig) -> bool:
+    """Whether ``env``'s flockmates are found on a grid of r_p cells rather than by sweep."""
+    if env.perception_radius <= 0.0 or env.neighbours == "sweep":
+        return False
+    return env.neighbours == "grid" or env.n_drones > GRID_ABOVE
 
 
 def has_obstacles(scenario: ScenarioConfig) -> bool:
@@ -158,6 +170,11 @@ class SimParams:
         )
 
     @property
+    def grid_guidance(self) -> bool:
+        """Whether flockmates are found on a grid (``env.neighbours``; docs/model.md §2.2)."""
+        return grid_guidance(self.env)
+
+    @property
     def obstacle_features(self) -> bool:
         """Whether the observation carries the obstacle features."""
         return obstacle_features(self.env, self.scenario)
@@ -180,6 +197,7 @@ class SimParams:
         p[T_MAX] = e.t_max
         p[K_F] = self.k_f
         p[FLOCK_CUT] = cut_radius(r.flock_tolerance, self.k_f)
+        p[GRID_GUIDANCE] = float(self.grid_guidance)
         p[K_E] = self.k_e
         p[PEN_A] = r.a
         p[K_P] = self.k_p
