@@ -8,8 +8,8 @@ both with the default world's k_f = 0.105915 /m fixed (a derived k_f would shrin
 map and the cut radius grow with it), and flockmates found as ``env.neighbours=auto`` finds
 them: on a grid of r_p cells above 1,000 drones, where the column "cut, sweep" times the cut
 sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
-a drone-step relative to N = 9's. (N = 10⁶ is past ``env.n_drones``'s bound of 10⁵, and the scene
-sampler's reset takes 12 s at 10⁵ already: not timed here.)
+a drone-step relative to N = 9's. ``--million`` also builds one swarm-world flock of 10⁶ drones
+(``env=swarm``), resets and steps it, and prints its peak memory.
 
     python benchmarks/swarm.py                  # table
     python benchmarks/swarm.py --sizes 9,1000   # fewer sizes
@@ -83,6 +83,33 @@ def rate(n: int, tolerance: float, repeats: int, seconds: float, neighbours: str
     return statistics.median(rates)
 
 
+def million() -> None:
+    """Allocate, reset and step one flock of 10⁶ drones in the swarm world; peak memory."""
+    import resource
+
+    from flockctl.config import load_config
+
+    cfg = load_config(None, ["env=swarm", "env.n_drones=1000000"])
+    t0 = time.perf_counter()
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
+    t1 = time.perf_counter()
+    sim.reset([np.random.default_rng(0)])
+    t2 = time.perf_counter()
+    gains = np.tile(np.array(cfg.baseline.gains), (1, cfg.env.n_drones, 1))
+    sim.step(gains)
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        sim.step(gains)
+        times.append(time.perf_counter() - t)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+    print(
+        f"N = 10^6 (swarm world): allocate {t1 - t0:.1f} s, reset {t2 - t1:.1f} s, "
+        f"step {statistics.median(times):.2f} s (median of 3), peak memory of the process "
+        f"{peak:.2f} GB (target <= 2 GB {'ok' if peak <= 2.0 else 'MISS'})"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
@@ -90,8 +117,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=0.5)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--million", action="store_true", help="Also build and step N = 10^6.")
     args = ap.parse_args()
     numba.set_num_threads(1)
+    if args.million:
+        million()  # first: the peak memory is the process's
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = []
     for n in sizes:

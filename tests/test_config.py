@@ -264,7 +264,7 @@ ERRORS = [
     (["env.n_drones=abc"], ["env.n_drones: expected an integer, got 'abc'"]),
     (["env.n_drones=2.5"], ["env.n_drones: expected an integer, got 2.5"]),
     (["env.n_drones=true"], ["env.n_drones: expected an integer, got true"]),
-    (["env.n_drones=-3"], ["env.n_drones", ">= 1 and <= 100000", "-3"]),
+    (["env.n_drones=-3"], ["env.n_drones", ">= 1 and <= 1000000", "-3"]),
     (["env.dt=0"], ["env.dt", "> 0 and <= 10", "got 0"]),
     (["env.dt=nan"], ["env.dt", "finite", "> 0 and <= 10", "nan"]),
     (["env.dt=inf"], ["env.dt", "finite"]),

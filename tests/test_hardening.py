@@ -98,7 +98,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["report", str(escaped)], "outside the study folder"),
         (["report", str(badmetrics)], "is malformed"),
         (["report", str(study), "--out", str(afile)], "is a file, not a folder"),
-        (["report", shared, "--eval-n", "100001"], "must be >= 1 and <= 100000"),
+        (["report", shared, "--eval-n", "1000001"], "must be >= 1 and <= 1000000"),
         (["eval", central, "--against", _tune_with(tmp, "t500", 500)], "K_d = 500 is outside"),
         (["eval", central, "--against", _tune_with(tmp, "tneg", -5)], "K_d = -5 is outside"),
         (["eval", central, "--against", _tune_with(tmp, "ttrue", True)], "is not a number"),

@@ -135,7 +135,7 @@ class WindConfig(Strict):
 class EnvConfig(Strict):
     """The simulated world (docs/model.md §2)."""
 
-    n_drones: Int = Field(default=9, ge=1, le=100_000)
+    n_drones: Int = Field(default=9, ge=1, le=1_000_000)
     """Number of drones N [-]."""
     width: float = Field(default=100.0, gt=0)
     """Map width [m]."""
