@@ -6,7 +6,7 @@ flocking sum over every pair (``reward.flock_tolerance = 0``, today's worlds; sk
 ``--all-pairs-max`` drones, where it is hopeless) and cut to ε = 1e-6 (docs/model.md §3.1),
 both with the default world's k_f = 0.105915 /m fixed (a derived k_f would shrink with the
 map and the cut radius grow with it), and flockmates found as ``env.neighbours=auto`` finds
-them: on a grid of r_p cells above 1,000 drones, where the column "cut, sweep" times the cut
+them: on a grid of r_p cells above 256 drones, where the column "cut, sweep" times the cut
 sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
 a drone-step relative to N = 9's. ``--million`` also builds one swarm-world flock of 10⁶ drones
 (``env=swarm``), resets and steps it, and prints its peak memory.

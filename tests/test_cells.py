@@ -109,10 +109,11 @@ def test_a_flock_spread_far_widens_its_cells_and_a_diverged_one_is_one_cell() ->
 
 def test_the_reward_with_a_tolerance_moves_each_r_f_by_less_than_it() -> None:
     """The fused step with reward.flock_tolerance: its r_f within ε of the all-pairs one, the
-    grid only allocated when cutting, 0 leaving the parameter vector as it was."""
+    grid only allocated when cutting (flockmates by sweep), 0 leaving the parameter vector as
+    it was."""
     n, eps = 400, 1e-4
     side = 100.0 * math.sqrt(n / 9)
-    env = {"width": side, "height": side}
+    env = {"width": side, "height": side, "neighbours": "sweep"}
     rewards = []
     for tol in (0.0, eps):
         sim = make_sim(n, env=env, reward={"flock_tolerance": tol, "k_f": K_F})
@@ -182,7 +183,7 @@ def test_grid_flockmates_are_the_sweeps(kind: str) -> None:
 def test_a_sim_on_the_grid_flies_as_on_the_sweep() -> None:
     """``env.neighbours=grid`` against ``sweep``: 40 steps of 400 drones stay together to
     float rounding (the sums' order is all that differs), and auto takes the grid past
-    1,000 drones only."""
+    256 drones only."""
     from flockctl.config import Config
     from flockctl.sim import FlockSim, SimParams
 
@@ -196,8 +197,8 @@ def test_a_sim_on_the_grid_flies_as_on_the_sweep() -> None:
         return sim.positions[0].copy()
 
     np.testing.assert_allclose(fly("grid"), fly("sweep"), rtol=0, atol=1e-7)
-    small = SimParams.from_config(Config.model_validate({"env": {"n_drones": 1000}}))
+    small = SimParams.from_config(Config.model_validate({"env": {"n_drones": 256}}))
     big = SimParams.from_config(
-        Config.model_validate({"env": {"n_drones": 1001, "width": 1000, "height": 1000}})
+        Config.model_validate({"env": {"n_drones": 257, "width": 600, "height": 600}})
     )
     assert not small.grid_guidance and big.grid_guidance

@@ -179,7 +179,7 @@ class EnvConfig(Strict):
     """Prevailing wind and gusts."""
     neighbours: Literal["auto", "sweep", "grid"] = "auto"
     """How flockmates are found: sweep and prune along x, or on a grid of cells of side r_p,
-    O(N·k) at any N; auto = the grid above 1,000 drones (docs/model.md §2.2)."""
+    O(N·k) at any N; auto = the grid above 256 drones (docs/model.md §2.2)."""
     density: PositiveFloat | None = Field(default=None, le=1e6)
     """Drones per km²: when set, the map is a square of side 1000·sqrt(N/density) m, so a
     swarm keeps this density at any N (the default world's is 900); width and height then

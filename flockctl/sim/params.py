@@ -105,7 +105,7 @@ def cut_radius(tolerance: float, k_f: float) -> float:
     return math.log(1.0 / tolerance) / k_f
 
 
-GRID_ABOVE = 1000
+GRID_ABOVE = 256
 """``env.neighbours=auto`` finds the flockmates of a flock of more drones than this on a grid."""
 
 
