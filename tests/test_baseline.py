@@ -168,7 +168,7 @@ def test_a_large_recording_is_warned_about_before_any_work() -> None:
     text = budget.recording(big, episodes=2)
     assert text is not None and "2 episode(s) of 10,000 drones" in text and "6.4 GB" in text
     assert "eval.record_episodes=1" in text and "eval.record_layout=swarm" in text
-    # the swarm layout (auto above 1,000 drones): 800 steps of 10^4 drones in <= 100 MB
+    # the swarm layout (auto above 256 drones): 800 steps of 10^4 drones in <= 100 MB
     auto = load_config(None, swarm)
     assert budget.recording(auto, episodes=2) is None and budget.episode_bytes(auto) <= 100e6
     assert any("MCAP" in w for w in preflight(big, "constant-gains"))

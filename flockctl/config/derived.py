@@ -34,8 +34,10 @@ def reward_constants(env: EnvConfig, reward: RewardConfig) -> RewardConstants:
     return RewardConstants(h=h, k_f=k_f, k_e=k_e, k_p=k_p)
 
 
-SWARM_RECORDING_ABOVE = 1000
-"""``eval.record_layout=auto`` records a flock of more drones than this in the swarm layout."""
+SWARM_ABOVE = 256
+"""A flock of more drones than this is a swarm: ``eval.record_layout=auto`` records it in the
+swarm layout (the full one writes ~500 B and spends ~0.2 ms of JSON per drone-step: 173 MB
+and 15 steps/s for an episode of 1,000 drones), and the plots draw it as points."""
 SWARM_FRAMES_EVERY = 100
 """Steps between frames of the swarm layout when ``eval.record_every`` is null: an episode of
 10⁴ drones then stays near 100 MB (docs/model.md §8)."""
@@ -45,6 +47,6 @@ def recording_layout(ev: EvalConfig, n_drones: int) -> tuple[str, int]:
     """The MCAP layout and the steps between frames that ``ev`` gives a flock of ``n_drones``."""
     layout = ev.record_layout
     if layout == "auto":
-        layout = "swarm" if n_drones > SWARM_RECORDING_ABOVE else "full"
+        layout = "swarm" if n_drones > SWARM_ABOVE else "full"
     every = ev.record_every or (SWARM_FRAMES_EVERY if layout == "swarm" else 1)
     return layout, every

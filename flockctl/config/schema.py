@@ -552,7 +552,7 @@ class EvalConfig(Strict):
     record_layout: Literal["auto", "full", "swarm"] = "auto"
     """MCAP layout: full (every channel and the /scene drawing at each frame) or swarm (the
     flock as one point cloud at every step, the frames every record_every steps); auto =
-    swarm above 1,000 drones (docs/model.md §8)."""
+    swarm above 256 drones (docs/model.md §8)."""
     record_every: Int | None = Field(default=None, ge=1)
     """Steps between recorded frames (the episode's last step is always one); null = 1 in
     the full layout, 100 in the swarm layout [steps]."""

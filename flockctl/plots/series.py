@@ -10,8 +10,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from flockctl.config import GAIN_NAMES, Config
+from flockctl.config.derived import SWARM_ABOVE
 from flockctl.plots._common import drone_colors, new_figure, outcome, rgba, time_axis
-from flockctl.plots.swarm import SWARM_ABOVE
 from flockctl.trace import EpisodeTrace
 from flockctl.types import FloatArray
 

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from flockctl.config import Config
+from flockctl.config.derived import SWARM_ABOVE
 from flockctl.plots._common import (
     LANDED_GREY,
     draw_map,
@@ -30,8 +31,6 @@ from flockctl.plots._common import (
 )
 from flockctl.trace import EpisodeTrace, Track
 
-SWARM_ABOVE = 300
-"""More drones than this are drawn as a swarm."""
 SAMPLE = 60
 """Drones whose paths (figure) and trails (replay) are drawn."""
 AIRBORNE = (0.84, 0.15, 0.16, 1.0)
