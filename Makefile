@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup warm train audit study study-worlds test test-slow lint format type bench bench-train \
+.PHONY: setup warm train audit study study-worlds study-swarm test test-slow lint format type bench bench-train \
 	bench-study bench-busy clean
 
 setup: $(STAMP)
@@ -42,6 +42,19 @@ study-worlds: $(STAMP)
 	$(VENV)/bin/flockctl sweep conf/study/worlds.yaml
 	$(VENV)/bin/flockctl sweep conf/study/windy.yaml
 	$(VENV)/bin/flockctl report $(call newest,study-worlds) $(call newest,study-windy)
+
+# The scaling study: shared PPO trained at N = 9 in the swarm world, flown at 100 to 10^4
+# drones beside gains re-tuned there (a smaller tune where an episode is 10^4 drones).
+SMALL_TUNE = --eval-set baseline.tune_budget=128 --eval-set baseline.tune_population=16 \
+	--eval-set baseline.tune_seeds=8
+LARGE_TUNE = --eval-set baseline.tune_budget=24 --eval-set baseline.tune_population=8 \
+	--eval-set baseline.tune_seeds=2 --eval-set eval.episodes=5
+study-swarm: $(STAMP)
+	$(VENV)/bin/flockctl sweep conf/study/swarm.yaml
+	$(VENV)/bin/flockctl report $(call newest,study-swarm) --eval-n 100,1000 $(SMALL_TUNE) \
+		--out $(call newest,study-swarm)/report-n1000
+	$(VENV)/bin/flockctl report $(call newest,study-swarm) --eval-n 10000 $(LARGE_TUNE) \
+		--out $(call newest,study-swarm)/report-n10000
 
 # What CI runs: lint, types and the kernels' compilation side by side, then the tests (the
 # e2e ones included, the slow ones not).
