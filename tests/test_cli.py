@@ -52,6 +52,19 @@ def test_show_prints_config_and_derived_constants(cli: Cli) -> None:
     assert Config.model_validate(out) == load_config()
 
 
+def test_show_prints_the_map_a_density_derives(cli: Cli) -> None:
+    """Under env.density the saved map is left out (it follows N), so `config show` prints
+    it with the tiles among the derived numbers; the printed config composes back."""
+    out = _show(cli, "env=swarm", "env.n_drones=10000")
+    derived = out.pop("derived")
+    assert "width" not in out["env"]
+    assert derived["width"] == derived["height"] == pytest.approx(1000 * math.sqrt(10000 / 900))
+    assert derived["tiles"] == [33, 33] and derived["tile_size"][0] == pytest.approx(
+        3333.33 / 33, rel=1e-4
+    )
+    assert Config.model_validate(out).env.width == pytest.approx(derived["width"])
+
+
 @pytest.mark.parametrize(
     ("args", "experiment"),
     [

@@ -19,7 +19,8 @@ app = typer.Typer(
 
 @app.command("show")
 def show(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
-    """Print the resolved config as YAML, then the derived reward constants h, k_f, k_e, k_p.
+    """Print the resolved config as YAML, then the derived reward constants h, k_f, k_e, k_p
+    (and the map and its tiles when env.density or env.tile sets them).
 
     Example: flockctl config show conf/paper.yaml env.n_drones=3 reward.k_f=0.3
     """
@@ -28,8 +29,12 @@ def show(conf: ConfArg = None, overrides: OverridesArg = None) -> None:
     if source.overrides:
         typer.echo(f"# overrides: {' '.join(source.overrides)}")
     typer.echo(to_yaml(cfg), nl=False)
-    derived = dataclasses.asdict(reward_constants(cfg.env, cfg.reward))
-    typer.echo("# derived (docs/model.md §3.1): computed from the config, not part of it")
+    derived: dict[str, object] = dataclasses.asdict(reward_constants(cfg.env, cfg.reward))
+    e = cfg.env
+    if e.density is not None or e.tile is not None:  # the map and tiles of §2.8
+        derived |= {"width": e.width, "height": e.height, "tiles": list(e.tiles),
+                    "tile_size": list(e.tile_size)}  # fmt: skip
+    typer.echo("# derived (docs/model.md §3.1, §2.8): computed from the config, not part of it")
     typer.echo(to_yaml({"derived": derived}), nl=False)
 
 
