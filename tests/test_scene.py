@@ -144,11 +144,8 @@ def test_swarm_at_nine_drones_is_the_default_world() -> None:
     """One tile of 100 m: the same scenes, the same reward constants."""
     swarm = SimParams.from_config(load_config(None, ["env=swarm"]))
     plain = SimParams.from_config(load_config(None, []))
-    assert swarm.env.tiles == (1, 1) and (swarm.h, swarm.k_f, swarm.k_e) == (
-        plain.h,
-        plain.k_f,
-        plain.k_e,
-    )
+    assert swarm.env.tiles == (1, 1)
+    assert (swarm.h, swarm.k_f, swarm.k_e) == (plain.h, plain.k_f, plain.k_e)
     assert swarm.obs_scales() == plain.obs_scales()
     a, b = FlockSim(swarm), FlockSim(plain)
     a.reset([np.random.default_rng(7)])
