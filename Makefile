@@ -48,7 +48,7 @@ study-worlds: $(STAMP)
 SMALL_TUNE = --eval-set baseline.tune_budget=128 --eval-set baseline.tune_population=16 \
 	--eval-set baseline.tune_seeds=8
 LARGE_TUNE = --eval-set baseline.tune_budget=24 --eval-set baseline.tune_population=8 \
-	--eval-set baseline.tune_seeds=2 --eval-set eval.episodes=5
+	--eval-set baseline.tune_seeds=2
 study-swarm: $(STAMP)
 	$(VENV)/bin/flockctl sweep conf/study/swarm.yaml
 	$(VENV)/bin/flockctl report $(call newest,study-swarm) --eval-n 100,1000 $(SMALL_TUNE) \
