@@ -24,7 +24,7 @@ class RewardConstants:
 
 def reward_constants(env: EnvConfig, reward: RewardConfig) -> RewardConstants:
     """h, k_f, k_e, k_p of docs/model.md §3.1; an explicit `reward.k_f`/`reward.k_e` wins."""
-    h = math.hypot(*env.tile_size)  # the map's diagonal, or one tile's (docs/model.md §2.8)
+    h = env.diagonal  # the map's diagonal, or one tile's (docs/model.md §2.8)
     # k = ln(1/r_t)/ρ: the exponential term falls to r_t at the reference distance ρ. The
     # paper's k = ln(r_t)/ρ has the wrong sign (docs/model.md §3.1).
     decay = math.log(1.0 / reward.r_t)

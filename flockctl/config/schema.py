@@ -196,7 +196,8 @@ class EnvConfig(Strict):
         if not isinstance(data, dict) or data.get("density") is None:
             return data
         try:
-            side = 1000.0 * math.sqrt(float(data.get("n_drones", 9)) / float(data["density"]))
+            n = data.get("n_drones", cls.model_fields["n_drones"].default)
+            side = 1000.0 * math.sqrt(float(n) / float(data["density"]))
         except (TypeError, ValueError, ZeroDivisionError):
             return data  # the fields' own checks name the problem
         for key in ("width", "height"):
@@ -206,7 +207,7 @@ class EnvConfig(Strict):
             ):
                 raise ValueError(
                     f"{key} = {given} and density = {data['density']} both set the "
-                    f"map (density gives a side of {side:.6g} m at N = {data.get('n_drones', 9)}): "
+                    f"map (density gives a side of {side:.6g} m at N = {n}): "
                     "set one of them"
                 )
         return {**data, "width": side, "height": side}
@@ -236,6 +237,19 @@ class EnvConfig(Strict):
         observation's length scales."""
         nx, ny = self.tiles
         return self.width / nx, self.height / ny
+
+    @property
+    def diagonal(self) -> float:
+        """The diagonal h of one tile, the map's when untiled: the reward's and the sampled
+        trips' length scale (docs/model.md §2.8, §3.1) [m]."""
+        return math.hypot(*self.tile_size)
+
+    @property
+    def tile_share(self) -> float:
+        """Drones per tile, N when untiled: with one drone less, the flockmate count's
+        normaliser in the observation (docs/model.md §4.1, §2.8) [-]."""
+        nx, ny = self.tiles
+        return self.n_drones / (nx * ny)
 
     @model_validator(mode="after")
     def _margin_fits(self) -> EnvConfig:

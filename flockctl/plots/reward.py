@@ -38,14 +38,12 @@ def field_values(
     # Blocks of points keep the (block, N−1) distance matrix small for large flocks.
     block = max(1, CHUNK // max(len(others), 1))
     for a in range(0, len(points) if len(others) else 0, block):
+        chunk = points[a : a + block]
         near = others
         if cut > 0:
-            lo, hi = (
-                points[a : a + block].min(axis=0) - cut,
-                points[a : a + block].max(axis=0) + cut,
-            )
+            lo, hi = chunk.min(axis=0) - cut, chunk.max(axis=0) + cut
             near = others[((others >= lo) & (others <= hi)).all(axis=1)]
-        d = np.linalg.norm(points[a : a + block, None, :] - near[None, :, :], axis=-1)
+        d = np.linalg.norm(chunk[:, None, :] - near[None, :, :], axis=-1)
         pair = np.exp(-k.k_f * d)
         if r.flock_norm == "flockmates":
             mates = d <= cfg.env.perception_radius

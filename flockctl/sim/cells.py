@@ -295,8 +295,9 @@ def guidance_grid(
     if n == 0:
         return
     nx, ny = build(pos, r_p, grid, xy32[0], xy32[1])
+    rp2 = r_p * r_p
     for a in range(n):
-        _gather(a, pos, vel, dest, landed, r_p * r_p, k_f, by_mates, grid, nx, ny,
+        _gather(a, pos, vel, dest, landed, rp2, k_f, by_mates, grid, nx, ny,
                 out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip
 
 

@@ -134,10 +134,11 @@ def observation_bounds(
     c_lim = 1.0 if norm and env.perception_radius > 0 else env.perception_radius
     # The count is scaled by a tile's share of the drones less one (N − 1 untiled, where the
     # bound is 1): on a tiled map a drone may see more flockmates than that.
-    share = n_drones / (env.tiles[0] * env.tiles[1])
     count_lim = float(n_drones - 1)
-    if norm:
-        count_lim = 1.0 if env.tiles == (1, 1) else max(1.0, count_lim / max(share - 1, 1e-12))
+    if norm and env.tiles != (1, 1):
+        count_lim = max(1.0, count_lim / max(env.tile_share - 1, 1e-12))
+    elif norm:
+        count_lim = 1.0
     limit = {
         "unit": 1.0,
         "free": inf,

@@ -246,9 +246,7 @@ class SimParams:
         e = self.env
         v_ref = 10.0 if e.v_max is None else e.v_max
         r_p = e.perception_radius if e.perception_radius > 0 else 1.0
-        nx, ny = e.tiles
-        per_tile = self.n_drones / (nx * ny)  # N on one map; a tile's share on a tiled one
-        per_mate = 1.0 / (per_tile - 1) if per_tile > 1 else 0.0
+        per_mate = 1.0 / (e.tile_share - 1) if e.tile_share > 1 else 0.0
         return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
 
     def feature_scales(self) -> tuple[float, float, float, float]:

@@ -11,7 +11,6 @@ no-fly circles are drawn to keep it). Without obstacles no draw changes: the wor
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -207,7 +206,7 @@ def check(env: EnvConfig, scenario: ScenarioConfig) -> None:
     """Draw one scene of the world (seed 0) so that a world that cannot be sampled — blocks
     that do not fit, too many drones for the map, circles with no room — is refused
     (``SceneError``) before any work and before a run folder is made."""
-    make_scene(np.random.default_rng(0), env, scenario, math.hypot(*env.tile_size))
+    make_scene(np.random.default_rng(0), env, scenario, env.diagonal)
 
 
 def make_scene(
