@@ -44,12 +44,16 @@ def all_pairs(p: np.ndarray) -> np.ndarray:
     return out.astype(float)
 
 
-def cut(p: np.ndarray, radius: float, split: bool = False) -> np.ndarray:
+def cut(p: np.ndarray, radius: float, parts: int = 0) -> np.ndarray:
+    """The cut sums, serial (``parts`` 0) or split into ``parts`` runs of drones."""
     n = len(p)
     out = np.full(n, np.nan, dtype=np.float32)
     grid = np.zeros(grid_ints(n), dtype=np.int64)
     xy32 = np.zeros((2, n), dtype=np.float32)
-    (flock_sums_cut_split if split else flock_sums_cut)(p, K_F, radius, grid, xy32, out)
+    if parts:
+        flock_sums_cut_split(p, K_F, radius, grid, xy32, out, parts)
+    else:
+        flock_sums_cut(p, K_F, radius, grid, xy32, out)
     return out.astype(float)
 
 
@@ -70,9 +74,20 @@ def test_the_cut_sum_is_within_the_tolerance_of_all_pairs(kind: str, n: int, eps
 
 
 def test_split_over_threads_is_the_serial_sum_bit_for_bit() -> None:
+    """Any cut of the sorted drones into runs (cells cut between two runs among them) gives
+    the serial sums, on one thread and on two."""
+    import numba
+
     p = layout("clustered", 1500, np.random.default_rng(3))
     radius = cut_radius(1e-6, K_F)
-    np.testing.assert_array_equal(cut(p, radius), cut(p, radius, split=True))
+    serial = cut(p, radius)
+    before = numba.get_num_threads()
+    try:
+        for threads, parts in ((1, 1), (1, 7), (2, 2), (2, 64)):
+            numba.set_num_threads(threads)
+            np.testing.assert_array_equal(cut(p, radius, parts), serial)
+    finally:
+        numba.set_num_threads(before)
 
 
 def test_the_grid_sorts_every_drone_into_its_cell() -> None:
@@ -131,8 +146,11 @@ def test_the_reward_with_a_tolerance_moves_each_r_f_by_less_than_it() -> None:
 # --- flockmates on the grid (env.neighbours) -----------------------------------------------
 
 
-def _guidance(p: np.ndarray, landed: np.ndarray, how: str, threads: int = 1) -> tuple:
-    """(guidance, counts, Σ exp over flockmates, contacts) by sweep or on the grid."""
+def _guidance(
+    p: np.ndarray, landed: np.ndarray, how: str, threads: int = 1, parts: int = 1
+) -> tuple:
+    """(guidance, counts, Σ exp over flockmates, contacts) by sweep or on the grid (split
+    into ``parts`` runs of drones on ``threads`` threads)."""
     import numba
 
     from flockctl.sim.cells import guidance_grid, guidance_grid_split
@@ -147,11 +165,14 @@ def _guidance(p: np.ndarray, landed: np.ndarray, how: str, threads: int = 1) -> 
         pairs.guidance(p, vel, dest, landed, r_p, K_F, True, order, out_v, cnt, rfm, rc2, con)
     else:
         grid, xy32 = np.zeros(grid_ints(n), dtype=np.int64), np.zeros((2, n), dtype=np.float32)
-        fn = guidance_grid if how == "grid" else guidance_grid_split
+        args = (p, vel, dest, landed, r_p, K_F, True, grid, xy32, out_v, cnt, rfm, rc2, con)
         before = numba.get_num_threads()
         numba.set_num_threads(threads)
         try:
-            fn(p, vel, dest, landed, r_p, K_F, True, grid, xy32, out_v, cnt, rfm, rc2, con)
+            if how == "grid":
+                guidance_grid(*args)
+            else:
+                guidance_grid_split(*args, parts)
         finally:
             numba.set_num_threads(before)
     return out_v, cnt, rfm, con
@@ -174,8 +195,8 @@ def test_grid_flockmates_are_the_sweeps(kind: str) -> None:
     scale = np.abs(sweep[0]).max(axis=0, keepdims=True) + 1e-300
     np.testing.assert_allclose(grid[0] / scale, sweep[0] / scale, rtol=0, atol=1e-12)
     np.testing.assert_allclose(grid[2], sweep[2], rtol=1e-12, atol=1e-15)
-    for threads in (1, 2):
-        split = _guidance(p, landed, "split", threads)
+    for threads, parts in ((1, 1), (1, 5), (2, 2), (2, 64)):
+        split = _guidance(p, landed, "split", threads, parts)
         for a, b in zip(split, grid, strict=True):
             np.testing.assert_array_equal(a, b)
 

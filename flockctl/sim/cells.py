@@ -8,9 +8,10 @@ N − 1) then moves by less than ε times the share of drones dropped (docs/mode
 "the flocking sum to a tolerance"), and the work is O(N·k) for the k drones of a block.
 
 The grid is a counting sort of the drones by cell, rows of cells in order, so a block's
-three runs of cells are three contiguous runs of sorted positions, which the float32 pair
-loop reads as it reads all pairs (and LLVM vectorises it alike). Each drone's sum is its own
-loop in a fixed order, so splitting the drones over threads gives the same numbers.
+three runs of cells are three contiguous runs of sorted positions; they are copied once per
+cell into one buffer, which the float32 pair loop of each of the cell's drones reads as it
+reads all pairs (and LLVM vectorises it alike). Each drone's sum is its own loop in a fixed
+order, so splitting the drones over threads gives the same numbers.
 
 The same grid with cells of side ≥ r_p finds each drone's flockmates in its 3 × 3 block
 (``guidance_grid``, ``env.neighbours``): O(N·k) at any N, where the sweep and prune of
@@ -125,40 +126,96 @@ def row_run(starts: np.ndarray, nx: int, cx: int, row: int) -> tuple[int, int]:
     return starts[row * nx + max(cx - 1, 0)], starts[row * nx + min(cx + 1, nx - 1) + 1]
 
 
+PAD = 16
+"""A block's buffer is padded to a multiple of this with far-away drones (a pair adding
+``exp32(−87)`` ≈ 1.6e-38, nothing beside the drone's own term 1), so the pair loop runs whole
+vectors and never its scalar remainder: 1.5–1.7× the speed of summing the block's three runs
+in place (benchmarks/swarm.py)."""
+
+_FAR32 = F32(1e18)
+
+
+@nb.njit(inline="always", cache=True)
+def _block_size(starts: np.ndarray, nx: int, ny: int, k: int) -> int:
+    """Drones in the 3 × 3 block of cells around cell k."""
+    cx = k % nx
+    cy = k // nx
+    m = 0
+    for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+        first, last = row_run(starts, nx, cx, row)
+        m += last - first
+    return m
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def _run_sum(
-    xi: np.float32, yi: np.float32, xs: np.ndarray, ys: np.ndarray, kf: np.float32
+def _buffer_sum(
+    xi: np.float32, yi: np.float32, bx: np.ndarray, by: np.ndarray, kf: np.float32
 ) -> np.float32:
-    """``Σ exp(−k_f·d)`` from (xi, yi) over one run of sorted positions. The run is a slice
-    indexed from 0: indexed from a start read off the grid instead, numba checks every index
-    for a negative wrap and the loop does not vectorise (8× slower on one cell of 1,000
-    drones)."""
+    """``Σ exp(−k_f·d)`` from (xi, yi) over a block's buffer. The buffer is a slice indexed
+    from 0: indexed from a start read off the grid instead, numba checks every index for a
+    negative wrap and the loop does not vectorise (8× slower on one cell of 1,000 drones)."""
     s = _ZERO32
-    for j in range(xs.shape[0]):
-        dx = xi - xs[j]
-        dy = yi - ys[j]
+    for j in range(bx.shape[0]):
+        dx = xi - bx[j]
+        dy = yi - by[j]
         s += exp32(-kf * math.sqrt(dx * dx + dy * dy))
     return s
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def _block_sum(
-    a: int, grid: np.ndarray, xs: np.ndarray, ys: np.ndarray, kf: np.float32, nx: int, ny: int
-) -> np.float32:
-    """``Σ exp(−k_f·d)`` of the drone at sorted position ``a`` over the drones of its 3 × 3
-    block of cells, itself excluded: three runs of sorted positions, one per row of cells."""
+def _sums_run(
+    a0: int,
+    a1: int,
+    grid: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    kf: np.float32,
+    nx: int,
+    ny: int,
+    out: np.ndarray,
+) -> None:
+    """The cut sums of the drones at sorted positions ``[a0, a1)``, cell by cell: a cell's
+    3 × 3 block is copied once into a buffer (padded to ``PAD``), and each of its drones
+    sums over that, itself included and taken off afterwards (its term is exactly 1, as in
+    ``pairs._flock_sum``). A drone's sum is the same loop over the same buffer wherever the
+    run starts, so any split of the drones gives the same numbers.
+
+    The loop over drones lives here rather than in the caller: numba's ``inline="always"`` of
+    a per-drone body into a loop compiled it 2× slower than the same loop written out."""
+    if a0 >= a1:
+        return
     n = xs.shape[0]
+    keys = grid[:n]
+    order = grid[n : 2 * n]
     starts = grid[2 * n :]
-    k = grid[grid[n + a]]
-    cx = k % nx
-    cy = k // nx
-    xi = xs[a]
-    yi = ys[a]
-    s = _ZERO32
-    for row in range(max(cy - 1, 0), min(cy + 2, ny)):
-        first, last = row_run(starts, nx, cx, row)
-        s += _run_sum(xi, yi, xs[first:last], ys[first:last], kf)
-    return s - _ONE32  # its own term, exactly 1 (as in pairs._flock_sum)
+    m_max = 0
+    a = a0
+    while a < a1:  # one buffer, as long as the run's largest block
+        k = keys[order[a]]
+        m_max = max(m_max, _block_size(starts, nx, ny, k))
+        a = starts[k + 1]
+    bx = np.empty(m_max + PAD, dtype=F32)
+    by = np.empty(m_max + PAD, dtype=F32)
+    a = a0
+    while a < a1:
+        k = keys[order[a]]
+        cx = k % nx
+        cy = k // nx
+        m = 0
+        for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+            first, last = row_run(starts, nx, cx, row)
+            for b in range(first, last):
+                bx[m] = xs[b]
+                by[m] = ys[b]
+                m += 1
+        while m % PAD != 0:
+            bx[m] = _FAR32
+            by[m] = _FAR32
+            m += 1
+        b1 = min(starts[k + 1], a1)
+        for c in range(a, b1):
+            out[order[c]] = _buffer_sum(xs[c], ys[c], bx[:m], by[:m], kf) - _ONE32
+        a = b1
 
 
 @nb.njit(fastmath=FAST, cache=True)
@@ -178,9 +235,7 @@ def flock_sums_cut(
     if n == 0:
         return
     nx, ny = build(pos, radius, grid, xy32[0], xy32[1])
-    kf = F32(k_f)
-    for a in range(n):
-        out[grid[n + a]] = _block_sum(a, grid, xy32[0], xy32[1], kf, nx, ny)
+    _sums_run(0, n, grid, xy32[0], xy32[1], F32(k_f), nx, ny, out)
 
 
 @nb.njit(parallel=True, fastmath=FAST, cache=True)
@@ -191,16 +246,21 @@ def flock_sums_cut_split(
     grid: np.ndarray,
     xy32: np.ndarray,
     out: np.ndarray,
+    parts: int,
 ) -> None:
-    """``flock_sums_cut`` with the drones split over numba's threads (one large flock): the
-    grid is built serially (O(N)), each drone's sum is the same loop, hence the same sum."""
+    """``flock_sums_cut`` with the sorted drones cut into ``parts`` runs, one per thread (one
+    large flock): the grid is built serially (O(N)), each drone's sum is the same loop, hence
+    the same sum for any ``parts``. (One run per thread: a cell cut between two runs copies
+    its block twice, and 64 runs cost N = 1,000 30 % more on one thread.)"""
     n = pos.shape[0]
     if n == 0:
         return
     nx, ny = build(pos, radius, grid, xy32[0], xy32[1])
     kf = F32(k_f)
-    for a in nb.prange(n):
-        out[grid[n + a]] = _block_sum(a, grid, xy32[0], xy32[1], kf, nx, ny)
+    chunks = max(min(n, parts), 1)
+    for p in nb.prange(chunks):
+        q = np.int64(p)  # prange's index is unsigned, and uint64 · int64 is a float in numba
+        _sums_run(q * n // chunks, (q + 1) * n // chunks, grid, xy32[0], xy32[1], kf, nx, ny, out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,8 +268,9 @@ def flock_sums_cut_split(
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def _gather(
-    a: int,
+def _gather_run(
+    a0: int,
+    a1: int,
     pos: np.ndarray,
     vel: np.ndarray,
     dest: np.ndarray,
@@ -226,50 +287,53 @@ def _gather(
     rc2: float,
     out_con: np.ndarray,
 ) -> None:
-    """Guidance of the drone at sorted position ``a`` from the airborne drones of its 3 × 3
-    block of cells (side ≥ r_p) within r_p: its flockmates, summed in cell order, the same
-    for any split of the drones. Writes that drone only."""
+    """Guidance of the drones at sorted positions ``[a0, a1)``, each from the airborne drones
+    of its 3 × 3 block of cells (side ≥ r_p) within r_p: its flockmates, summed in cell order,
+    the same for any split of the drones. Writes those drones only. (The loop over drones is
+    here, not in the callers: see ``_sums_run``.)"""
     n = pos.shape[0]
+    keys = grid[:n]
     order = grid[n : 2 * n]
     starts = grid[2 * n :]
-    i = order[a]
-    k = grid[i]
-    cx = k % nx
-    cy = k // nx
-    xi = pos[i, 0]
-    yi = pos[i, 1]
-    air_i = not landed[i]
-    c = sx = sy = alx = aly = cox = coy = rfm = con = 0.0
-    for row in range(max(cy - 1, 0), min(cy + 2, ny)):
-        first, last = row_run(starts, nx, cx, row)
-        for b in range(first, last):
-            j = order[b]
-            if j == i or landed[j]:
-                continue
-            dx = pos[j, 0] - xi
-            dy = pos[j, 1] - yi
-            d2 = fma(dy, dy, dx * dx)
-            if d2 > rp2:
-                continue
-            inv = 1.0 / d2 if d2 > COINCIDENT2 else 0.0
-            c += 1.0
-            sx = fma(-dx, inv, sx)  # V_S −= (p_j − p_i)/d²
-            sy = fma(-dy, inv, sy)
-            alx += vel[j, 0]
-            aly += vel[j, 1]
-            cox += pos[j, 0]
-            coy += pos[j, 1]
-            if by_mates:
-                rfm += math.exp(-k_f * math.sqrt(d2))
-            if air_i and d2 < rc2:
-                con += 1.0
-    out_rfm[i] = rfm
-    if rc2 >= 0.0:
-        out_con[i] = con
-    finish_guidance(i, pos, vel, dest, c, sx, sy, alx, aly, cox, coy, out_v, out_cnt)
+    for a in range(a0, a1):
+        i = order[a]
+        k = keys[i]
+        cx = k % nx
+        cy = k // nx
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        air_i = not landed[i]
+        c = sx = sy = alx = aly = cox = coy = rfm = con = 0.0
+        for row in range(max(cy - 1, 0), min(cy + 2, ny)):
+            first, last = row_run(starts, nx, cx, row)
+            for b in range(first, last):
+                j = order[b]
+                if j == i or landed[j]:
+                    continue
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                d2 = fma(dy, dy, dx * dx)
+                if d2 > rp2:
+                    continue
+                inv = 1.0 / d2 if d2 > COINCIDENT2 else 0.0
+                c += 1.0
+                sx = fma(-dx, inv, sx)  # V_S −= (p_j − p_i)/d²
+                sy = fma(-dy, inv, sy)
+                alx += vel[j, 0]
+                aly += vel[j, 1]
+                cox += pos[j, 0]
+                coy += pos[j, 1]
+                if by_mates:
+                    rfm += math.exp(-k_f * math.sqrt(d2))
+                if air_i and d2 < rc2:
+                    con += 1.0
+        out_rfm[i] = rfm
+        if rc2 >= 0.0:
+            out_con[i] = con
+        finish_guidance(i, pos, vel, dest, c, sx, sy, alx, aly, cox, coy, out_v, out_cnt)
 
 
-@nb.njit(inline="always", fastmath=FAST, cache=True)
+@nb.njit(fastmath=FAST, cache=True)
 def guidance_grid(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -290,14 +354,16 @@ def guidance_grid(
     of by sweep and prune: O(N·k) for the k drones of a 3 × 3 block at any N, where the
     sweep's strip grows as sqrt(N) on a square map. The same sets of flockmates, sums in
     another order (equal to float rounding). ``grid`` and ``xy32`` are the flock's grid
-    buffers (the cut flocking sum builds its own grid in them afterwards); r_p > 0."""
+    buffers (the cut flocking sum builds its own grid in them afterwards); r_p > 0.
+
+    Compiled once, not inlined into the step: only flocks past 256 drones take it, where a
+    call costs nothing beside the work, and inlined into the fused step its loop ran at half
+    the speed it has on its own."""
     n = pos.shape[0]
     if n == 0:
         return
     nx, ny = build(pos, r_p, grid, xy32[0], xy32[1])
-    rp2 = r_p * r_p
-    for a in range(n):
-        _gather(a, pos, vel, dest, landed, rp2, k_f, by_mates, grid, nx, ny,
+    _gather_run(0, n, pos, vel, dest, landed, r_p * r_p, k_f, by_mates, grid, nx, ny,
                 out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip
 
 
@@ -317,14 +383,18 @@ def guidance_grid_split(
     out_rfm: np.ndarray,
     rc2: float,
     out_con: np.ndarray,
+    parts: int,
 ) -> None:
-    """``guidance_grid`` with the drones split over threads (one large flock): each drone's
-    sums are its own loop, so the numbers do not depend on the split."""
+    """``guidance_grid`` with the sorted drones cut into ``parts`` runs, one per thread (one
+    large flock): each drone's sums are its own loop, so the numbers do not depend on the
+    split."""
     n = pos.shape[0]
     if n == 0:
         return
     nx, ny = build(pos, r_p, grid, xy32[0], xy32[1])
     rp2 = r_p * r_p
-    for a in nb.prange(n):
-        _gather(a, pos, vel, dest, landed, rp2, k_f, by_mates, grid, nx, ny,
-                out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip
+    chunks = max(min(n, parts), 1)
+    for p in nb.prange(chunks):
+        q = np.int64(p)
+        _gather_run(q * n // chunks, (q + 1) * n // chunks, pos, vel, dest, landed, rp2, k_f,
+                    by_mates, grid, nx, ny, out_v, out_cnt, out_rfm, rc2, out_con)  # fmt: skip

@@ -275,7 +275,7 @@ def _refresh_split(
         guidance_grid_split(
             pos, state[S_VEL][b], state[S_DEST][b], state[S_LANDED][b], prm[P.R_P],
             prm[P.K_F], by_mates, work[K_GRID][b], scratch, fields[F_V][b], fields[F_CNT][b],
-            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b],
+            work[K_MATES][b], contact_r2(prm), work[K_CONTACTS][b], parts,
         )  # fmt: skip
     else:
         guidance_split(
@@ -285,7 +285,7 @@ def _refresh_split(
         )  # fmt: skip
     if not by_mates and prm[P.FLOCK_CUT] > 0.0:
         flock_sums_cut_split(
-            pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b]
+            pos, prm[P.K_F], prm[P.FLOCK_CUT], work[K_GRID][b], scratch, work[K_ALL][b], parts
         )
     elif not by_mates:
         _positions32(pos, scratch)

@@ -194,6 +194,8 @@ def rewards(
     priced = prm[P.COLLISION] > 0.0
     r2 = prm[P.COLLISION_R2]
     by_sweep = contact_r2(prm) >= 0.0
+    bonus, w_arrival = prm[P.BONUS], prm[P.W_ARRIVAL]  # read once (see ``observe``)
+    incursion_price, collision_price = prm[P.INCURSION], prm[P.COLLISION]
     team = 0.0
     for i in range(n):
         if by_mates:
@@ -211,19 +213,19 @@ def rewards(
                 # w_f r_f + w_e r_e − r_p − (w_f + w_e), always < 0
                 total = fma(w_e, r_e, fma(w_f, r_f, offset))
                 if new[i]:
-                    arrival = prm[P.BONUS]
+                    arrival = bonus
         else:
             total = add(sub(r_f, penalty), r_e)
             if done and landed[i]:
-                arrival = prm[P.W_ARRIVAL]  # episodic term: mean over drones gives w·(1/N)Σ landed
+                arrival = w_arrival  # episodic term: mean over drones gives w·(1/N)Σ landed
         total = add(total, arrival)
         incursion = 0.0
         if has_obst and avo[i, AVO_INSIDE] > 0.0 and (new[i] or not landed[i]):
-            incursion = prm[P.INCURSION]
+            incursion = incursion_price
             total -= incursion
         collision = 0.0
         if by_sweep and not landed[i]:  # the sweep counted them (contact_r2: priced)
-            collision = swept[i] * prm[P.COLLISION]
+            collision = swept[i] * collision_price
             total -= collision
         elif priced and not landed[i]:
             contacts = 0
@@ -232,7 +234,7 @@ def rewards(
                     cx = pos[j, 0] - pos[i, 0]
                     cy = pos[j, 1] - pos[i, 1]
                     contacts += cx * cx + cy * cy < r2
-            collision = contacts * prm[P.COLLISION]
+            collision = contacts * collision_price
             total -= collision
         out_terms[i, TERM_COLLISION] = collision
         out_terms[i, TERM_INCURSION] = incursion
@@ -311,6 +313,12 @@ def observe(
     s_v, s_c, s_n = prm[P.OBS_V], prm[P.OBS_C], prm[P.OBS_N]
     s_x, s_y, s_h = prm[P.OBS_X], prm[P.OBS_Y], prm[P.OBS_H]
     relative = prm[P.FRAME] == 1.0
+    # Every switch and scale read once: read in the loop, each store to ``out`` (which numba
+    # cannot tell apart from ``prm``) reloaded them, 4× the cost of the loop at N = 1000.
+    obst, o_range = prm[P.OBS_OBST] == 1.0, prm[P.OBST_RANGE]
+    beams, reach = prm[P.OBS_BEAMS] == 1.0, prm[P.BEAM_RANGE]
+    windy, s_w = prm[P.OBS_WIND] == 1.0, prm[P.OBS_W]
+    stalls, window = prm[P.OBS_STALL] == 1.0, prm[P.STALL_WINDOW]
     for i in range(pos.shape[0]):
         o = out[i]
         vi = v[i]
@@ -340,21 +348,20 @@ def observe(
             o[13] = dest[i, 1] * s_y
             o[14] = cnt[i] * s_n
         k = 13 if relative else 15
-        if prm[P.OBS_OBST] == 1.0:
+        if obst:
             o[k] = avo[i, AVO_X]
             o[k + 1] = avo[i, AVO_Y]
-            o[k + 2] = min(avo[i, AVO_NEAR] / prm[P.OBST_RANGE], 1.0)
+            o[k + 2] = min(avo[i, AVO_NEAR] / o_range, 1.0)
             k += 3
-        if prm[P.OBS_BEAMS] == 1.0:
-            reach = prm[P.BEAM_RANGE]
+        if beams:
             o[k] = min(avo[i, AVO_BEAM] / reach, 1.0)
             o[k + 1] = min(avo[i, AVO_BEAM + 1] / reach, 1.0)
             o[k + 2] = min(avo[i, AVO_BEAM + 2] / reach, 1.0)
             o[k + 3] = min(avo[i, AVO_BEAM + 3] / reach, 1.0)
             k += 4
-        if prm[P.OBS_WIND] == 1.0:
-            o[k] = wind[2] * prm[P.OBS_W]
-            o[k + 1] = wind[3] * prm[P.OBS_W]
+        if windy:
+            o[k] = wind[2] * s_w
+            o[k + 1] = wind[3] * s_w
             k += 2
-        if prm[P.OBS_STALL] == 1.0:
-            o[k] = min(stall[i, STALL_SINCE] / prm[P.STALL_WINDOW], 1.0)
+        if stalls:
+            o[k] = min(stall[i, STALL_SINCE] / window, 1.0)
