@@ -168,7 +168,15 @@ def test_tiled_count_scale_and_bound() -> None:
     ("overrides", "message"),
     [
         (["env.density=900", "env.width=50"], "width = 50 and density = 900 both set"),
-        (["env=swarm", "scenario=nofly", "env.n_drones=100"], "scenario nofly draws its obstacles"),
+        (["env=swarm", "scenario=city", "env.n_drones=100"], "scenario city fills the whole map"),
+        (
+            ["env=swarm", "scenario=nofly", "env.n_drones=100", "scenario.radius=[5,99]"],
+            "exceeds a tile's side 111.111 m",
+        ),
+        (
+            ["env=swarm", "scenario=nofly", "env.n_drones=100", "scenario.circles=[[50,50,5]]"],
+            "placed in map coordinates",
+        ),
         (["env.tile=8"], "2\\*margin must be < each tile's side"),
         (["env.density=0"], "density"),
     ],

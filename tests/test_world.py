@@ -177,6 +177,84 @@ def test_nofly_circles_keep_their_clearance() -> None:
         assert (gap - obst[None, :, 3] >= cfg.scenario.clearance - 1e-9).all()
 
 
+def test_tiled_nofly_draws_its_circles_per_tile() -> None:
+    """On a tiled map every tile holds ``count`` circles inside its margin, each clear of
+    every start and destination; at N = 9 (one tile) the scene is the untiled one."""
+    cfg = load_config(None, ["env=swarm", "scenario=nofly", "env.n_drones=900"])
+    e = cfg.env
+    (nx, ny), (w, h) = e.tiles, e.tile_size
+    assert (nx, ny) == (10, 10)
+    pos, _, dest, obst = make_scene(np.random.default_rng(1), e, cfg.scenario, e.diagonal)
+    assert obst.shape == (4 * 100, 5) and (obst[:, 0] == CIRCLE).all()
+    tile = (obst[:, 2] // h).astype(int) * nx + (obst[:, 1] // w).astype(int)
+    assert (np.bincount(tile, minlength=100) == 4).all()
+    local = obst[:, 1:3] - np.stack([(tile % nx) * w, (tile // nx) * h], axis=1)
+    assert (local >= e.margin).all() and (local[:, 0] <= w - e.margin).all()
+    pts = np.vstack([pos, dest])
+    gap = np.hypot(pts[:, None, 0] - obst[None, :, 1], pts[:, None, 1] - obst[None, :, 2])
+    assert (gap - obst[None, :, 3] >= cfg.scenario.clearance - 1e-9).all()
+    swarm = load_config(None, ["env=swarm", "scenario=nofly"])
+    plain = load_config(None, ["scenario=nofly"])
+    for a, b in zip(
+        make_scene(np.random.default_rng(4), swarm.env, swarm.scenario, swarm.env.diagonal),
+        make_scene(np.random.default_rng(4), plain.env, plain.scenario, plain.env.diagonal),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_tiled_field_is_every_circles() -> None:
+    """``avoidance_tiled`` against ``avoidance`` over every circle, for drones all over and
+    off a 10 × 10-tile map with 6 circles a tile: the same field (to the sum's rounding),
+    inside flags, beams within their range, and nearest distance within the reach."""
+    from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
+
+    rng = np.random.default_rng(8)
+    side, tiles, count, r_o, reach = 100.0, 10, 6, 15.0, 50.0
+    centres = (rng.random((tiles * tiles * count, 2)) * 0.8 + 0.1) * side * tiles
+    obst = np.zeros((len(centres), 5))
+    obst[:, 0], obst[:, 1:3], obst[:, 3] = CIRCLE, centres, rng.uniform(5, 12, len(centres))
+    n = 3000
+    pos = rng.uniform(-150, side * tiles + 150, (n, 2))  # some off the map
+    pos[:50] = obst[:50, 1:3] + 0.5  # some inside a circle
+    dest = rng.uniform(0, side * tiles, (n, 2))
+    landed = rng.random(n) < 0.1
+    every, tiled = np.zeros((n, N_AVO)), np.zeros((n, N_AVO))
+    avoidance(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, every, True)
+    buf = np.zeros(tiled_ints(len(obst), tiles * tiles), dtype=np.int64)
+    avoidance_tiled(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, tiled, True,
+                    side, side, tiles, tiles, buf)  # fmt: skip
+    np.testing.assert_allclose(tiled[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(tiled[:, AVO_INSIDE], every[:, AVO_INSIDE])
+    assert every[:, AVO_INSIDE].sum() >= 50 and np.abs(every[:, :2]).max() > 0
+    within = every[:, AVO_NEAR] <= side - 12.0  # a circle two tiles away is farther
+    assert within.mean() > 0.5  # (two in five drones are off the map)
+    np.testing.assert_array_equal(tiled[within, AVO_NEAR], every[within, AVO_NEAR])
+    assert (tiled[:, AVO_NEAR] >= every[:, AVO_NEAR]).all()
+    beam = np.minimum(every[:, AVO_BEAM:] / reach, 1.0)
+    np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
+
+
+def test_a_tiled_nofly_sim_feels_every_circle() -> None:
+    """A 900-drone swarm among its per-tile circles: after a reset and 30 steps the sim's
+    field is that of every circle of the episode."""
+    cfg = load_config(None, ["env=swarm", "scenario=nofly", "env.n_drones=900"])
+    params = SimParams.from_config(cfg)
+    sim = FlockSim(params)
+    sim.reset([np.random.default_rng(2)])
+    gains = np.tile(np.array(cfg.baseline.gains), (1, 900, 1))
+    for _ in range(30):
+        sim.step(gains)
+    m = int(sim.n_obstacles[0])
+    assert m == 400
+    every = np.zeros((900, N_AVO))
+    avoidance(sim.positions[0], sim.destinations[0], sim.landed[0], sim.obstacles[0], m,
+              cfg.env.obstacle_range, cfg.env.obstacle_circulation, 0.1, every, False)  # fmt: skip
+    np.testing.assert_allclose(sim.avoidance[0][:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(sim.avoidance[0][:, 3], every[:, 3])
+    assert np.abs(every[:, :2]).max() > 0
+
+
 def test_city_blocks_and_streets() -> None:
     cfg = load_config(None, ["scenario=city"])
     blocks = city_blocks(cfg.env, cfg.scenario)

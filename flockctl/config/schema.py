@@ -661,11 +661,33 @@ class Config(Strict):
 
     @model_validator(mode="after")
     def _scenario_tiles(self) -> Config:
-        if self.env.tiles != (1, 1) and self.scenario.name in ("nofly", "city"):
+        """On a tiled map: no city (its blocks span the map), no fixed obstacles (they are
+        in map coordinates), and no-fly circles small enough that the tiles around a drone
+        hold every circle within its reach (docs/model.md §2.8)."""
+        if self.env.tiles == (1, 1):
+            return self
+        sc = self.scenario
+        if sc.name == "city":
             raise ValueError(
-                f"scenario {self.scenario.name} draws its obstacles over the whole map and is "
-                "not tiled: with env.tile use uniform, crossing or corridor"
+                "scenario city fills the whole map with its blocks and is not tiled: with "
+                "env.tile use uniform, crossing, corridor or nofly"
             )
+        if sc.circles or sc.boxes:
+            raise ValueError(
+                "scenario.circles and scenario.boxes are placed in map coordinates, not per "
+                "tile: on a tiled map (env.tile) leave them empty"
+            )
+        if isinstance(sc, NoflyScenario) and sc.count:
+            obs = self.env.obs
+            reach = max(self.env.obstacle_range, obs.beam_range if obs.beams else 0.0)
+            side = min(self.env.tile_size)
+            if sc.radius[1] + reach > side:
+                raise ValueError(
+                    f"scenario.radius up to {sc.radius[1]:g} m plus the obstacles' reach "
+                    f"{reach:g} m (env.obstacle_range, or env.obs.beam_range with the beams) "
+                    f"exceeds a tile's side {side:g} m: a drone would feel circles past the "
+                    "tiles around it; use smaller circles or larger tiles (env.tile)"
+                )
         return self
 
 

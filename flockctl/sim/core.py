@@ -22,7 +22,7 @@ from flockctl.sim.layout import N_GAINS
 from flockctl.sim.params import SimParams
 from flockctl.sim.scene import make_scene, max_obstacles
 from flockctl.sim.stages import STALL_BEST, STALL_SINCE
-from flockctl.sim.world import AVO_BEAM, AVO_NEAR, N_AVO, N_OBST_COLS
+from flockctl.sim.world import AVO_BEAM, AVO_NEAR, N_AVO, N_OBST_COLS, tiled_ints
 from flockctl.types import BoolArray, Float32Array, FloatArray, IntArray
 
 THREADED_MIN_DRONES = 256
@@ -143,13 +143,18 @@ class FlockSim:
         # the cell grid of the flocking sum cut to reward.flock_tolerance and of the grid
         # neighbour search (flockctl.sim.cells; one int per flock when neither is used).
         self._contacts: FloatArray = np.zeros((b, n))
+        # On a tiled map the avoidance field sorts the circles by tile in the same buffer.
         gridded = self._prm[P.FLOCK_CUT] > 0 or self._prm[P.GRID_GUIDANCE] == 1.0
-        self._grid: IntArray = np.zeros((b, grid_ints(n) if gridded else 1), dtype=np.int64)
+        ints = grid_ints(n) if gridded else 1
+        m = max(max_obstacles(self.scenario, params.env), 1)
+        tiles = params.env.tiles[0] * params.env.tiles[1]
+        if tiles > 1 and max_obstacles(self.scenario, params.env):
+            ints = max(ints, tiled_ints(m, tiles))
+        self._grid: IntArray = np.zeros((b, ints), dtype=np.int64)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)
         # The world of docs/model.md §11: each flock's obstacles (rows of flockctl.sim.world;
         # at least one row, so the kernels' arrays are never empty), the wind state and the
         # gusts' draws. All zero without obstacles or wind.
-        m = max(max_obstacles(self.scenario), 1)
         self.obstacles: FloatArray = np.zeros((b, m, N_OBST_COLS))
         self.n_obstacles: IntArray = np.zeros(b, dtype=np.int64)
         self.wind: FloatArray = np.zeros((b, K.N_WIND))

@@ -53,7 +53,7 @@ from flockctl.sim.stages import (
     rewards,
     saturate,
 )
-from flockctl.sim.world import avoidance, gust_step
+from flockctl.sim.world import avoidance, avoidance_tiled, gust_step
 
 __all__ = [  # re-exported: the stages and the pairwise maths, as the tests and docs name them
     "EXPLODE",
@@ -114,8 +114,12 @@ STATUS_OK, STATUS_BAD_ACTION, STATUS_DIVERGED = 0, 1, 2
 # of its steps per second, benchmarks/sim_throughput.py). The serial step of a few flocks,
 # the refresh after a reset and the split over one large flock call ``_refresh_alone`` and
 # ``_refresh_split``, compiled once each, where a call costs nothing measurable beside the
-# work. ``FlockSim`` passes every array in one layout, so each kernel compiles for one
-# signature (tests/test_kernels.py holds it to that).
+# work; the split also calls ``_advance`` and ``_conclude`` compiled once (``_advance_alone``,
+# ``_conclude_alone``), and the grid's flockmates and cut sum are functions of their own
+# (``flockctl.sim.cells``): inlined into the large fused step, their loops ran at half the
+# speed they have alone (N = 1,000, benchmarks/swarm.py). ``FlockSim`` passes every array in
+# one layout, so each kernel compiles for one signature (tests/test_kernels.py holds it to
+# that).
 
 AXIS_SERIAL, AXIS_FLOCKS, AXIS_DRONES = 0, 1, 2
 PARALLEL_MIN_DRONES = 64
@@ -190,10 +194,20 @@ O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
-def _world(prm: np.ndarray, b: int, state: Any, fields: Any, world: Any) -> None:
-    """The obstacles' avoidance field of flock b's state, when it has obstacles."""
+def _world(prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: Any) -> None:
+    """The obstacles' avoidance field of flock b's state, when it has obstacles: on a tiled
+    map from the circles of the tiles around each drone, sorted in the flock's grid buffer
+    (free again once the flocking sums are written)."""
     n_obst = world[W_N]
-    if n_obst[b] > 0:
+    tiles_x, tiles_y = int(prm[P.TILES_X]), int(prm[P.TILES_Y])
+    if n_obst[b] > 0 and tiles_x * tiles_y > 1:
+        avoidance_tiled(
+            state[S_POS][b], state[S_DEST][b], state[S_LANDED][b], world[W_OBST][b], n_obst[b],
+            prm[P.OBST_RANGE], prm[P.OBST_CIRC], prm[P.OBST_DMIN], fields[F_AVO][b],
+            prm[P.OBS_BEAMS] == 1.0, prm[P.TILE_W], prm[P.TILE_H], tiles_x, tiles_y,
+            work[K_GRID][b],
+        )  # fmt: skip
+    elif n_obst[b] > 0:
         avoidance(
             state[S_POS][b], state[S_DEST][b], state[S_LANDED][b], world[W_OBST][b], n_obst[b],
             prm[P.OBST_RANGE], prm[P.OBST_CIRC], prm[P.OBST_DMIN], fields[F_AVO][b],
@@ -243,7 +257,7 @@ def _refresh_one(
     elif not by_mates:
         _positions32(pos, scratch)
         flock_sums_all(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
-    _world(prm, b, state, fields, world)
+    _world(prm, b, state, fields, work, world)
     _observe(prm, b, state, fields, world, obs)
 
 
@@ -290,7 +304,7 @@ def _refresh_split(
     elif not by_mates:
         _positions32(pos, scratch)
         flock_sums_all_split(scratch[0], scratch[1], prm[P.K_F], work[K_ALL][b])
-    _world(prm, b, state, fields, world)
+    _world(prm, b, state, fields, work, world)
     _observe(prm, b, state, fields, world, obs)
 
 
@@ -434,6 +448,32 @@ def _conclude(
     )  # fmt: skip
 
 
+@nb.njit(fastmath=FAST, cache=True)
+def _advance_alone(
+    b: int,
+    prm: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gains: np.ndarray,
+    state: Any,
+    now: Any,
+    world: Any,
+    out: Any,
+) -> None:
+    """``_advance`` compiled once as a function of its own, for the split over one large
+    flock: inlined into ``step_batch`` beside everything else, its loops and ``_conclude``'s
+    ran at half the speed they have compiled alone (a step of N = 1,000 took 2× as long)."""
+    _advance(b, prm, lo, hi, gains, state, now, world, out)
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def _conclude_alone(
+    b: int, prm: np.ndarray, state: Any, fields: Any, work: Any, world: Any, out: Any
+) -> None:
+    """``_conclude`` compiled once (see ``_advance_alone``)."""
+    _conclude(b, prm, state, fields, work, world, out)
+
+
 @nb.njit(parallel=True, fastmath=FAST, cache=True)
 def _step_flocks(
     prm: np.ndarray,
@@ -521,9 +561,9 @@ def step_batch(
     elif axis == AXIS_DRONES:
         parts = min(num_threads(), n)
         for b in range(pos.shape[0]):
-            _advance(b, prm, lo, hi, gains, state, now, world, out)
+            _advance_alone(b, prm, lo, hi, gains, state, now, world, out)
             _refresh_split(prm, b, state, nxt, work, world, obs, parts)
-            _conclude(b, prm, state, nxt, work, world, out)
+            _conclude_alone(b, prm, state, nxt, work, world, out)
     else:
         # _conclude spelled out: through it this loop ran 10 % slower per flock, for no
         # reason found in the generated code (in the prange kernel it costs nothing).

@@ -75,7 +75,11 @@ STALL_WINDOW = 45  # steps of no progress at which it reads 1
 STALL_MARGIN = 46  # least new approach to the destination that counts as progress [m]
 FLOCK_CUT = 47  # R of the cut flocking sum [m]; 0 = every pair (reward.flock_tolerance 0)
 GRID_GUIDANCE = 48  # 1 = flockmates found on a grid of r_p cells (env.neighbours), 0 = sweep
-N_SLOTS = 49
+TILES_X = 49  # tiles across the map (env.tile; 1 when untiled)
+TILES_Y = 50  # tiles up the map
+TILE_W = 51  # a tile's width [m]
+TILE_H = 52  # a tile's height [m]
+N_SLOTS = 53
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -198,6 +202,8 @@ class SimParams:
         p[K_F] = self.k_f
         p[FLOCK_CUT] = cut_radius(r.flock_tolerance, self.k_f)
         p[GRID_GUIDANCE] = float(self.grid_guidance)
+        p[TILES_X], p[TILES_Y] = e.tiles
+        p[TILE_W], p[TILE_H] = e.tile_size
         p[K_E] = self.k_e
         p[PEN_A] = r.a
         p[K_P] = self.k_p

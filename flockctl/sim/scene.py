@@ -79,9 +79,11 @@ def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
     return out
 
 
-def max_obstacles(scenario: ScenarioConfig) -> int:
-    """The most obstacles an episode of ``scenario`` can have."""
-    drawn = scenario.count if scenario.name == "nofly" else 0
+def max_obstacles(scenario: ScenarioConfig, env: EnvConfig) -> int:
+    """The most obstacles an episode of ``scenario`` can have on ``env``'s map (the no-fly
+    circles are drawn per tile)."""
+    nx, ny = env.tiles
+    drawn = scenario.count * nx * ny if scenario.name == "nofly" else 0
     city = scenario.blocks[0] * scenario.blocks[1] if scenario.name == "city" else 0
     return len(scenario.circles) + len(scenario.boxes) + drawn + city
 
@@ -164,26 +166,48 @@ def _place(
 def nofly_circles(
     rng: np.random.Generator, env: EnvConfig, scenario: NoflyScenario, points: FloatArray
 ) -> FloatArray:
-    """(count, 5) random no-fly circles: centres uniform in the map inside ``env.margin``,
-    radii uniform in ``scenario.radius``, each ``scenario.clearance`` from every point."""
+    """(count · T, 5) random no-fly circles, ``count`` in each of the map's T tiles (one
+    tile when untiled): centres uniform in the tile inside ``env.margin``, radii uniform in
+    ``scenario.radius``, each ``scenario.clearance`` from every point (row r of ``points``
+    is drone r mod N's start or destination) of its own and the neighbouring tiles, the
+    only ones a circle can reach (docs/model.md §2.8). Drawn tile by tile in row order, so
+    an untiled map draws what it always drew."""
     m = env.margin
-    out = np.zeros((scenario.count, N_OBST_COLS))
+    nx, ny = env.tiles
+    w, h = env.tile_size
     lo, hi = scenario.radius
-    span = np.array([env.width, env.height]) - 2 * m
-    for k in range(scenario.count):
-        for _ in range(MAX_ROUNDS):
-            x, y = m + rng.random(2) * span
-            r = lo + rng.random() * (hi - lo)
-            if np.hypot(points[:, 0] - x, points[:, 1] - y).min() >= r + scenario.clearance:
-                out[k] = (CIRCLE, x, y, r, 0.0)
-                break
-        else:
-            raise SceneError(
-                f"could not place no-fly circle {k + 1} of {scenario.count} after "
-                f"{MAX_ROUNDS} tries (radius {lo:g}–{hi:g} m, clearance "
-                f"{scenario.clearance:g} m): lower scenario.count, scenario.radius or "
-                "scenario.clearance"
-            )
+    span = np.array([w, h]) - 2 * m
+    n = env.n_drones
+    tile_of = (np.arange(len(points)) % n) % (nx * ny)
+    by_tile = np.argsort(tile_of, kind="stable")
+    bounds = np.searchsorted(tile_of[by_tile], np.arange(nx * ny + 1))
+    out = np.zeros((scenario.count * nx * ny, N_OBST_COLS))
+    k = 0
+    for t in range(nx * ny):
+        tx, ty = t % nx, t // nx
+        block = [
+            by_tile[bounds[v * nx + u] : bounds[v * nx + u + 1]]
+            for v in range(max(ty - 1, 0), min(ty + 2, ny))
+            for u in range(max(tx - 1, 0), min(tx + 2, nx))
+        ]
+        around = points[np.concatenate(block)] if nx * ny > 1 else points
+        origin = np.array([tx * w, ty * h]) + m
+        for c in range(scenario.count):
+            for _ in range(MAX_ROUNDS):
+                x, y = origin + rng.random(2) * span
+                r = lo + rng.random() * (hi - lo)
+                if np.hypot(around[:, 0] - x, around[:, 1] - y).min() >= r + scenario.clearance:
+                    out[k] = (CIRCLE, x, y, r, 0.0)
+                    k += 1
+                    break
+            else:
+                where = f" of tile {t}" if nx * ny > 1 else ""
+                raise SceneError(
+                    f"could not place no-fly circle {c + 1} of {scenario.count}{where} after "
+                    f"{MAX_ROUNDS} tries (radius {lo:g}–{hi:g} m, clearance "
+                    f"{scenario.clearance:g} m): lower scenario.count, scenario.radius or "
+                    "scenario.clearance"
+                )
     return out
 
 

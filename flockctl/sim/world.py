@@ -156,6 +156,109 @@ def avoidance(
             out[i, AVO_BEAM + 3] = b3
 
 
+def tiled_ints(n_obstacles: int, tiles: int) -> int:
+    """Length of the int64 buffer ``avoidance_tiled`` sorts a flock's obstacles in: keys and
+    order (one each per obstacle) and each tile's start (one past the last tile too)."""
+    return 2 * n_obstacles + tiles + 1
+
+
+@nb.njit(inline="always", cache=True)
+def _tile_of(x: float, y: float, w: float, h: float, nx: int, ny: int) -> tuple[int, int]:
+    """The tile (column, row) a point is in, the edge tile for a point off the map (NaN:
+    tile 0)."""
+    fx = x / w
+    fy = y / h
+    cx = min(int(fx), nx - 1) if fx >= 0.0 else 0
+    cy = min(int(fy), ny - 1) if fy >= 0.0 else 0
+    return cx, cy
+
+
+@nb.njit(fastmath=FAST, cache=True)
+def avoidance_tiled(
+    pos: np.ndarray,
+    dest: np.ndarray,
+    landed: np.ndarray,
+    obst: np.ndarray,
+    n_obst: int,
+    r_o: float,
+    circulation: float,
+    d_min: float,
+    out: np.ndarray,
+    with_beams: bool,
+    tile_w: float,
+    tile_h: float,
+    tiles_x: int,
+    tiles_y: int,
+    buf: np.ndarray,
+) -> None:
+    """``avoidance`` on a tiled map (docs/model.md §2.8): the circles are sorted by the tile
+    of their centre, and each drone visits those of the 3 × 3 block of tiles around its own,
+    in tile order, so the cost is O(N) for a fixed number of circles per tile.
+
+    Exact where it matters: a circle centred two tiles away is at least a tile's side minus
+    its radius from the drone, past r_o and the beams' range (the config holds radius +
+    range within a tile's side), so the field, the inside flag and the beams' readings
+    within their range are those of every circle; the nearest distance is every circle's
+    whenever it is within that reach, else the nearest of the block's. ``buf``
+    (``tiled_ints(n_obst, tiles)``) is scratch; the circles' field is summed in another order
+    than ``avoidance`` sums it (equal to float rounding)."""
+    tiles = tiles_x * tiles_y
+    keys = buf[:n_obst]
+    order = buf[n_obst : 2 * n_obst]
+    starts = buf[2 * n_obst : 2 * n_obst + tiles + 1]
+    starts[:] = 0
+    for k in range(n_obst):  # a counting sort of the circles by tile
+        cx, cy = _tile_of(obst[k, CX], obst[k, CY], tile_w, tile_h, tiles_x, tiles_y)
+        keys[k] = cy * tiles_x + cx
+        starts[keys[k] + 1] += 1
+    for t in range(tiles):
+        starts[t + 1] += starts[t]
+    for k in range(n_obst):
+        t = keys[k]
+        order[starts[t]] = k
+        starts[t] += 1
+    for t in range(tiles, 0, -1):
+        starts[t] = starts[t - 1]
+    starts[0] = 0
+    inv_r = 1.0 / r_o
+    for i in range(pos.shape[0]):
+        px, py = pos[i, 0], pos[i, 1]
+        gx, gy = dest[i, 0] - px, dest[i, 1] - py
+        vx = vy = 0.0
+        near = np.inf
+        inside = 0.0
+        b0 = b1 = b2 = b3 = np.inf
+        cx, cy = _tile_of(px, py, tile_w, tile_h, tiles_x, tiles_y)
+        for row in range(max(cy - 1, 0), min(cy + 2, tiles_y)):
+            first = starts[row * tiles_x + max(cx - 1, 0)]
+            last = starts[row * tiles_x + min(cx + 1, tiles_x - 1) + 1]
+            for a in range(first, last):
+                ob = obst[order[a]]
+                if with_beams:
+                    r0, r1, r2, r3 = beams(ob, px, py)
+                    b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
+                d, nx, ny = nearest(ob, px, py)
+                near = min(near, d)
+                if d == 0.0:
+                    inside = 1.0
+                if d < r_o and not landed[i]:
+                    m = 1.0 / max(d, d_min) - inv_r
+                    tx, ty = -ny, nx
+                    if tx * gx + ty * gy < 0.0:
+                        tx, ty = -tx, -ty
+                    vx += m * (nx + circulation * tx)
+                    vy += m * (ny + circulation * ty)
+        out[i, AVO_X] = vx
+        out[i, AVO_Y] = vy
+        out[i, AVO_NEAR] = near
+        out[i, AVO_INSIDE] = inside
+        if with_beams:
+            out[i, AVO_BEAM] = b0
+            out[i, AVO_BEAM + 1] = b1
+            out[i, AVO_BEAM + 2] = b2
+            out[i, AVO_BEAM + 3] = b3
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def gust_step(gust: np.ndarray, xi: np.ndarray, dt: float, tau: float, sigma: float) -> None:
     """``g ← g (1 − dt/τ) + σ sqrt(2 dt/τ) ξ`` in place (an Ornstein–Uhlenbeck step)."""
