@@ -9,7 +9,8 @@ map and the cut radius grow with it), and flockmates found as ``env.neighbours=a
 them: on a grid of r_p cells above 256 drones, where the column "cut, sweep" times the cut
 sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
 a drone-step relative to N = 9's. ``--million`` also builds one swarm-world flock of 10⁶ drones
-(``env=swarm``), resets and steps it, and prints its peak memory.
+(``env=swarm``), resets and steps it, and prints its peak memory; ``--worlds`` times the swarm
+world itself at each N, uniform and nofly (its circles drawn per tile, docs/model.md §2.8).
 
     python benchmarks/swarm.py                  # table
     python benchmarks/swarm.py --sizes 9,1000   # fewer sizes
@@ -60,7 +61,23 @@ def make_sim(n: int, tolerance: float, neighbours: str = "auto") -> FlockSim:
 
 def rate(n: int, tolerance: float, repeats: int, seconds: float, neighbours: str = "auto") -> float:
     """Median env-steps/s of ``repeats`` runs of about ``seconds`` from the same state."""
-    sim = make_sim(n, tolerance, neighbours)
+    return timed(make_sim(n, tolerance, neighbours), repeats, seconds)
+
+
+def world_rate(n: int, scenario: str, repeats: int, seconds: float) -> float:
+    """``rate`` of the swarm world (``env=swarm``) with ``scenario``, reset from seed 0."""
+    from flockctl.config import load_config
+
+    cfg = load_config(None, ["env=swarm", f"scenario={scenario}", f"env.n_drones={n}"])
+    sim = FlockSim(SimParams.from_config(cfg), batch=1)
+    sim.reset([np.random.default_rng(0)])
+    return timed(sim, repeats, seconds)
+
+
+def timed(sim: FlockSim, repeats: int, seconds: float) -> float:
+    """Median env-steps/s of ``repeats`` runs of about ``seconds`` of ``sim`` with random
+    gains, every run from the same state."""
+    n = sim.n
     rng = np.random.default_rng(1)
     lo, hi = sim.params.gain_low, sim.params.gain_high
     pool = lo + rng.random((4, 1, n, 5)) * (hi - lo)
@@ -118,6 +135,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=0.5)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--million", action="store_true", help="Also build and step N = 10^6.")
+    ap.add_argument(
+        "--worlds", action="store_true", help="Also the swarm world, uniform and nofly, per N."
+    )
     args = ap.parse_args()
     numba.set_num_threads(1)
     if args.million:
@@ -132,8 +152,14 @@ def main() -> None:
         if n > GRID_ABOVE:  # what the grid neighbour search (auto here) saves over the sweep
             row["cut_sweep"] = rate(n, TOLERANCE, args.repeats, args.seconds, "sweep")
         rows.append(row)
+    worlds = []
+    if args.worlds:
+        for n in sizes:
+            uniform = world_rate(n, "uniform", args.repeats, args.seconds)
+            nofly = world_rate(n, "nofly", args.repeats, args.seconds)
+            worlds.append({"n": n, "uniform": uniform, "nofly": nofly})
     if args.json:
-        print(json.dumps({"rows": rows}, indent=2))
+        print(json.dumps({"rows": rows, "worlds": worlds}, indent=2))
         return
     base = next((r["cut"] * 9 for r in rows if r["n"] == 9), None)
     print(f"one flock, one thread, default density; k_f = {K_F} /m, cut eps = {TOLERANCE:g}")
@@ -151,6 +177,12 @@ def main() -> None:
         worst = max(base / (r["cut"] * r["n"]) for r in rows)
         ok = "ok" if worst <= PER_DRONE_TARGET else "MISS"
         print(f"per-drone cost: at most {worst:.2f}x N = 9's (target <= {PER_DRONE_TARGET}x {ok})")
+    if worlds:
+        print("the swarm world (env=swarm), one thread: env-steps/s")
+        print(f"{'N':>8} {'uniform':>11} {'nofly':>11} {'nofly/uniform':>14}")
+        for w in worlds:
+            ratio = w["uniform"] / w["nofly"]
+            print(f"{w['n']:>8,} {w['uniform']:>11,.1f} {w['nofly']:>11,.1f} {ratio:>13.2f}x")
 
 
 if __name__ == "__main__":

@@ -574,3 +574,22 @@ def test_field_values_under_a_flocking_tolerance_stay_within_it(
     dest = np.array([100.0, 100.0])
     a, b = (plots.field_values(c, points, others, dest) for c in (cut, exact))
     assert np.abs(a - b).max() <= 1e-6 and not np.array_equal(a, b)
+
+
+def test_many_obstacles_are_one_collection() -> None:
+    """A few obstacles are hatched patches, the first labelled for the legend; a swarm's
+    thousands of no-fly circles are one collection, every circle in it."""
+    from matplotlib.collections import PatchCollection
+
+    from flockctl.plots._common import MANY_OBSTACLES, draw_obstacles
+
+    rows = np.zeros((MANY_OBSTACLES + 1, 5))
+    rows[:, 1:4] = np.random.default_rng(0).uniform(5, 50, (len(rows), 3))
+    few = Figure().subplots()
+    draw_obstacles(few, rows[:4])
+    assert len(few.patches) == 4 and few.patches[0].get_label() == "obstacles"
+    assert few.patches[0].get_hatch() == "//"
+    many = Figure().subplots()
+    draw_obstacles(many, rows)
+    (collection,) = [c for c in many.collections if isinstance(c, PatchCollection)]
+    assert len(collection.get_paths()) == len(rows) and not many.patches

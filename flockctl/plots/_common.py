@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from matplotlib.axes import Axes
+from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from pydantic import ValidationError
@@ -79,12 +80,25 @@ def obstacles_of(trace: EpisodeTrace | None, cfg: Config) -> FloatArray:
         return np.zeros((0, 5))
 
 
+MANY_OBSTACLES = 64
+"""Past this many obstacles (a swarm's no-fly circles, drawn per tile) they are one
+collection without hatching: 4,444 hatched patches made the replay of a 10⁴-drone nofly
+episode take 4 min, one collection 45 s."""
+
+
 def draw_obstacles(ax: Axes, rows: FloatArray) -> None:
-    """Obstacles as hatched grey shapes: circles (no-fly zones) and boxes (blocks)."""
+    """Obstacles as hatched grey shapes: circles (no-fly zones) and boxes (blocks), labelled
+    "obstacles" for the legend; past ``MANY_OBSTACLES`` plain grey shapes in one collection."""
     face, edge = (0.45, 0.45, 0.5, 0.35), (0.3, 0.3, 0.35, 0.9)
-    for k, (kind, a, b, c, d) in enumerate(np.asarray(rows, dtype=np.float64).tolist()):
+    shapes = [Circle((a, b), c) if kind == 0.0 else Rectangle((a, b), c - a, d - b)
+              for kind, a, b, c, d in np.asarray(rows, dtype=np.float64).tolist()]  # fmt: skip
+    if len(shapes) > MANY_OBSTACLES:
+        ax.add_collection(
+            PatchCollection(shapes, facecolor=face, edgecolor=edge, linewidth=0.5, zorder=1)
+        )
+        return
+    for k, patch in enumerate(shapes):
         label = "obstacles" if k == 0 else None
-        patch = Circle((a, b), c) if kind == 0.0 else Rectangle((a, b), c - a, d - b)
         patch.set(facecolor=face, edgecolor=edge, hatch="//", linewidth=1.0, zorder=1, label=label)
         ax.add_patch(patch)
 
