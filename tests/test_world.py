@@ -206,7 +206,8 @@ def test_tiled_nofly_draws_its_circles_per_tile() -> None:
 def test_the_tiled_field_is_every_circles() -> None:
     """``avoidance_tiled`` against ``avoidance`` over every circle, for drones all over and
     off a 10 × 10-tile map with 6 circles a tile: the same field (to the sum's rounding),
-    inside flags, beams within their range, and nearest distance within the reach."""
+    inside flags, beams within their range, and nearest distance within the reach (inf
+    past it)."""
     from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
 
     rng = np.random.default_rng(8)
@@ -223,14 +224,14 @@ def test_the_tiled_field_is_every_circles() -> None:
     avoidance(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, every, True)
     buf = np.zeros(tiled_ints(len(obst), tiles * tiles), dtype=np.int64)
     avoidance_tiled(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, tiled, True,
-                    side, side, tiles, tiles, buf)  # fmt: skip
+                    side, side, tiles, tiles, buf, reach)  # fmt: skip
     np.testing.assert_allclose(tiled[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(tiled[:, AVO_INSIDE], every[:, AVO_INSIDE])
     assert every[:, AVO_INSIDE].sum() >= 50 and np.abs(every[:, :2]).max() > 0
-    within = every[:, AVO_NEAR] <= side - 12.0  # a circle two tiles away is farther
-    assert within.mean() > 0.5  # (two in five drones are off the map)
+    within = every[:, AVO_NEAR] < reach
+    assert within.mean() > 0.3
     np.testing.assert_array_equal(tiled[within, AVO_NEAR], every[within, AVO_NEAR])
-    assert (tiled[:, AVO_NEAR] >= every[:, AVO_NEAR]).all()
+    assert np.isinf(tiled[~within, AVO_NEAR]).all()
     beam = np.minimum(every[:, AVO_BEAM:] / reach, 1.0)
     np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
 

@@ -190,16 +190,19 @@ def avoidance_tiled(
     tiles_x: int,
     tiles_y: int,
     buf: np.ndarray,
+    reach: float,
 ) -> None:
     """``avoidance`` on a tiled map (docs/model.md §2.8): the circles are sorted by the tile
     of their centre, and each drone visits those of the 3 × 3 block of tiles around its own,
     in tile order, so the cost is O(N) for a fixed number of circles per tile.
 
     Exact where it matters: a circle centred two tiles away is at least a tile's side minus
-    its radius from the drone, past r_o and the beams' range (the config holds radius +
-    range within a tile's side), so the field, the inside flag and the beams' readings
-    within their range are those of every circle; the nearest distance is every circle's
-    whenever it is within that reach, else the nearest of the block's. ``buf``
+    its radius from the drone, past ``reach`` (r_o, or the beams' range when larger; the
+    config holds radius + reach within a tile's side), so the field, the inside flag and the
+    beams' readings within their range are those of every circle. A circle of the block
+    farther than ``reach`` is skipped on its centre's distance alone (it adds nothing there),
+    so the nearest distance is every circle's when it is within ``reach`` and inf otherwise,
+    and a beam past its range reads inf (both read 1 in the observation). ``buf``
     (``tiled_ints(n_obst, tiles)``) is scratch; the circles' field is summed in another order
     than ``avoidance`` sums it (equal to float rounding)."""
     tiles = tiles_x * tiles_y
@@ -234,6 +237,11 @@ def avoidance_tiled(
             last = starts[row * tiles_x + min(cx + 1, tiles_x - 1) + 1]
             for a in range(first, last):
                 ob = obst[order[a]]
+                ox = px - ob[CX]
+                oy = py - ob[CY]
+                far = ob[CR] + reach
+                if ob[KIND] == CIRCLE and ox * ox + oy * oy >= far * far:
+                    continue  # at least reach away: no field, not inside, past the beams
                 if with_beams:
                     r0, r1, r2, r3 = beams(ob, px, py)
                     b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
