@@ -129,8 +129,8 @@ def row_run(starts: np.ndarray, nx: int, cx: int, row: int) -> tuple[int, int]:
 PAD = 16
 """A block's buffer is padded to a multiple of this with far-away drones (a pair adding
 ``exp32(−87)`` ≈ 1.6e-38, nothing beside the drone's own term 1), so the pair loop runs whole
-vectors and never its scalar remainder: 1.5–1.7× the speed of summing the block's three runs
-in place (benchmarks/swarm.py)."""
+vectors and never its scalar remainder: 1.4–1.7× the speed of summing the block's three runs
+in place (the cut sum alone, one thread, N = 1,000 and 10⁴)."""
 
 _FAR32 = F32(1e18)
 
