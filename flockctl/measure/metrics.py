@@ -29,7 +29,8 @@ Per-episode rows (T steps, N drones, A_t the drones airborne during step t):
 - ``incursions`` = airborne drone-steps spent inside an obstacle (docs/model.md §11.1),
   ``incursion_drones`` = drones ever inside one, ``min_clearance`` = min over steps and
   airborne drones of the distance to the nearest obstacle (0 inside; null without
-  obstacles).
+  obstacles, and on a tiled map when no drone came within the obstacles' reach, past which
+  the tiled field reads no distance: docs/model.md §2.8).
 - ``control_effort`` = (1/N) Σ_t Σ_i ||u_i||² dt, the mean per drone.
 - ``gain_mean_K``, ``gain_std_K``, ``gain_at_limit_K``: mean, std and share at a limit of the
   applied gain K over airborne drone-steps.
