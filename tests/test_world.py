@@ -236,24 +236,45 @@ def test_the_tiled_field_is_every_circles() -> None:
     np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
 
 
-def test_a_tiled_nofly_sim_feels_every_circle() -> None:
-    """A 900-drone swarm among its per-tile circles: after a reset and 30 steps the sim's
-    field is that of every circle of the episode."""
-    cfg = load_config(None, ["env=swarm", "scenario=nofly", "env.n_drones=900"])
+@pytest.mark.parametrize(
+    ("n", "batch", "extra"),
+    [(900, 1, []), (100, 3, ["reward.flock_tolerance=0", "env.neighbours=sweep"])],
+)
+def test_a_tiled_nofly_sim_feels_every_circle(n: int, batch: int, extra: list[str]) -> None:
+    """A swarm among its per-tile circles, split over its drones (900, the cut sum's grid
+    buffer reused) and a batch of small tiled flocks with no grid of their own (100 drones,
+    all pairs): after a reset and 30 steps each flock's field is that of every circle."""
+    cfg = load_config(None, ["env=swarm", "scenario=nofly", f"env.n_drones={n}", *extra])
     params = SimParams.from_config(cfg)
-    sim = FlockSim(params)
-    sim.reset([np.random.default_rng(2)])
-    gains = np.tile(np.array(cfg.baseline.gains), (1, 900, 1))
+    sim = FlockSim(params, batch=batch)
+    sim.reset([np.random.default_rng(2 + b) for b in range(batch)])
+    gains = np.tile(np.array(cfg.baseline.gains), (batch, n, 1))
     for _ in range(30):
         sim.step(gains)
-    m = int(sim.n_obstacles[0])
-    assert m == 400
-    every = np.zeros((900, N_AVO))
-    avoidance(sim.positions[0], sim.destinations[0], sim.landed[0], sim.obstacles[0], m,
-              cfg.env.obstacle_range, cfg.env.obstacle_circulation, 0.1, every, False)  # fmt: skip
-    np.testing.assert_allclose(sim.avoidance[0][:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(sim.avoidance[0][:, 3], every[:, 3])
+    nx, ny = cfg.env.tiles
+    for b in range(batch):
+        m = int(sim.n_obstacles[b])
+        assert m == 4 * nx * ny
+        every = np.zeros((n, N_AVO))
+        e = cfg.env
+        avoidance(sim.positions[b], sim.destinations[b], sim.landed[b], sim.obstacles[b], m,
+                  e.obstacle_range, e.obstacle_circulation, 0.1, every, False)  # fmt: skip
+        field = sim.avoidance[b]
+        np.testing.assert_allclose(field[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(field[:, 3], every[:, 3])
     assert np.abs(every[:, :2]).max() > 0
+
+
+def test_a_tiled_nofly_env_passes_the_checkers() -> None:
+    """Gymnasium's and SB3's checkers on a 100-drone swarm among per-tile circles."""
+    overrides = ["env=swarm", "scenario=nofly", "env.n_drones=100", "env.t_max=20"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(FlockEnv(overrides=overrides), skip_render_check=True)
+        sb3_check_env(LearnerView(FlockEnv(overrides=overrides)), warn=True)
+    env = FlockEnv(overrides=overrides)
+    env.reset(seed=0)
+    assert env.unwrapped.sim.n_obstacles[0] == 4 * 9  # 3 × 3 tiles
 
 
 def test_city_blocks_and_streets() -> None:
