@@ -52,6 +52,37 @@ def grid_ints(n: int) -> int:
     return 2 * n + cells_capacity(n) + 1
 
 
+@nb.njit(inline="always", cache=True)
+def cell_of(fx: float, fy: float, nx: int, ny: int) -> tuple[int, int]:
+    """The cell (column, row) of a point at ``(fx, fy)`` cell sides from the grid's origin,
+    the edge cell for a point off the grid (NaN: cell 0)."""
+    cx = min(int(fx), nx - 1) if fx >= 0.0 else 0
+    cy = min(int(fy), ny - 1) if fy >= 0.0 else 0
+    return cx, cy
+
+
+@nb.njit(inline="always", cache=True)
+def sort_by_key(keys: np.ndarray, cells: int, order: np.ndarray, starts: np.ndarray) -> None:
+    """A counting sort of items by cell: ``keys[i]`` in ``[0, cells)`` is item i's cell;
+    ``order`` receives the items in cell order (by item number within a cell) and
+    ``starts[: cells + 1]`` where each cell's run starts, one past the last cell too."""
+    starts[: cells + 1] = 0
+    for i in range(keys.shape[0]):
+        starts[keys[i] + 1] += 1
+    for k in range(cells):
+        starts[k + 1] += starts[k]
+    # Place item i at the next free slot of its cell (the starts shift by one cell while
+    # they count, and are back in place at the end).
+    for i in range(keys.shape[0]):
+        k = keys[i]
+        a = starts[k]
+        order[a] = i
+        starts[k] = a + 1
+    for k in range(cells, 0, -1):
+        starts[k] = starts[k - 1]
+    starts[0] = 0
+
+
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def build(
     pos: np.ndarray, radius: float, grid: np.ndarray, xs: np.ndarray, ys: np.ndarray
@@ -88,29 +119,10 @@ def build(
         inv = 0.0
     keys = grid[:n]
     order = grid[n : 2 * n]
-    starts = grid[2 * n :]
-    cells = nx * ny
-    starts[: cells + 1] = 0
     for i in range(n):
-        fx = (pos[i, 0] - x0) * inv
-        fy = (pos[i, 1] - y0) * inv
-        cx = min(int(fx), nx - 1) if fx >= 0.0 else 0  # NaN: cell 0
-        cy = min(int(fy), ny - 1) if fy >= 0.0 else 0
-        k = cy * nx + cx
-        keys[i] = k
-        starts[k + 1] += 1
-    for k in range(cells):
-        starts[k + 1] += starts[k]
-    # Place drone i at the next free slot of its cell (the starts shift by one cell while
-    # they count, and are back in place at the end).
-    for i in range(n):
-        k = keys[i]
-        a = starts[k]
-        order[a] = i
-        starts[k] = a + 1
-    for k in range(cells, 0, -1):
-        starts[k] = starts[k - 1]
-    starts[0] = 0
+        cx, cy = cell_of((pos[i, 0] - x0) * inv, (pos[i, 1] - y0) * inv, nx, ny)
+        keys[i] = cy * nx + cx
+    sort_by_key(keys, nx * ny, order, grid[2 * n :])
     for a in range(n):
         i = order[a]
         xs[a] = pos[i, 0]

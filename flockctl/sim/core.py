@@ -146,9 +146,10 @@ class FlockSim:
         # On a tiled map the avoidance field sorts the circles by tile in the same buffer.
         gridded = self._prm[P.FLOCK_CUT] > 0 or self._prm[P.GRID_GUIDANCE] == 1.0
         ints = grid_ints(n) if gridded else 1
-        m = max(max_obstacles(self.scenario, params.env), 1)
+        drawn = max_obstacles(self.scenario, params.env)
+        m = max(drawn, 1)
         tiles = params.env.tiles[0] * params.env.tiles[1]
-        if tiles > 1 and max_obstacles(self.scenario, params.env):
+        if tiles > 1 and drawn:
             ints = max(ints, tiled_ints(m, tiles))
         self._grid: IntArray = np.zeros((b, ints), dtype=np.int64)
         self.obs: Float32Array = np.zeros((b, n, params.obs_dim), dtype=np.float32)

@@ -190,7 +190,7 @@ def nofly_circles(
             for v in range(max(ty - 1, 0), min(ty + 2, ny))
             for u in range(max(tx - 1, 0), min(tx + 2, nx))
         ]
-        around = points[np.concatenate(block)] if nx * ny > 1 else points
+        around = points[np.concatenate(block)]
         origin = np.array([tx * w, ty * h]) + m
         for c in range(scenario.count):
             for _ in range(MAX_ROUNDS):

@@ -20,6 +20,7 @@ import math
 import numba as nb
 import numpy as np
 
+from flockctl.sim.cells import cell_of, row_run, sort_by_key
 from flockctl.sim.pairs import FAST
 
 CIRCLE, BOX = 0.0, 1.0
@@ -126,51 +127,75 @@ def avoidance(
     for i in range(pos.shape[0]):
         px, py = pos[i, 0], pos[i, 1]
         gx, gy = dest[i, 0] - px, dest[i, 1] - py
-        vx = vy = 0.0
-        near = np.inf
-        inside = 0.0
-        b0 = b1 = b2 = b3 = np.inf
+        f = NO_FIELD
         for k in range(n_obst):
-            if with_beams:
-                r0, r1, r2, r3 = beams(obst[k], px, py)
-                b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
-            d, nx, ny = nearest(obst[k], px, py)
-            near = min(near, d)
-            if d == 0.0:
-                inside = 1.0
-            if d < r_o and not landed[i]:
-                m = 1.0 / max(d, d_min) - inv_r
-                tx, ty = -ny, nx
-                if tx * gx + ty * gy < 0.0:
-                    tx, ty = -tx, -ty
-                vx += m * (nx + circulation * tx)
-                vy += m * (ny + circulation * ty)
-        out[i, AVO_X] = vx
-        out[i, AVO_Y] = vy
-        out[i, AVO_NEAR] = near
-        out[i, AVO_INSIDE] = inside
-        if with_beams:
-            out[i, AVO_BEAM] = b0
-            out[i, AVO_BEAM + 1] = b1
-            out[i, AVO_BEAM + 2] = b2
-            out[i, AVO_BEAM + 3] = b3
+            f = _feel(obst[k], px, py, gx, gy, not landed[i], r_o, inv_r, circulation, d_min,
+                      with_beams, f)  # fmt: skip
+        _write_field(out, i, f, with_beams)
+
+
+NO_FIELD = (0.0, 0.0, np.inf, 0.0, np.inf, np.inf, np.inf, np.inf)
+"""A drone's running field before any obstacle: (V_O x, y, nearest, inside, four beams)."""
+
+
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _feel(
+    ob: np.ndarray,
+    px: float,
+    py: float,
+    gx: float,
+    gy: float,
+    airborne: bool,
+    r_o: float,
+    inv_r: float,
+    circulation: float,
+    d_min: float,
+    with_beams: bool,
+    f: tuple[float, float, float, float, float, float, float, float],
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """The running field ``f`` of a drone at (px, py), ``(gx, gy)`` from its destination,
+    with obstacle row ``ob`` added (docs/model.md §11.1)."""
+    vx, vy, near, inside, b0, b1, b2, b3 = f
+    if with_beams:
+        r0, r1, r2, r3 = beams(ob, px, py)
+        b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
+    d, nx, ny = nearest(ob, px, py)
+    near = min(near, d)
+    if d == 0.0:
+        inside = 1.0
+    if d < r_o and airborne:
+        m = 1.0 / max(d, d_min) - inv_r
+        tx, ty = -ny, nx
+        if tx * gx + ty * gy < 0.0:
+            tx, ty = -tx, -ty
+        vx += m * (nx + circulation * tx)
+        vy += m * (ny + circulation * ty)
+    return vx, vy, near, inside, b0, b1, b2, b3
+
+
+@nb.njit(inline="always", cache=True)
+def _write_field(
+    out: np.ndarray,
+    i: int,
+    f: tuple[float, float, float, float, float, float, float, float],
+    with_beams: bool,
+) -> None:
+    """Drone i's row of the avoidance array from its field ``f``."""
+    out[i, AVO_X] = f[0]
+    out[i, AVO_Y] = f[1]
+    out[i, AVO_NEAR] = f[2]
+    out[i, AVO_INSIDE] = f[3]
+    if with_beams:
+        out[i, AVO_BEAM] = f[4]
+        out[i, AVO_BEAM + 1] = f[5]
+        out[i, AVO_BEAM + 2] = f[6]
+        out[i, AVO_BEAM + 3] = f[7]
 
 
 def tiled_ints(n_obstacles: int, tiles: int) -> int:
     """Length of the int64 buffer ``avoidance_tiled`` sorts a flock's obstacles in: keys and
     order (one each per obstacle) and each tile's start (one past the last tile too)."""
     return 2 * n_obstacles + tiles + 1
-
-
-@nb.njit(inline="always", cache=True)
-def _tile_of(x: float, y: float, w: float, h: float, nx: int, ny: int) -> tuple[int, int]:
-    """The tile (column, row) a point is in, the edge tile for a point off the map (NaN:
-    tile 0)."""
-    fx = x / w
-    fy = y / h
-    cx = min(int(fx), nx - 1) if fx >= 0.0 else 0
-    cy = min(int(fy), ny - 1) if fy >= 0.0 else 0
-    return cx, cy
 
 
 @nb.njit(fastmath=FAST, cache=True)
@@ -205,36 +230,21 @@ def avoidance_tiled(
     and a beam past its range reads inf (both read 1 in the observation). ``buf``
     (``tiled_ints(n_obst, tiles)``) is scratch; the circles' field is summed in another order
     than ``avoidance`` sums it (equal to float rounding)."""
-    tiles = tiles_x * tiles_y
     keys = buf[:n_obst]
     order = buf[n_obst : 2 * n_obst]
-    starts = buf[2 * n_obst : 2 * n_obst + tiles + 1]
-    starts[:] = 0
-    for k in range(n_obst):  # a counting sort of the circles by tile
-        cx, cy = _tile_of(obst[k, CX], obst[k, CY], tile_w, tile_h, tiles_x, tiles_y)
+    starts = buf[2 * n_obst :]
+    for k in range(n_obst):  # the circles by the tile of their centre
+        cx, cy = cell_of(obst[k, CX] / tile_w, obst[k, CY] / tile_h, tiles_x, tiles_y)
         keys[k] = cy * tiles_x + cx
-        starts[keys[k] + 1] += 1
-    for t in range(tiles):
-        starts[t + 1] += starts[t]
-    for k in range(n_obst):
-        t = keys[k]
-        order[starts[t]] = k
-        starts[t] += 1
-    for t in range(tiles, 0, -1):
-        starts[t] = starts[t - 1]
-    starts[0] = 0
+    sort_by_key(keys, tiles_x * tiles_y, order, starts)
     inv_r = 1.0 / r_o
     for i in range(pos.shape[0]):
         px, py = pos[i, 0], pos[i, 1]
         gx, gy = dest[i, 0] - px, dest[i, 1] - py
-        vx = vy = 0.0
-        near = np.inf
-        inside = 0.0
-        b0 = b1 = b2 = b3 = np.inf
-        cx, cy = _tile_of(px, py, tile_w, tile_h, tiles_x, tiles_y)
+        f = NO_FIELD
+        cx, cy = cell_of(px / tile_w, py / tile_h, tiles_x, tiles_y)
         for row in range(max(cy - 1, 0), min(cy + 2, tiles_y)):
-            first = starts[row * tiles_x + max(cx - 1, 0)]
-            last = starts[row * tiles_x + min(cx + 1, tiles_x - 1) + 1]
+            first, last = row_run(starts, tiles_x, cx, row)
             for a in range(first, last):
                 ob = obst[order[a]]
                 ox = px - ob[CX]
@@ -242,29 +252,9 @@ def avoidance_tiled(
                 far = ob[CR] + reach
                 if ob[KIND] == CIRCLE and ox * ox + oy * oy >= far * far:
                     continue  # at least reach away: no field, not inside, past the beams
-                if with_beams:
-                    r0, r1, r2, r3 = beams(ob, px, py)
-                    b0, b1, b2, b3 = min(b0, r0), min(b1, r1), min(b2, r2), min(b3, r3)
-                d, nx, ny = nearest(ob, px, py)
-                near = min(near, d)
-                if d == 0.0:
-                    inside = 1.0
-                if d < r_o and not landed[i]:
-                    m = 1.0 / max(d, d_min) - inv_r
-                    tx, ty = -ny, nx
-                    if tx * gx + ty * gy < 0.0:
-                        tx, ty = -tx, -ty
-                    vx += m * (nx + circulation * tx)
-                    vy += m * (ny + circulation * ty)
-        out[i, AVO_X] = vx
-        out[i, AVO_Y] = vy
-        out[i, AVO_NEAR] = near
-        out[i, AVO_INSIDE] = inside
-        if with_beams:
-            out[i, AVO_BEAM] = b0
-            out[i, AVO_BEAM + 1] = b1
-            out[i, AVO_BEAM + 2] = b2
-            out[i, AVO_BEAM + 3] = b3
+                f = _feel(ob, px, py, gx, gy, not landed[i], r_o, inv_r, circulation, d_min,
+                          with_beams, f)  # fmt: skip
+        _write_field(out, i, f, with_beams)
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
