@@ -260,18 +260,17 @@ def progress(
     closest is now this distance, its count 0); any other counts one more step. A landed
     drone's count stays 0."""
     for i in range(pos.shape[0]):
-        s = stall[i]
         if landed[i]:
-            s[STALL_SINCE] = 0.0
+            stall[i, STALL_SINCE] = 0.0
             continue
         dx = dest[i, 0] - pos[i, 0]
         dy = dest[i, 1] - pos[i, 1]
         d = np.sqrt(fma(dy, dy, dx * dx))
-        if d <= s[STALL_BEST] - margin:
-            s[STALL_BEST] = d
-            s[STALL_SINCE] = 0.0
+        if d <= stall[i, STALL_BEST] - margin:
+            stall[i, STALL_BEST] = d
+            stall[i, STALL_SINCE] = 0.0
         else:
-            s[STALL_SINCE] += 1.0
+            stall[i, STALL_SINCE] += 1.0
 
 
 @nb.njit(inline="always", fastmath=FAST, cache=True)
@@ -307,8 +306,10 @@ def observe(
     replaces ``p, g`` by ``g − p``. The scales come from ``SimParams.pack`` (all 1 when not
     normalised): V_E and V_S as they are (unit vector, 1/m), V_Al and v by ``v_max`` (10 m/s
     when off), V_C by ``r_p``, p and g by the map width (x) and height (y), g − p by the
-    diagonal h, |F_i| by N − 1. Written out element by element through row views: the
-    indexed loop over components was four times slower.
+    diagonal h, |F_i| by N − 1. Written out element by element, each store indexed by drone
+    and column: the indexed loop over components was four times slower, and a row view
+    (``o = out[i]``) costs numba a reference count per view and drone, which it does not
+    always prune: 4× the cost of the stores at N = 1,000.
     """
     s_v, s_c, s_n = prm[P.OBS_V], prm[P.OBS_C], prm[P.OBS_N]
     s_x, s_y, s_h = prm[P.OBS_X], prm[P.OBS_Y], prm[P.OBS_H]
@@ -320,48 +321,46 @@ def observe(
     windy, s_w = prm[P.OBS_WIND] == 1.0, prm[P.OBS_W]
     stalls, window = prm[P.OBS_STALL] == 1.0, prm[P.STALL_WINDOW]
     for i in range(pos.shape[0]):
-        o = out[i]
-        vi = v[i]
-        o[0] = vi[0, 0]
-        o[1] = vi[1, 0]
-        o[2] = vi[2, 0] * s_v
-        o[3] = vi[3, 0] * s_c
-        o[4] = vel[i, 0] * s_v
+        out[i, 0] = v[i, 0, 0]
+        out[i, 1] = v[i, 1, 0]
+        out[i, 2] = v[i, 2, 0] * s_v
+        out[i, 3] = v[i, 3, 0] * s_c
+        out[i, 4] = vel[i, 0] * s_v
         if relative:
-            o[5] = (dest[i, 0] - pos[i, 0]) * s_h
-            o[6] = vi[0, 1]
-            o[7] = vi[1, 1]
-            o[8] = vi[2, 1] * s_v
-            o[9] = vi[3, 1] * s_c
-            o[10] = vel[i, 1] * s_v
-            o[11] = (dest[i, 1] - pos[i, 1]) * s_h
-            o[12] = cnt[i] * s_n
+            out[i, 5] = (dest[i, 0] - pos[i, 0]) * s_h
+            out[i, 6] = v[i, 0, 1]
+            out[i, 7] = v[i, 1, 1]
+            out[i, 8] = v[i, 2, 1] * s_v
+            out[i, 9] = v[i, 3, 1] * s_c
+            out[i, 10] = vel[i, 1] * s_v
+            out[i, 11] = (dest[i, 1] - pos[i, 1]) * s_h
+            out[i, 12] = cnt[i] * s_n
         else:
-            o[5] = pos[i, 0] * s_x
-            o[6] = dest[i, 0] * s_x
-            o[7] = vi[0, 1]
-            o[8] = vi[1, 1]
-            o[9] = vi[2, 1] * s_v
-            o[10] = vi[3, 1] * s_c
-            o[11] = vel[i, 1] * s_v
-            o[12] = pos[i, 1] * s_y
-            o[13] = dest[i, 1] * s_y
-            o[14] = cnt[i] * s_n
+            out[i, 5] = pos[i, 0] * s_x
+            out[i, 6] = dest[i, 0] * s_x
+            out[i, 7] = v[i, 0, 1]
+            out[i, 8] = v[i, 1, 1]
+            out[i, 9] = v[i, 2, 1] * s_v
+            out[i, 10] = v[i, 3, 1] * s_c
+            out[i, 11] = vel[i, 1] * s_v
+            out[i, 12] = pos[i, 1] * s_y
+            out[i, 13] = dest[i, 1] * s_y
+            out[i, 14] = cnt[i] * s_n
         k = 13 if relative else 15
         if obst:
-            o[k] = avo[i, AVO_X]
-            o[k + 1] = avo[i, AVO_Y]
-            o[k + 2] = min(avo[i, AVO_NEAR] / o_range, 1.0)
+            out[i, k] = avo[i, AVO_X]
+            out[i, k + 1] = avo[i, AVO_Y]
+            out[i, k + 2] = min(avo[i, AVO_NEAR] / o_range, 1.0)
             k += 3
         if beams:
-            o[k] = min(avo[i, AVO_BEAM] / reach, 1.0)
-            o[k + 1] = min(avo[i, AVO_BEAM + 1] / reach, 1.0)
-            o[k + 2] = min(avo[i, AVO_BEAM + 2] / reach, 1.0)
-            o[k + 3] = min(avo[i, AVO_BEAM + 3] / reach, 1.0)
+            out[i, k] = min(avo[i, AVO_BEAM] / reach, 1.0)
+            out[i, k + 1] = min(avo[i, AVO_BEAM + 1] / reach, 1.0)
+            out[i, k + 2] = min(avo[i, AVO_BEAM + 2] / reach, 1.0)
+            out[i, k + 3] = min(avo[i, AVO_BEAM + 3] / reach, 1.0)
             k += 4
         if windy:
-            o[k] = wind[2] * s_w
-            o[k + 1] = wind[3] * s_w
+            out[i, k] = wind[2] * s_w
+            out[i, k + 1] = wind[3] * s_w
             k += 2
         if stalls:
-            o[k] = min(stall[i, STALL_SINCE] / window, 1.0)
+            out[i, k] = min(stall[i, STALL_SINCE] / window, 1.0)
