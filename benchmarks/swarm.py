@@ -10,11 +10,15 @@ them: on a grid of r_p cells above 256 drones, where the column "cut, sweep" tim
 sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
 a drone-step relative to N = 9's. ``--million`` also builds one swarm-world flock of 10⁶ drones
 (``env=swarm``), resets and steps it, and prints its peak memory; ``--worlds`` times the swarm
-world itself at each N, uniform and nofly (its circles drawn per tile, docs/model.md §2.8).
+world itself at each N, uniform and nofly (its circles drawn per tile, docs/model.md §2.8);
+``--stages`` takes the cut step apart at each N past 256 (a swarm's step): how long its stages
+take (the split step's own calls, one thread) and how many pairs the cut sum and the
+flockmate search visit.
 
     python benchmarks/swarm.py                  # table
     python benchmarks/swarm.py --sizes 9,1000   # fewer sizes
     python benchmarks/swarm.py --json
+    python benchmarks/swarm.py --stages --sizes 1000,10000
 
 Medians of ``--repeats`` runs of about ``--seconds`` each, every run from the same state.
 Say whether the machine was idle.
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import copy
 import gc
+import itertools
 import json
 import math
 import statistics
@@ -35,6 +40,10 @@ import numpy as np
 
 from flockctl.config import Config
 from flockctl.sim import FlockSim, SimParams
+from flockctl.sim import cells as C
+from flockctl.sim import kernels as K
+from flockctl.sim import params as P
+from flockctl.sim.pairs import FAST
 from flockctl.sim.params import GRID_ABOVE
 
 K_F = 0.105915
@@ -100,6 +109,152 @@ def timed(sim: FlockSim, repeats: int, seconds: float) -> float:
     return statistics.median(rates)
 
 
+STAGES = ("control, dynamics", "flockmates (grid)", "flocking sum (cut)", "observation", "reward")
+
+
+@numba.njit(cache=True)
+def _visits(pos: np.ndarray, radius: float, grid: np.ndarray, xy32: np.ndarray) -> float:
+    """Mean drones in a drone's 3 × 3 block of cells of side >= ``radius``: the pairs a
+    drone's sum on that grid visits (itself included)."""
+    n = pos.shape[0]
+    nx, ny = C.build(pos, radius, grid, xy32[0], xy32[1])
+    total = 0
+    for i in range(n):
+        total += C._block_size(grid[2 * n :], nx, ny, grid[i])
+    return total / n
+
+
+@numba.njit(fastmath=FAST, cache=True)
+def _pair_loop(
+    xs: np.ndarray, ys: np.ndarray, bx: np.ndarray, by: np.ndarray, out: np.ndarray
+) -> None:
+    """The cut sum's inner loop (``cells._buffer_sum``) of every drone over one buffer, with
+    the kernels' flags (an inlined body is compiled with its caller's: without ``FAST`` the
+    loop does not vectorise and runs 10× slower)."""
+    for i in range(xs.shape[0]):
+        out[i] = C._buffer_sum(xs[i], ys[i], bx, by, np.float32(K_F))
+
+
+def pair_rates(lengths: tuple[int, ...] = (16, 144, 1024)) -> dict[int, float]:
+    """ns a pair of the cut sum's inner loop, 1,000 drones over a buffer of each length."""
+    rng = np.random.default_rng(0)
+    xs, ys = (rng.random(1000, dtype=np.float32) * 100 for _ in range(2))
+    out = np.zeros(1000, dtype=np.float32)
+    rates = {}
+    for m in lengths:
+        bx, by = (rng.random(m, dtype=np.float32) * 100 for _ in range(2))
+        _pair_loop(xs, ys, bx, by, out)
+        runs = []
+        for _ in range(15):
+            t = time.perf_counter()
+            for _ in range(10):
+                _pair_loop(xs, ys, bx, by, out)
+            runs.append((time.perf_counter() - t) / 10)
+        rates[m] = statistics.median(runs) / (1000 * m) * 1e9
+    return rates
+
+
+def _flockmates_by_cell(sim: FlockSim, repeats: int = 5) -> tuple[float, float]:
+    """Median µs of the flockmate search on the flock's state as numbered, and on the same
+    drones renumbered by their cell: what a numbering that keeps neighbours near in memory
+    would save."""
+    prm, work = sim._prm, sim._groups[3]
+    grid, scratch = work[K.K_GRID][0].copy(), work[K.K_SCRATCH][0].copy()
+    n = sim.n
+    _visits(sim.positions[0], float(prm[P.R_P]), grid, scratch)
+    by_cell = grid[n : 2 * n].copy()
+    arrays = (sim.positions[0], sim.velocities[0], sim.destinations[0], sim.landed[0])
+    sides = [tuple(a.copy() for a in arrays), tuple(a[by_cell].copy() for a in arrays)]
+    v, cnt, mates, contacts = np.zeros((n, 5, 2)), np.zeros(n), np.zeros(n), np.zeros(n)
+    rp, kf, rc2 = prm[P.R_P], prm[P.K_F], K.contact_r2(prm)
+    times: list[list[float]] = [[], []]
+    for _ in range(repeats):
+        for k, (pos, vel, dest, landed) in enumerate(sides):
+            t = time.perf_counter()
+            C.guidance_grid(pos, vel, dest, landed, rp, kf, False, grid, scratch, v, cnt, mates,
+                            rc2, contacts)  # fmt: skip
+            times[k].append(time.perf_counter() - t)
+    return statistics.median(times[0]) * 1e6, statistics.median(times[1]) * 1e6
+
+
+def stages(n: int, warm: int, steps: int) -> dict:
+    """The cut step of one flock of n drones (as ``rate`` flies it) taken apart: median µs of
+    each stage over ``steps`` steps after ``warm`` whole steps, the median of as many whole
+    steps in between, and the pairs per drone its two pair searches visit.
+
+    The stages are the calls the split step over one flock's drones makes (kernels.py,
+    ``step_batch``), made here one by one on one thread; reads the simulator's argument
+    groups, as ``flockctl.sim.warm`` does."""
+    sim = make_sim(n, TOLERANCE)
+    rng = np.random.default_rng(1)
+    lo, hi = sim.params.gain_low, sim.params.gain_high
+    pool = lo + rng.random((4, 1, n, 5)) * (hi - lo)
+    for k in range(warm):
+        sim.step(pool[k & 3])
+    prm = sim._prm
+    rc2 = K.contact_r2(prm)
+    times: list[list[float]] = [[] for _ in STAGES]
+    whole = []
+    for k in range(steps):  # a step taken apart, then a whole one: both see the host alike
+        state, now, nxt, work, world, out = sim._groups
+        if sim._parity:
+            now, nxt = nxt, now
+        pos, vel, dest, landed = (state[i][0] for i in (K.S_POS, K.S_VEL, K.S_DEST, K.S_LANDED))
+        grid, scratch = work[K.K_GRID][0], work[K.K_SCRATCH][0]
+        t = [time.perf_counter()]
+        K._advance_alone(0, prm, sim._lo, sim._hi, pool[k & 3], state, now, world, out)
+        t.append(time.perf_counter())
+        C.guidance_grid_split(pos, vel, dest, landed, prm[P.R_P], prm[P.K_F], False, grid,
+                              scratch, nxt[K.F_V][0], nxt[K.F_CNT][0], work[K.K_MATES][0], rc2,
+                              work[K.K_CONTACTS][0], 1)  # fmt: skip
+        t.append(time.perf_counter())
+        C.flock_sums_cut_split(pos, prm[P.K_F], prm[P.FLOCK_CUT], grid, scratch,
+                               work[K.K_ALL][0], 1)  # fmt: skip
+        t.append(time.perf_counter())
+        K._observe(prm, 0, state, nxt, world, out[K.O_OBS])
+        t.append(time.perf_counter())
+        K._conclude_alone(0, prm, state, nxt, work, world, out)
+        t.append(time.perf_counter())
+        sim._parity ^= 1  # as FlockSim.step: the new state's fields are now the current ones
+        for s, (a, b) in enumerate(itertools.pairwise(t)):
+            times[s].append(b - a)
+        a = time.perf_counter()
+        sim.step(pool[(k + 1) & 3])
+        whole.append(time.perf_counter() - a)
+    pos, work = sim.positions[0], sim._groups[3]
+    grid, scratch = work[K.K_GRID][0], work[K.K_SCRATCH][0]
+    medians = [statistics.median(v) * 1e6 for v in times]
+    as_numbered, by_cell = _flockmates_by_cell(sim)
+    return {
+        "n": n,
+        "stages_us": dict(zip(STAGES, medians, strict=True)),
+        "flockmates_us": {"as numbered": as_numbered, "by cell": by_cell},
+        "step_us": statistics.median(whole) * 1e6,
+        "cut_visits": _visits(pos, float(prm[P.FLOCK_CUT]), grid, scratch),
+        "mate_visits": _visits(pos, float(prm[P.R_P]), grid, scratch),
+        "mates": float(sim.flockmates[0].mean()),
+    }
+
+
+def print_stages(rows: list[dict]) -> None:
+    print("the cut step taken apart, one thread: median us per step (share of their sum)")
+    print(f"{'N':>8} " + " ".join(f"{name:>20}" for name in STAGES) + f" {'step':>9}")
+    for r in rows:
+        total = sum(r["stages_us"].values())
+        cols = " ".join(f"{v:>11,.0f} ({v / total:>4.0%})" for v in r["stages_us"].values())
+        print(f"{r['n']:>8,} {cols} {r['step_us']:>9,.0f}")
+    print(
+        "pairs visited per drone-step: flocking sum (3 x 3 block of R cells), flockmate "
+        "search (3 x 3 block of r_p cells), flockmates found"
+    )
+    for r in rows:
+        print(f"{r['n']:>8,} {r['cut_visits']:>8.1f} {r['mate_visits']:>8.1f} {r['mates']:>8.2f}")
+    print("the flockmate search alone, the drones as numbered and renumbered by cell [us]")
+    for r in rows:
+        t = r["flockmates_us"]
+        print(f"{r['n']:>8,} {t['as numbered']:>11,.0f} {t['by cell']:>11,.0f}")
+
+
 def million() -> None:
     """Allocate, reset and step one flock of 10⁶ drones in the swarm world; peak memory."""
     import resource
@@ -138,11 +293,25 @@ def main() -> None:
     ap.add_argument(
         "--worlds", action="store_true", help="Also the swarm world, uniform and nofly, per N."
     )
+    ap.add_argument(
+        "--stages", action="store_true", help="Only the cut step's stages and pairs, per N."
+    )
+    ap.add_argument("--warm", type=int, default=200, help="Whole steps before --stages times.")
     args = ap.parse_args()
     numba.set_num_threads(1)
     if args.million:
         million()  # first: the peak memory is the process's
     sizes = [int(s) for s in args.sizes.split(",")]
+    if args.stages:  # the split step's stages: flocks past GRID_ABOVE drones (a swarm)
+        parts = [stages(n, args.warm, max(5, int(2e5 / n))) for n in sizes if n > GRID_ABOVE]
+        rates = pair_rates()
+        if args.json:
+            print(json.dumps({"stages": parts, "pair_ns": rates}, indent=2))
+            return
+        print_stages(parts)
+        shown = ", ".join(f"{v:.2f} over {m:,}" for m, v in rates.items())
+        print(f"the cut sum's pair loop alone, 1,000 drones over one buffer: ns a pair {shown}")
+        return
     rows = []
     for n in sizes:
         row: dict = {"n": n}
