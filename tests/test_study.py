@@ -105,6 +105,16 @@ def test_a_study_is_written_before_any_trial_and_a_bad_grid_leaves_nothing(runs:
     assert not (runs / "bad").exists()
 
 
+def test_the_study_records_the_overrides_in_force(runs: Path) -> None:
+    """A key the experiment file sweeps, given one value on the command line, is that value
+    in the study's record, as in its trials: not the file's sweep beside it."""
+    study = plan.create(STUDY_SMOKE, ["seed=1", "scenario=crossing"], root=runs)
+    data = json.loads((study.path / "study.json").read_text())
+    assert data["grid"] == {}
+    assert sorted(data["base"]) == ["scenario=crossing", "seed=1"]
+    assert [sorted(t["overrides"]) for t in data["trials"]] == [["scenario=crossing", "seed=1"]]
+
+
 @pytest.mark.e2e
 def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(cli: Any, runs: Path) -> None:
     """Two trials on a real local Ray instance, done and paired with the cell's tuned gains;

@@ -210,7 +210,7 @@ def create(
         path=path,
         experiment=base_cfg.experiment,
         conf=display_path(source.config_file),
-        base=[o for o in raw if not any(o.startswith(f"{a.key}=") for a in grid if a.swept)],
+        base=[a.override(a.values[0]) for a in grid if not a.swept],  # as the trials have them
         grid={a.key: list(a.values) for a in grid if a.swept},
         engine=engine,
         command=list(sys.argv if argv is None else argv),
