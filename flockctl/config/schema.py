@@ -239,6 +239,12 @@ class EnvConfig(Strict):
         return self.width / nx, self.height / ny
 
     @property
+    def obstacle_reach(self) -> float:
+        """How far an obstacle can matter to a drone: r_o, or the beams' range when they are
+        on and longer [m] (docs/model.md §2.8: the tiled field reads every circle within it)."""
+        return max(self.obstacle_range, self.obs.beam_range if self.obs.beams else 0.0)
+
+    @property
     def diagonal(self) -> float:
         """The diagonal h of one tile, the map's when untiled: the reward's and the sampled
         trips' length scale (docs/model.md §2.8, §3.1) [m]."""
@@ -678,8 +684,7 @@ class Config(Strict):
                 "tile: on a tiled map (env.tile) leave them empty"
             )
         if isinstance(sc, NoflyScenario) and sc.count:
-            obs = self.env.obs
-            reach = max(self.env.obstacle_range, obs.beam_range if obs.beams else 0.0)
+            reach = self.env.obstacle_reach
             side = min(self.env.tile_size)
             if sc.radius[1] + reach > side:
                 raise ValueError(

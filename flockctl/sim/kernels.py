@@ -193,15 +193,6 @@ O_GAINS, O_U, O_NEW, O_TERMS, O_PENALTY = range(5)
 O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
 
 
-@nb.njit(inline="always", cache=True)
-def _reach(prm: np.ndarray) -> float:
-    """How far an obstacle can matter to a drone: r_o, or the beams' range when on and
-    larger."""
-    if prm[P.OBS_BEAMS] == 1.0:
-        return max(prm[P.OBST_RANGE], prm[P.BEAM_RANGE])
-    return prm[P.OBST_RANGE]
-
-
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _world(prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: Any) -> None:
     """The obstacles' avoidance field of flock b's state, when it has obstacles: on a tiled
@@ -214,7 +205,7 @@ def _world(prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: A
             state[S_POS][b], state[S_DEST][b], state[S_LANDED][b], world[W_OBST][b], n_obst[b],
             prm[P.OBST_RANGE], prm[P.OBST_CIRC], prm[P.OBST_DMIN], fields[F_AVO][b],
             prm[P.OBS_BEAMS] == 1.0, prm[P.TILE_W], prm[P.TILE_H], tiles_x, tiles_y,
-            work[K_GRID][b], _reach(prm),
+            work[K_GRID][b], prm[P.OBST_REACH],
         )  # fmt: skip
     elif n_obst[b] > 0:
         avoidance(

@@ -79,7 +79,8 @@ TILES_X = 49  # tiles across the map (env.tile; 1 when untiled)
 TILES_Y = 50  # tiles up the map
 TILE_W = 51  # a tile's width [m]
 TILE_H = 52  # a tile's height [m]
-N_SLOTS = 53
+OBST_REACH = 53  # how far an obstacle can matter: r_o, or the beams' range when longer [m]
+N_SLOTS = 54
 
 D_MIN = 0.1
 """d_min of the avoidance field [m]: its 1/d stops growing inside 10 cm (docs/model.md §11.1)."""
@@ -223,6 +224,7 @@ class SimParams:
         p[H] = self.h
         p[OBS_V : OBS_N + 1] = self.obs_scales() if e.obs.normalize else 1.0
         p[OBST_RANGE] = e.obstacle_range
+        p[OBST_REACH] = e.obstacle_reach
         p[OBST_CIRC] = e.obstacle_circulation
         p[OBST_WEIGHT] = e.obstacle_weight
         p[OBST_DMIN] = D_MIN

@@ -21,7 +21,7 @@ from flockctl.config import EnvConfig, ScenarioConfig
 from flockctl.config.schema import CityScenario, NoflyScenario
 from flockctl.errors import UserError
 from flockctl.sim.world import BOX, CIRCLE, N_OBST_COLS, distances
-from flockctl.types import BoolArray, FloatArray
+from flockctl.types import BoolArray, FloatArray, IntArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
 SCENE_ATTEMPTS = 5  # fresh starts tried when no destinations fit the drawn ones
@@ -88,6 +88,13 @@ def max_obstacles(scenario: ScenarioConfig, env: EnvConfig) -> int:
     return len(scenario.circles) + len(scenario.boxes) + drawn + city
 
 
+def drone_tiles(env: EnvConfig) -> IntArray:
+    """(N,) the tile each drone flies in: drone i in tile i mod T, tiles numbered row by row
+    from the origin (all 0 when untiled; docs/model.md §2.8)."""
+    nx, ny = env.tiles
+    return np.arange(env.n_drones) % (nx * ny)
+
+
 def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, FloatArray]:
     """(N, 2, 2) start and destination boxes ``[[x_lo, y_lo], [x_hi, y_hi]]`` per drone.
 
@@ -95,8 +102,8 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
     band on the left to one on the right, odd drones from the bottom to the top, so two groups
     cross. ``corridor``: every drone starts in one small box on the left and ends in one on
     the right, the route where flocking pays. Band and box sides are ``spread`` of the map.
-    On a tiled map (``env.tile``) the regions are one tile's, and drone i flies in tile
-    i mod T, tiles numbered row by row from the origin (docs/model.md §2.8).
+    On a tiled map (``env.tile``) the regions are one tile's, moved to the drone's tile
+    (``drone_tiles``).
     """
     n, m = env.n_drones, env.margin
     w, h = env.tile_size
@@ -117,7 +124,7 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
         dest[:] = [[w - m - s * (w - 2 * m), y_lo], [w - m, y_hi]]
     nx, ny = env.tiles
     if nx * ny > 1:
-        tile = np.arange(n) % (nx * ny)
+        tile = drone_tiles(env)
         offset = np.stack([(tile % nx) * w, (tile // nx) * h], axis=1)[:, None, :]
         start += offset
         dest += offset
@@ -177,8 +184,7 @@ def nofly_circles(
     w, h = env.tile_size
     lo, hi = scenario.radius
     span = np.array([w, h]) - 2 * m
-    n = env.n_drones
-    tile_of = (np.arange(len(points)) % n) % (nx * ny)
+    tile_of = drone_tiles(env)[np.arange(len(points)) % env.n_drones]
     by_tile = np.argsort(tile_of, kind="stable")
     bounds = np.searchsorted(tile_of[by_tile], np.arange(nx * ny + 1))
     out = np.zeros((scenario.count * nx * ny, N_OBST_COLS))
