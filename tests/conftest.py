@@ -173,8 +173,11 @@ LEARNED = [[-90.0, -100.0, -80.0], [-95.0, -99.0, -85.0], [-70.0, -120.0, -88.0]
 TUNED = [-92.0, -101.0, -90.0]
 
 
-def fixture_study(root: Path) -> Path:
-    """A finished study of one cell, three seeds, three evaluation episodes: known numbers."""
+def fixture_study(root: Path, stops: list[str | None] | None = None) -> Path:
+    """A finished study of one cell, three seeds, three evaluation episodes: known numbers.
+
+    ``stops``: per seed, how its training ended (``plateau``, ``cap``, or None: a run that
+    recorded nothing, as before the plateau rule); by default nothing is recorded."""
     folder = root / "20260101-000000_fix_sweep"
     trials = []
     for s, returns in enumerate(LEARNED):
@@ -198,7 +201,18 @@ def fixture_study(root: Path) -> Path:
                 "collisions": 0,
             }
 
+        ended = (stops or [None] * len(LEARNED))[s]
+        stop = {
+            "until": "plateau",
+            "ended": ended,
+            "timesteps": 200,
+            "evaluations": 2,
+            "gained": 0.0 if ended == "plateau" else 5.0,
+            "patience": 1,
+            "tolerance": 0.5,
+        }
         metrics = {
+            **({"stop": stop} if ended else {}),
             "episodes": [ep(10000 + k, r, 1.0) for k, r in enumerate(returns)],
             "reference": {
                 "gains": [1, 2, 3, 4, 5],

@@ -336,6 +336,23 @@ def test_report_matches_a_hand_computation(tmp_path: Path) -> None:
     }
 
 
+def test_the_report_says_how_many_trials_plateaued_and_marks_a_budget_bound_cell(
+    tmp_path: Path,
+) -> None:
+    """A cell with a trial that ran to the cap is marked: its verdict may move with budget;
+    a run that recorded nothing ran its budget, so it counts at the cap."""
+    report = build([fixture_study(tmp_path / "a", ["plateau", "cap", None])])
+    (cell,) = report.cells
+    assert cell.at_cap == 2
+    (row,) = rows(report)
+    assert row["plateaued"] == 1 and row["at_cap"] == 2
+    text = markdown(report)
+    assert "| 1 plateaued, 2 at the cap |" in text
+    assert "tie (interval includes 0) (budget-bound: 2 of 3 trials at the cap" in text
+    flat = markdown(build([fixture_study(tmp_path / "b", ["plateau"] * 3)]))
+    assert "| 3 plateaued |" in flat and "budget-bound" not in flat
+
+
 def test_a_cell_meets_the_aim_only_on_every_seed_with_arrival(tmp_path: Path) -> None:
     """Every learned episode at −70 against the tuned −94.33: +25.8 % on every seed, the aim
     is met; one seed's arrival edited to 0.9 in every episode breaks it, naming that seed."""

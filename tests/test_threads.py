@@ -16,6 +16,7 @@ from typing import Any
 import numba
 import numpy as np
 import pytest
+import torch
 from reference import make_cfg
 
 from flockctl.measure.metrics import EpisodeMetrics, pair_stats
@@ -261,3 +262,46 @@ def test_a_small_batch_steps_on_one_thread(
         sim.step(np.tile(gains, (batch, 9, 1)))
         assert seen == [threads]
         assert numba.get_num_threads() == POOL
+
+
+HOLD_CHILD = """
+import torch
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from flockctl.config import load_config
+from flockctl.learn.agents import build_model
+from flockctl.learn.callbacks import TorchThreads
+from flockctl.learn.training import _vec_env
+
+cfg = load_config(None, ["agent.params.n_steps=8"])  # 8 flocks: the reset runs threaded
+model = build_model(cfg, _vec_env(cfg))
+seen = []
+
+class Watch(BaseCallback):
+    def _on_step(self):
+        seen.append(torch.get_num_threads())
+        return True
+
+    def _on_rollout_end(self):
+        seen.append(torch.get_num_threads())
+
+held = "held" in __import__("sys").argv
+model.learn(1152, callback=CallbackList([TorchThreads(1), Watch()]) if held else Watch())
+print(sorted(set(seen)))
+"""
+
+
+@needs_two
+def test_training_holds_torch_at_its_configured_threads_past_the_simulators_kernels() -> None:
+    """numba's OpenMP layer resets the thread count torch reads at the first parallel kernel
+    of a process; TorchThreads sets it back at every step and before every update, so PPO's
+    update runs on agent.torch_threads (1) and not on every core. Fresh processes: this
+    one's kernels ran long ago."""
+    import subprocess
+    import sys
+
+    def seen(*args: str) -> str:
+        cmd = [sys.executable, "-c", HOLD_CHILD, *args]
+        return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip()
+
+    assert seen() == f"[{POOL}]"  # what it holds against: the kernels' count, unheld
+    assert seen("held") == "[1]"

@@ -45,7 +45,7 @@ def command(
         run = training.new_run(cfg, source)
         _started(run, None)
         outcome = training.start(cfg, run)
-    console.print(f"done at {outcome.timesteps:,} timesteps")
+    console.print(f"done: {outcome.stop.describe()}")
     chosen, ref = f"{outcome.config.train.final_checkpoint}.zip", outcome.reference
     columns = [(chosen, outcome.final.aggregates), (ref.source, ref.result.aggregates)]
     show(metrics_table(f"{chosen}, {len(outcome.final.rows)} evaluation episodes", columns))

@@ -527,7 +527,18 @@ class TrainConfig(Strict):
     """Training budget and its periodic side jobs."""
 
     total_timesteps: Int = Field(default=200_000, ge=1)
-    """Training budget [env steps, summed over parallel flocks]."""
+    """Training budget [env steps, summed over parallel flocks]; the cap under ``until:
+    plateau``."""
+    until: Literal["budget", "plateau"] = "budget"
+    """When training stops: at ``total_timesteps`` (``budget``), or at the first periodic
+    evaluation where the best evaluation so far has gained less than ``plateau_tolerance``
+    over the last ``plateau_patience`` evaluations (``plateau``), ``total_timesteps`` then
+    being the cap (``flockctl.learn.stopping``)."""
+    plateau_patience: Int = Field(default=4, ge=1)
+    """Periodic evaluations over which the best must rise by ``plateau_tolerance`` [-]."""
+    plateau_tolerance: float = Field(default=0.5, ge=0)
+    """Least rise of the best periodic evaluation's mean return over ``plateau_patience``
+    evaluations that counts as still improving [return]."""
     n_envs: Int = Field(default=8, ge=1)
     """Parallel flocks B [-]."""
     eval_every: Int = Field(default=20_000, ge=1)
@@ -663,6 +674,19 @@ class Config(Strict):
         problem = gains_problem(self.baseline.gains, self.env.action)
         if problem:
             raise ValueError(f"baseline.gains: {problem}")
+        return self
+
+    @model_validator(mode="after")
+    def _plateau_testable(self) -> Config:
+        # A cap below one evaluation would stop every run at the cap before the rule could
+        # read a single evaluation after step 0's.
+        t = self.train
+        if t.until == "plateau" and t.total_timesteps < t.eval_every:
+            raise ValueError(
+                f"train.total_timesteps: {t.total_timesteps:,} is below one periodic "
+                f"evaluation (train.eval_every={t.eval_every:,}), so train.until=plateau "
+                "could never stop a run; raise it or use train.until=budget"
+            )
         return self
 
     @model_validator(mode="after")

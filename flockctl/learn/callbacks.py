@@ -3,9 +3,10 @@
 - ``EpisodeLog``: one CSV row per finished training episode (one per flock, not per drone).
 - ``PeriodicEval``: every ``train.eval_every`` timesteps, one of the run's ``Evaluations``
   (deterministic, on fixed seeds, keeping ``best.zip``), which training also calls outside
-  the loop.
+  the loop; under ``train.until: plateau`` it ends training once they stop improving.
 - ``Checkpoints``: atomic ``checkpoints/ckpt_<timesteps>.zip`` every ``checkpoint_every``,
   the newest ``keep_checkpoints`` kept.
+- ``TorchThreads``: holds torch at ``agent.torch_threads`` against numba's OpenMP layer.
 - ``StopOnSignal``: ends training cleanly at the next step once a ``StopRequest`` caught
   SIGINT or SIGTERM.
 - ``ProgressBar``: timesteps, speed, ETA and the latest eval return and arrival fraction, on
@@ -19,13 +20,14 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import numpy as np
+import torch
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -33,6 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from flockctl.config import Config
 from flockctl.learn.agents import controller, save_checkpoint, save_state
+from flockctl.learn.stopping import plateaued
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
 
@@ -80,18 +83,37 @@ class EpisodeLog(BaseCallback):
         return True
 
 
+def eval_returns(run: Path) -> list[float]:
+    """The mean returns of a run's periodic evaluations so far (``evals.csv``), oldest first."""
+    path = run / "evals.csv"
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return [float(row["return"]) for row in csv.DictReader(f) if row.get("return")]
+
+
 class Evaluations:
     """The periodic evaluation of a training run: deterministic, on fixed seeds, through the
     evaluation path; logged to ``evals.csv``; keeps ``best.zip`` by mean eval return (the
     guard against the collapse the paper saw in §5.2) and the best evaluation's MCAP
-    episodes. Called by ``PeriodicEval`` inside SB3's loop, and by training itself outside it.
+    episodes; tells when the run has plateaued (``train.until: plateau``). Called by
+    ``PeriodicEval`` inside SB3's loop, and by training itself outside it.
+
+    ``history``: the returns of the evaluations a resumed run made before its checkpoint, so
+    the plateau rule goes on where it stood.
     """
 
-    def __init__(self, cfg: Config, run: Path, metadata: dict[str, str]) -> None:
+    def __init__(
+        self, cfg: Config, run: Path, metadata: dict[str, str], history: Sequence[float] = ()
+    ) -> None:
         self.cfg = cfg
         self.run = run
         self.metadata = metadata
         self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
+        self.returns: list[float] = list(history)
+        """Mean return of every periodic evaluation, oldest first."""
+        self.plateau_at: int | None = None
+        """Timesteps at which the plateau rule stopped the run (None while it has not)."""
         self.best = -np.inf
         self.best_at: int | None = None
         """Timesteps of the best evaluation so far (None before the first)."""
@@ -120,6 +142,7 @@ class Evaluations:
         )
         ret = res.aggregates["return"]
         self.latest = {k: res.mean(k) for k in ("return", "arrival_fraction")}
+        self.returns.append(self.latest["return"])
         row = {
             "timesteps": model.num_timesteps,
             "return": ret.mean,
@@ -136,6 +159,14 @@ class Evaluations:
             shutil.rmtree(best_dir, ignore_errors=True)
             latest.rename(best_dir)
         return res
+
+    def plateaued(self) -> bool:
+        """Whether the run should stop here under ``train.until: plateau``
+        (``flockctl.learn.stopping``); always False under ``budget``."""
+        t = self.cfg.train
+        return t.until == "plateau" and plateaued(
+            self.returns, t.plateau_patience, t.plateau_tolerance
+        )
 
 
 class PeriodicEval(BaseCallback):
@@ -155,6 +186,9 @@ class PeriodicEval(BaseCallback):
             while self._next <= self.num_timesteps:
                 self._next += self.every
             self.evaluations.evaluate(self.model)
+            if self.evaluations.plateaued():
+                self.evaluations.plateau_at = int(self.num_timesteps)
+                return False  # ends SB3's loop: the run stops here
         return True
 
 
@@ -176,6 +210,28 @@ class Checkpoints(BaseCallback):
             self._next += self.every
             save_state(self.model, self.folder, self.cfg)
         return True
+
+
+class TorchThreads(BaseCallback):
+    """Keeps torch on ``agent.torch_threads`` intra-op threads through the learning loop.
+
+    numba's OpenMP layer sets the calling thread's OpenMP thread count to its own at every
+    parallel kernel, and torch reads the same count: after the first simulator step the
+    updates ran on numba's threads (every core), not the configured ones, so two trials on
+    two cores ran four busy threads. Set again after every step (and the periodic
+    evaluation's simulator) and before every update; a call costs ~0.2 µs.
+    """
+
+    def __init__(self, threads: int) -> None:
+        super().__init__()
+        self.threads = threads
+
+    def _on_step(self) -> bool:
+        torch.set_num_threads(self.threads)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.threads)
 
 
 class StopRequest:

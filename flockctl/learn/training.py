@@ -57,7 +57,10 @@ from flockctl.learn.callbacks import (
     ProgressBar,
     StopOnSignal,
     StopRequest,
+    TorchThreads,
+    eval_returns,
 )
+from flockctl.learn.stopping import Ended, Stop, plateaued
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Interrupted,
@@ -92,6 +95,7 @@ class TrainOutcome:
     resumed_from: int | None
     final: EvalResult
     reference: Reference
+    stop: Stop
 
 
 def preflight(cfg: Config) -> list[str]:
@@ -176,6 +180,17 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
             f"{run} is done at {done_at:,} timesteps (train.total_timesteps="
             f"{cfg.train.total_timesteps:,}): raise train.total_timesteps to train on"
         )
+    t = cfg.train
+    if (
+        now == Status.DONE
+        and t.until == "plateau"
+        and plateaued(eval_returns(run), t.plateau_patience, t.plateau_tolerance)
+    ):
+        raise RunError(
+            f"{run} is done: it plateaued (train.plateau_patience={t.plateau_patience}, "
+            f"train.plateau_tolerance={t.plateau_tolerance:g}); to train on, resume with "
+            "train.until=budget, a larger patience or a smaller tolerance"
+        )
     model = _model(cfg, run)
     steps = restore(model, run / "checkpoints", cfg)
     return ResumePlan(handle, cfg, tuple(overrides), model, steps)
@@ -218,7 +233,7 @@ def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = Non
     with locked(run):
         cfg = Run.open(run).config(overrides)
         write_config(run, cfg)
-        trim_curves(run, 0)
+        trim_curves(run, -1)  # every row, step 0's evaluation included: it is made again
         set_aside_best(run)
         return start(cfg, run, against=against)
 
@@ -323,13 +338,15 @@ def _learn(
     logger = _logger(cfg, run)
     model.set_logger(logger)
     meta = mcap_metadata(run, cfg)
-    evaluations = Evaluations(cfg, run, meta)
+    history = eval_returns(run) if resumed_from is not None else ()
+    evaluations = Evaluations(cfg, run, meta, history)
     with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
         cbs: list[BaseCallback] = [
             EpisodeLog(run / "episodes.csv"),
             PeriodicEval(evaluations),
             Checkpoints(cfg, run / "checkpoints"),
             StopOnSignal(stop),
+            TorchThreads(cfg.agent.torch_threads),  # last: after the evaluations' simulator
         ]
         if cfg.train.progress:
             cbs.append(ProgressBar(cfg.train.total_timesteps, evaluations))
@@ -337,6 +354,8 @@ def _learn(
         with stop.soft():
             if resumed_from is None:  # the start is a candidate: best.zip when none beats it
                 evaluations.evaluate(model)
+            if evaluations.plateaued():  # a resumed run stopped by its rule before the save
+                evaluations.plateau_at, remaining = int(model.num_timesteps), 0
             if remaining and not stop.requested:
                 model.learn(
                     remaining, callback=CallbackList(cbs), reset_num_timesteps=resumed_from is None
@@ -368,6 +387,8 @@ def _learn(
             metadata=meta,
         )
         ref = reference(cfg, final, against[0], against[1])
+        ended: Ended = "cap" if evaluations.plateau_at is None else "plateau"
+        ending = Stop.of(cfg.train, evaluations.returns, model.num_timesteps, ended)
         save_metrics(
             run,
             f"{cfg.experiment}/{cfg.agent.algo} {chosen}",
@@ -377,5 +398,6 @@ def _learn(
             deterministic=cfg.eval.deterministic,
             selection=_selection(chosen, model.num_timesteps, evaluations, final),
             reference=ref.as_dict(),
+            stop=ending.as_dict(),
         )
-    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref)
+    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref, ending)

@@ -19,7 +19,9 @@ matrices:
 - the probability of improvement: the share of paired episodes the learned schedule wins
   (ties count ½), with its interval, inside [0, 1];
 - arrival fraction, steps, collisions and incursions of both, with intervals inside their
-  support.
+  support;
+- how many of its trials plateaued (``train.until: plateau``) and how many ran to the cap,
+  whose verdict may still move with budget.
 
 ``flockctl.study.generalise`` adds other drone counts; ``flockctl.study.output`` writes the
 tables, ``flockctl.plots.study`` the figures.
@@ -39,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import ConfigError
+from flockctl.learn.stopping import Stop
 from flockctl.measure.stats import Summary, bootstrap, iqm_rows
 from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
@@ -73,6 +76,8 @@ class SeedRun:
     """The evaluation seeds."""
     gains: tuple[float, ...]
     source: str
+    stop: Stop
+    """How its training ended: plateaued, or at the cap ``train.total_timesteps``."""
 
 
 @dataclass
@@ -95,6 +100,12 @@ class CellReport:
     reward: str = ""
     """The reward the cell trained under: preset, the flocking term's normaliser (and its
     cut, docs/model.md §3.1) and N, e.g. ``delivery, r_f over others, N = 9``."""
+
+    @property
+    def at_cap(self) -> int:
+        """Trials whose training ran to the cap instead of plateauing: the cell's verdict may
+        still move with budget."""
+        return sum(r.stop.ended == "cap" for r in self.runs)
 
     @property
     def winner(self) -> str:
@@ -204,6 +215,7 @@ def seed_run(run: Path) -> SeedRun:
             episodes=[int(r["seed"]) for r in learned],
             gains=tuple(float(g) for g in ref.get("gains", ())),
             source=str(ref.get("source", "")),
+            stop=Stop.read(m.get("stop"), int(m.get("timesteps", 0))),
         )
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None

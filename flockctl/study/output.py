@@ -62,9 +62,9 @@ def markdown(report: Report) -> str:
         "",
         "| cell | seeds | learned return (mean [95 % CI]) | IQM | tuned return | "
         "learned − tuned (paired) | P(learned > tuned) | winner | meets the aim "
-        "| arrival (learned / tuned) | steps (learned / tuned) | collisions (learned / tuned) "
-        "| incursions (learned / tuned) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| training ended | arrival (learned / tuned) | steps (learned / tuned) "
+        "| collisions (learned / tuned) | incursions (learned / tuned) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     tail = [
         "",
@@ -81,7 +81,8 @@ def markdown(report: Report) -> str:
             f"| {c.name} | {len(c.runs)} | {_ci(c.learned['return'])} | "
             f"{_num(c.learned['return'].iqm)} | {_ci(c.tuned['return'])} | "
             f"{_ci(c.difference, signed=True)} | {_ci(c.improvement, '.2f')} | "
-            f"{_verdict(c.winner)} | {c.aim()} | "
+            f"{_verdict(c.winner)}{_budget_bound(c.at_cap, len(c.runs))} | {c.aim()} | "
+            f"{_ended(c.at_cap, len(c.runs))} | "
             f"{_num(c.learned['arrival_fraction'].mean, '.2f')} / "
             f"{_num(c.tuned['arrival_fraction'].mean, '.2f')} | "
             f"{_num(c.learned['steps'].mean)} / {_num(c.tuned['steps'].mean)} | "
@@ -133,6 +134,19 @@ def markdown(report: Report) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _ended(at_cap: int, trials: int) -> str:
+    """``5 plateaued``, ``3 plateaued, 2 at the cap``."""
+    parts = [f"{trials - at_cap} plateaued"] if trials > at_cap else []
+    return ", ".join([*parts, f"{at_cap} at the cap"] if at_cap else parts)
+
+
+def _budget_bound(at_cap: int, trials: int) -> str:
+    """The mark of a cell some of whose trials ran to the cap: its verdict may move."""
+    if not at_cap:
+        return ""
+    return f" (budget-bound: {at_cap} of {trials} trials at the cap, the verdict may move)"
+
+
 def _share(counted: tuple[int, int] | None) -> str:
     """``k / n (p %)``, or a dash where the runs recorded no arrival fraction."""
     if counted is None:
@@ -173,6 +187,8 @@ def rows(report: Report) -> list[dict[str, Any]]:
             "seeds": len(c.runs),
             "winner": c.winner,
             "meets_aim": c.aim(),
+            "plateaued": len(c.runs) - c.at_cap,
+            "at_cap": c.at_cap,
         }
         for side in ("learned", "tuned"):
             for key in EPISODE_METRICS:
