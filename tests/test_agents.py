@@ -260,3 +260,55 @@ def test_gsde_and_the_squashed_distribution_are_not_combined() -> None:
     cfg = load_config(SMOKE, ["agent.distribution=squashed", "agent.params.use_sde=true"])
     with pytest.raises(ConfigError, match=r"agent\.params\.use_sde: gSDE brings its own"):
         build_model(cfg, make_vec_env(cfg, n_flocks=1))
+
+
+def test_the_squashed_policy_computes_sb3s_log_probabilities_and_values() -> None:
+    """SquashedPolicy's own forward and evaluate_actions give the numbers SB3's generic path
+    gives through torch.distributions (to float32 rounding), with trained-looking weights and
+    actions up to a hair inside the box's edges; the same noise draws the same actions."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    cfg = load_config(None, [])
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+    policy = model.policy
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
+    obs = torch.randn(512, *model.observation_space.shape, generator=gen)
+    actions = torch.tanh(torch.randn(512, 5, generator=gen) * 2.0)
+    actions[0] = 1.0 - 1e-7  # stored at the edge: the clamp inside arctanh decides
+    values, logp, entropy = policy.evaluate_actions(obs, actions)
+    ref_values, ref_logp, ref_entropy = ActorCriticPolicy.evaluate_actions(policy, obs, actions)
+    assert entropy is None and ref_entropy is None  # no closed form, as SB3's distribution
+    torch.testing.assert_close(values, ref_values)
+    torch.testing.assert_close(logp, ref_logp, rtol=1e-5, atol=2e-3)
+    for deterministic in (False, True):
+        torch.manual_seed(1)
+        a, v, lp = policy.forward(obs, deterministic=deterministic)
+        torch.manual_seed(1)
+        ref_a, ref_v, ref_lp = ActorCriticPolicy.forward(policy, obs, deterministic=deterministic)
+        torch.testing.assert_close(a, ref_a)
+        torch.testing.assert_close(v, ref_v)
+        torch.testing.assert_close(lp, ref_lp, rtol=1e-5, atol=1e-4)
+    assert logp.requires_grad and values.requires_grad
+
+
+def test_the_networks_tanh_is_torchs_to_rounding_with_its_gradient() -> None:
+    from flockctl.learn.agents import Tanh
+
+    x = (torch.randn(1000, 64) * 3.0).requires_grad_()
+    y, ref = Tanh()(x), torch.tanh(x)
+    torch.testing.assert_close(y, ref, rtol=0, atol=3e-7)
+    g = torch.randn(1000, 64)
+    (grad,), (ref_grad,) = torch.autograd.grad(y, x, g), torch.autograd.grad(ref, x, g)
+    torch.testing.assert_close(grad, ref_grad, rtol=0, atol=3e-6)
+    assert torch.autograd.gradcheck(Tanh(), torch.randn(8, 3, dtype=torch.double, requires_grad=True))
+
+
+def test_ppo_steps_with_sb3s_adam_fused() -> None:
+    cfg = load_config(None, [])
+    optimiser = build_model(cfg, make_vec_env(cfg, n_flocks=1)).policy.optimizer
+    assert isinstance(optimiser, torch.optim.Adam)
+    (group,) = optimiser.param_groups
+    assert group["fused"] and group["eps"] == 1e-5 and group["lr"] == cfg.agent.learning_rate

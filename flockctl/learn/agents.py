@@ -50,7 +50,34 @@ from flockctl.types import FloatArray
 
 # Typed as Any: the four constructors differ, and agent.params is checked against each one.
 ALGOS: dict[str, Any] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
-ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
+
+
+class _Tanh(torch.autograd.Function):
+    """tanh as 2σ(2x) − 1, its gradient as tanh's own (1 − y²) from the output."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+class Tanh(nn.Module):
+    """The networks' tanh, computed as 2σ(2x) − 1 (within 2e-7 of ``torch.tanh``): on these
+    CPUs torch's float32 tanh costs ~3× its sigmoid, and the hidden layers' four tanh were a
+    quarter of a training step (``benchmarks/train_throughput.py``). No parameters, so
+    checkpoints are SB3's own either way."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _Tanh.apply(x)  # type: ignore[no-any-return]
+
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
 LAYOUT_MEMBER = "flockctl.json"
 """Zip member of a checkpoint that records what the policy was trained for."""
 SQUASH_LIMIT = 1.0 - 1e-6
@@ -62,6 +89,13 @@ the round trip moved it by up to 2.0 (a ratio of e², clipped by PPO), at 1 − 
 (500 samples of the default policy at K_s = 20)."""
 
 
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+PPO_ADAM = {"eps": 1e-5, "fused": True}
+"""PPO's optimiser arguments: SB3's Adam (its ``eps``), as one fused kernel per step. The same
+update; SB3's per-parameter loop took ~1.1 ms of a ~7 ms minibatch, the fused step ~0.25 ms
+(``benchmarks/train_throughput.py``)."""
+
+
 class SquashedPolicy(ActorCriticPolicy):
     """SB3's MLP actor-critic with a tanh-squashed Gaussian (``agent.distribution:
     squashed``, docs/model.md §5.1).
@@ -70,11 +104,47 @@ class SquashedPolicy(ActorCriticPolicy):
     whose median is the mean action that ``eval`` flies, and the noise shrinks toward an
     edge (multiplicative for a small gain near 0). The log-probability carries tanh's
     Jacobian; the entropy has no closed form and PPO then estimates it from the samples.
+
+    The rollout's ``forward`` and the update's ``evaluate_actions`` compute that
+    log-probability directly, as SB3's distribution does (the stored action back through
+    arctanh, the Gaussian's density, the Jacobian), without building a
+    ``torch.distributions.Normal`` per call: the same numbers in a third of the operations
+    (``benchmarks/train_throughput.py``). ``predict`` (the law ``eval`` flies) is SB3's.
     """
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.action_dist = SquashedDiagGaussianDistribution(get_action_dim(self.action_space))
         super()._build(lr_schedule)
+
+    def forward(
+        self, obs: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Actions (tanh of a Gaussian sample, or of the mean), values and log-probabilities."""
+        latent_pi, latent_vf = self.mlp_extractor(self.extract_features(obs))
+        mean = self.action_net(latent_pi)
+        u = mean if deterministic else mean + self.log_std.exp() * torch.randn_like(mean)
+        actions = torch.tanh(u).reshape((-1, *self.action_space.shape))
+        return actions, self.value_net(latent_vf), self._log_prob(actions, mean)
+
+    def evaluate_actions(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, None]:
+        """Values and log-probabilities of stored actions; no entropy (it has no closed form,
+        and PPO then estimates it from the log-probabilities, as with SB3's distribution)."""
+        latent_pi, latent_vf = self.mlp_extractor(self.extract_features(obs))
+        return self.value_net(latent_vf), self._log_prob(actions, self.action_net(latent_pi)), None
+
+    def _log_prob(self, actions: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        """SB3's ``SquashedDiagGaussianDistribution.log_prob(actions)``, operation for
+        operation: arctanh of the action clamped one float32 ulp inside ±1, the diagonal
+        Gaussian's log-density, minus tanh's log-Jacobian (its epsilon)."""
+        lim = 1.0 - torch.finfo(actions.dtype).eps
+        a = actions.clamp(-lim, lim)
+        u = 0.5 * (a.log1p() - (-a).log1p())
+        z = (u - mean) * torch.exp(-self.log_std)
+        density = -0.5 * z.square() - self.log_std - HALF_LOG_2PI
+        jacobian = torch.log(1 - actions.square() + self.action_dist.epsilon)
+        return (density - jacobian).sum(dim=1)
 
 
 class CheckpointError(UserError):
@@ -214,6 +284,8 @@ def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:
     policy_kwargs: dict[str, Any] = {"net_arch": list(a.net_arch), "activation_fn": a.activation}
     if a.log_std_init is not None and a.algo in ("ppo", "a2c", "sac"):
         policy_kwargs["log_std_init"] = a.log_std_init
+    if a.algo == "ppo":
+        policy_kwargs["optimizer_kwargs"] = dict(PPO_ADAM)
     params: dict[str, Any] = dict(a.params)
     if a.algo == "ppo" and "batch_size" in params:
         rollout = int(params.get("n_steps", 2048)) * num_envs
@@ -428,9 +500,10 @@ def controller(model: BaseAlgorithm, cfg: Config, deterministic: bool = True) ->
     to the same policy, so it runs at any N.
     """
     scale = GainScale(cfg.env.action.low, cfg.env.action.high)
-    control = cfg.env.control
+    control, threads = cfg.env.control, cfg.agent.torch_threads
 
     def act(sim: FlockSim) -> FloatArray:
+        torch.set_num_threads(threads)  # the simulator's kernels just reset it (TorchThreads)
         action, _ = model.predict(slot_observations(sim, control), deterministic=deterministic)
         return slot_gains(action, sim, scale)
 
