@@ -69,9 +69,10 @@ class _Tanh(torch.autograd.Function):
 
 class Tanh(nn.Module):
     """The networks' tanh, computed as 2σ(2x) − 1 (within 2e-7 of ``torch.tanh``): on these
-    CPUs torch's float32 tanh costs ~3× its sigmoid, and the hidden layers' four tanh were a
-    quarter of a training step (``benchmarks/train_throughput.py``). No parameters, so
-    checkpoints are SB3's own either way."""
+    CPUs torch's float32 tanh costs ~3× its sigmoid, and in a profile of PPO's update the
+    hidden layers' four tanh took a quarter of it; forward and backward of a [1,152 × 64]
+    layer went from 1.03 ms to 0.78 ms. No parameters, so checkpoints are SB3's own either
+    way."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return _Tanh.apply(x)  # type: ignore[no-any-return]
@@ -92,8 +93,8 @@ the round trip moved it by up to 2.0 (a ratio of e², clipped by PPO), at 1 − 
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 PPO_ADAM = {"eps": 1e-5, "fused": True}
 """PPO's optimiser arguments: SB3's Adam (its ``eps``), as one fused kernel per step. The same
-update; SB3's per-parameter loop took ~1.1 ms of a ~7 ms minibatch, the fused step ~0.25 ms
-(``benchmarks/train_throughput.py``)."""
+update; the step of the default networks took 1.4 ms in SB3's per-parameter loop and 0.26 ms
+fused (one loaded host, in isolation)."""
 
 
 class SquashedPolicy(ActorCriticPolicy):
@@ -108,8 +109,8 @@ class SquashedPolicy(ActorCriticPolicy):
     The rollout's ``forward`` and the update's ``evaluate_actions`` compute that
     log-probability directly, as SB3's distribution does (the stored action back through
     arctanh, the Gaussian's density, the Jacobian), without building a
-    ``torch.distributions.Normal`` per call: the same numbers in a third of the operations
-    (``benchmarks/train_throughput.py``). ``predict`` (the law ``eval`` flies) is SB3's.
+    ``torch.distributions.Normal`` per call: the same numbers (tested against SB3's path),
+    the rollout's call ~5 % faster. ``predict`` (the law ``eval`` flies) is SB3's.
     """
 
     def _build(self, lr_schedule: Schedule) -> None:
