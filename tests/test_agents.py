@@ -303,7 +303,9 @@ def test_the_networks_tanh_is_torchs_to_rounding_with_its_gradient() -> None:
     g = torch.randn(1000, 64)
     (grad,), (ref_grad,) = torch.autograd.grad(y, x, g), torch.autograd.grad(ref, x, g)
     torch.testing.assert_close(grad, ref_grad, rtol=0, atol=3e-6)
-    assert torch.autograd.gradcheck(Tanh(), torch.randn(8, 3, dtype=torch.double, requires_grad=True))
+    assert torch.autograd.gradcheck(
+        Tanh(), torch.randn(8, 3, dtype=torch.double, requires_grad=True)
+    )
 
 
 def test_ppo_steps_with_sb3s_adam_fused() -> None:

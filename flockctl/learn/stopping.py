@@ -54,9 +54,7 @@ class Stop:
     tolerance: float
 
     @classmethod
-    def of(
-        cls, train: TrainConfig, returns: Sequence[float], timesteps: int, ended: Ended
-    ) -> Stop:
+    def of(cls, train: TrainConfig, returns: Sequence[float], timesteps: int, ended: Ended) -> Stop:
         """The record of a run that ended (``ended``) at ``timesteps`` after the evaluations
         ``returns``."""
         return cls(
