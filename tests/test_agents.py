@@ -294,20 +294,6 @@ def test_the_squashed_policy_computes_sb3s_log_probabilities_and_values() -> Non
     assert logp.requires_grad and values.requires_grad
 
 
-def test_the_networks_tanh_is_torchs_to_rounding_with_its_gradient() -> None:
-    from flockctl.learn.agents import Tanh
-
-    x = (torch.randn(1000, 64) * 3.0).requires_grad_()
-    y, ref = Tanh()(x), torch.tanh(x)
-    torch.testing.assert_close(y, ref, rtol=0, atol=3e-7)
-    g = torch.randn(1000, 64)
-    (grad,), (ref_grad,) = torch.autograd.grad(y, x, g), torch.autograd.grad(ref, x, g)
-    torch.testing.assert_close(grad, ref_grad, rtol=0, atol=3e-6)
-    assert torch.autograd.gradcheck(
-        Tanh(), torch.randn(8, 3, dtype=torch.double, requires_grad=True)
-    )
-
-
 def test_ppo_steps_with_sb3s_adam_fused() -> None:
     cfg = load_config(None, [])
     optimiser = build_model(cfg, make_vec_env(cfg, n_flocks=1)).policy.optimizer

@@ -16,7 +16,6 @@ from typing import Any
 import numba
 import numpy as np
 import pytest
-import torch
 from reference import make_cfg
 
 from flockctl.measure.metrics import EpisodeMetrics, pair_stats

@@ -52,33 +52,7 @@ from flockctl.types import FloatArray
 ALGOS: dict[str, Any] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
 
 
-class _Tanh(torch.autograd.Function):
-    """tanh as 2σ(2x) − 1, its gradient as tanh's own (1 − y²) from the output."""
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
-        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
-        ctx.save_for_backward(y)
-        return y
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
-        (y,) = ctx.saved_tensors
-        return torch.ops.aten.tanh_backward(grad, y)
-
-
-class Tanh(nn.Module):
-    """The networks' tanh, computed as 2σ(2x) − 1 (within 2e-7 of ``torch.tanh``): on these
-    CPUs torch's float32 tanh costs ~3× its sigmoid, and in a profile of PPO's update the
-    hidden layers' four tanh took a quarter of it; forward and backward of a [1,152 × 64]
-    layer went from 1.03 ms to 0.78 ms. No parameters, so checkpoints are SB3's own either
-    way."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _Tanh.apply(x)  # type: ignore[no-any-return]
-
-
-ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
 LAYOUT_MEMBER = "flockctl.json"
 """Zip member of a checkpoint that records what the policy was trained for."""
 SQUASH_LIMIT = 1.0 - 1e-6
