@@ -262,13 +262,16 @@ def test_gsde_and_the_squashed_distribution_are_not_combined() -> None:
         build_model(cfg, make_vec_env(cfg, n_flocks=1))
 
 
-def test_the_squashed_policy_computes_sb3s_log_probabilities_and_values() -> None:
+@pytest.mark.parametrize("control", CONTROLS)
+def test_the_squashed_policy_computes_sb3s_log_probabilities_and_values(control: str) -> None:
     """SquashedPolicy's own forward and evaluate_actions give the numbers SB3's generic path
     gives through torch.distributions (to float32 rounding), with trained-looking weights and
-    actions up to a hair inside the box's edges; the same noise draws the same actions."""
+    actions up to a hair inside the box's edges; the same noise draws the same actions, in
+    the action space's shape (N × 5 under central control)."""
     from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.preprocessing import get_action_dim
 
-    cfg = load_config(None, [])
+    cfg = load_config(None, [f"env.control={control}"])
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     policy = model.policy
     gen = torch.Generator().manual_seed(0)
@@ -276,7 +279,8 @@ def test_the_squashed_policy_computes_sb3s_log_probabilities_and_values() -> Non
         for p in policy.parameters():
             p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
     obs = torch.randn(512, *model.observation_space.shape, generator=gen)
-    actions = torch.tanh(torch.randn(512, 5, generator=gen) * 2.0)
+    dim = get_action_dim(model.action_space)
+    actions = torch.tanh(torch.randn(512, dim, generator=gen) * 2.0)
     actions[0] = 1.0 - 1e-7  # stored at the edge: the clamp inside arctanh decides
     values, logp, entropy = policy.evaluate_actions(obs, actions)
     ref_values, ref_logp, ref_entropy = ActorCriticPolicy.evaluate_actions(policy, obs, actions)

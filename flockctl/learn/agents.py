@@ -33,7 +33,7 @@ from stable_baselines3.common.distributions import SquashedDiagGaussianDistribut
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -88,7 +88,8 @@ class SquashedPolicy(ActorCriticPolicy):
     """
 
     def _build(self, lr_schedule: Schedule) -> None:
-        self.action_dist = SquashedDiagGaussianDistribution(get_action_dim(self.action_space))
+        dist = SquashedDiagGaussianDistribution(get_action_dim(self.action_space))
+        self.action_dist, self._jacobian_eps = dist, dist.epsilon
         super()._build(lr_schedule)
 
     def forward(
@@ -98,11 +99,16 @@ class SquashedPolicy(ActorCriticPolicy):
         latent_pi, latent_vf = self.mlp_extractor(self.extract_features(obs))
         mean = self.action_net(latent_pi)
         u = mean if deterministic else mean + self.log_std.exp() * torch.randn_like(mean)
-        actions = torch.tanh(u).reshape((-1, *self.action_space.shape))
-        return actions, self.value_net(latent_vf), self._log_prob(actions, mean)
+        actions = torch.tanh(u)  # flat, as the log-probability and the rollout buffer take it
+        shape = tuple(self.action_space.shape or ())  # (N, 5) under central control
+        return (
+            actions.reshape((-1, *shape)),
+            self.value_net(latent_vf),
+            self._log_prob(actions, mean),
+        )
 
     def evaluate_actions(
-        self, obs: torch.Tensor, actions: torch.Tensor
+        self, obs: PyTorchObs, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """Values and log-probabilities of stored actions; no entropy (it has no closed form,
         and PPO then estimates it from the log-probabilities, as with SB3's distribution)."""
@@ -118,7 +124,7 @@ class SquashedPolicy(ActorCriticPolicy):
         u = 0.5 * (a.log1p() - (-a).log1p())
         z = (u - mean) * torch.exp(-self.log_std)
         density = -0.5 * z.square() - self.log_std - HALF_LOG_2PI
-        jacobian = torch.log(1 - actions.square() + self.action_dist.epsilon)
+        jacobian = torch.log(1 - actions.square() + self._jacobian_eps)
         return (density - jacobian).sum(dim=1)
 
 
