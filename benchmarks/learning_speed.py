@@ -4,8 +4,9 @@ reaches at its budget, in wall time on one core (idle, or with the other cores b
 Each *arm* is a source tree (this checkout, or a git worktree of another commit) and a list
 of overrides. For every world and training seed the arms take turns, one fresh process at a
 time pinned to CPU 0, as a study's worker runs a trial (one numba and one torch thread; the
-trial's config is the study file's with ``scenario=WORLD seed=K``, started from the world's
-tuned constant law). ``--state busy`` keeps every other CPU spinning while a trial runs;
+trial's config is the study file's with ``scenario=WORLD seed=K`` and, where the tree knows
+it, ``train.until=budget``, so the whole curve is there; started from the world's tuned
+constant law). ``--state busy`` keeps every other CPU spinning while a trial runs;
 ``--state pair`` runs two lanes, one per CPU, so each trial has the other core busy with
 another trial.
 
@@ -89,6 +90,12 @@ def child(spec: dict[str, object]) -> None:
 
     callbacks.Evaluations.evaluate = timed  # type: ignore[method-assign]
     overrides = [*spec["overrides"], f"scenario={spec['world']}", f"seed={spec['seed']}"]  # type: ignore[misc]
+    from flockctl.config.schema import TrainConfig
+
+    if "until" in TrainConfig.model_fields and not any(
+        o.startswith("train.until=") for o in overrides
+    ):
+        overrides.append("train.until=budget")  # the whole curve: time to R is read off it
     cfg = load_config(STUDY, overrides)
     out.mkdir(parents=True, exist_ok=True)
     run = training.new_run(cfg, root=out, name="run")
@@ -202,6 +209,7 @@ def _pairs(specs: list[dict[str, object]], cpus: list[int]) -> None:
     every trial runs with the other core busy (with the next trial, or a spinner once the
     queue is empty), as two trials of a sweep run on two cores."""
     lanes: dict[int, subprocess.Popen[bytes] | None] = dict.fromkeys(cpus)
+    logs: dict[int, Path] = {}
     spinners: dict[int, mp.Process] = {}
     queue = list(specs)
     while queue or any(p is not None for p in lanes.values()):
@@ -209,7 +217,7 @@ def _pairs(specs: list[dict[str, object]], cpus: list[int]) -> None:
             if proc is not None and proc.poll() is None:
                 continue
             if proc is not None and proc.returncode != 0:
-                print(f"  failed: see {proc.args[-1][:80]}…", flush=True)
+                print(f"  failed: see {logs[cpu]}", flush=True)
             lanes[cpu] = None
             if queue:
                 spec = {**queue.pop(0), "cpu": cpu}
@@ -219,6 +227,7 @@ def _pairs(specs: list[dict[str, object]], cpus: list[int]) -> None:
                     flush=True,
                 )
                 lanes[cpu] = launch(spec, Path(str(spec["tree"])))
+                logs[cpu] = Path(str(spec["out"])).with_suffix(".log")
             elif cpu not in spinners and any(p is not None for p in lanes.values()):
                 spinners[cpu] = mp.Process(target=_spin, daemon=True)
                 spinners[cpu].start()
