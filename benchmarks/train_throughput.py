@@ -186,15 +186,6 @@ def _pinned_spin(cpu: int) -> None:
     _spin()
 
 
-def commit() -> str:
-    try:
-        git = ["git", "rev-parse", "--short", "HEAD"]
-        out = subprocess.run(git, capture_output=True, text=True, check=False)
-        return out.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
-
-
 def main() -> None:
     """Measure the cases in the requested states and print the split (or JSON)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -244,7 +235,11 @@ def main() -> None:
     if args.json:
         print(json.dumps(table, indent=2))
         return
-    print(f"commit {commit()}, {time.strftime('%Y-%m-%d')}, medians of {args.repeats} processes,")
+    from flockctl.runs import git_commit
+
+    print(
+        f"commit {git_commit()}, {time.strftime('%Y-%m-%d')}, medians of {args.repeats} processes,"
+    )
     print(f"{args.rollouts} rollouts each, one CPU, torch on one thread; shares of wall time")
     keys = [k for k in table[0] if k not in ("case", "state")]
     heads = [f"{r['case']} ({r['state']})" for r in table]
