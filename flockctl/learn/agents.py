@@ -50,8 +50,6 @@ from flockctl.types import FloatArray
 
 # Typed as Any: the four constructors differ, and agent.params is checked against each one.
 ALGOS: dict[str, Any] = {"ppo": PPO, "a2c": A2C, "sac": SAC, "td3": TD3}
-
-
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "sigmoid": nn.Sigmoid}
 LAYOUT_MEMBER = "flockctl.json"
 """Zip member of a checkpoint that records what the policy was trained for."""

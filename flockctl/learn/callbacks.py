@@ -35,7 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from flockctl.config import Config
 from flockctl.learn.agents import controller, save_checkpoint, save_state
-from flockctl.learn.stopping import plateaued
+from flockctl.learn.stopping import stops
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
 
@@ -81,15 +81,6 @@ class EpisodeLog(BaseCallback):
                 }
                 _append_csv(self.path, self.FIELDS, row)
         return True
-
-
-def eval_returns(run: Path) -> list[float]:
-    """The mean returns of a run's periodic evaluations so far (``evals.csv``), oldest first."""
-    path = run / "evals.csv"
-    if not path.is_file():
-        return []
-    with path.open(newline="") as f:
-        return [float(row["return"]) for row in csv.DictReader(f) if row.get("return")]
 
 
 class Evaluations:
@@ -163,10 +154,7 @@ class Evaluations:
     def plateaued(self) -> bool:
         """Whether the run should stop here under ``train.until: plateau``
         (``flockctl.learn.stopping``); always False under ``budget``."""
-        t = self.cfg.train
-        return t.until == "plateau" and plateaued(
-            self.returns, t.plateau_patience, t.plateau_tolerance
-        )
+        return stops(self.cfg.train, self.returns)
 
 
 class PeriodicEval(BaseCallback):
@@ -215,8 +203,8 @@ class Checkpoints(BaseCallback):
 class TorchThreads(BaseCallback):
     """Keeps torch on ``agent.torch_threads`` intra-op threads through the learning loop.
 
-    numba's OpenMP layer sets the calling thread's OpenMP thread count to its own at every
-    parallel kernel, and torch reads the same count: after the first simulator step the
+    numba's OpenMP layer sets the process's OpenMP thread count to its own at its first
+    parallel kernel, and torch reads the same count: after the first reset of 8 flocks the
     updates ran on numba's threads (every core), not the configured ones, so two trials on
     two cores ran four busy threads. Set again after every step (and the periodic
     evaluation's simulator) and before every update; a call costs ~0.2 µs.

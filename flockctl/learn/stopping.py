@@ -10,8 +10,10 @@ the checkpoint it resumes from — continues with the state it had there.
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 from flockctl.config.schema import TrainConfig
@@ -33,6 +35,30 @@ def plateaued(returns: Sequence[float], patience: int, tolerance: float) -> bool
     than ``tolerance`` over the last ``patience`` of them."""
     rise = gained(returns, patience)
     return rise is not None and rise < tolerance
+
+
+def stops(train: TrainConfig, returns: Sequence[float]) -> bool:
+    """Whether ``train``'s rule stops a run after the evaluations ``returns``: never under
+    ``until: budget``, once they plateau under ``until: plateau``."""
+    return train.until == "plateau" and plateaued(
+        returns, train.plateau_patience, train.plateau_tolerance
+    )
+
+
+def eval_curve(run: Path) -> list[tuple[int, float]]:
+    """(timesteps, mean return) of a run's periodic evaluations so far (``evals.csv``), oldest
+    first; empty before the first."""
+    path = run / "evals.csv"
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        rows = csv.DictReader(f)
+        return [(int(float(r["timesteps"])), float(r["return"])) for r in rows if r.get("return")]
+
+
+def eval_returns(run: Path) -> list[float]:
+    """The mean returns of ``eval_curve``."""
+    return [ret for _, ret in eval_curve(run)]
 
 
 @dataclass(frozen=True)

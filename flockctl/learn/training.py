@@ -58,9 +58,8 @@ from flockctl.learn.callbacks import (
     StopOnSignal,
     StopRequest,
     TorchThreads,
-    eval_returns,
 )
-from flockctl.learn.stopping import Ended, Stop, plateaued
+from flockctl.learn.stopping import Ended, Stop, eval_returns, stops
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Interrupted,
@@ -181,11 +180,7 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
             f"{cfg.train.total_timesteps:,}): raise train.total_timesteps to train on"
         )
     t = cfg.train
-    if (
-        now == Status.DONE
-        and t.until == "plateau"
-        and plateaued(eval_returns(run), t.plateau_patience, t.plateau_tolerance)
-    ):
+    if now == Status.DONE and stops(t, eval_returns(run)):
         raise RunError(
             f"{run} is done: it plateaued (train.plateau_patience={t.plateau_patience}, "
             f"train.plateau_tolerance={t.plateau_tolerance:g}); to train on, resume with "

@@ -29,7 +29,6 @@ tables, ``flockctl.plots.study`` the figures.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import math
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from flockctl.config import ConfigError
-from flockctl.learn.stopping import Stop
+from flockctl.learn.stopping import Stop, eval_curve
 from flockctl.measure.stats import Summary, bootstrap, iqm_rows
 from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
@@ -334,12 +333,7 @@ def build(sources: Sequence[Path]) -> Report:
 
 def curves(run: Path) -> tuple[np.ndarray, np.ndarray]:
     """(timesteps, mean return) of a run's periodic evaluations (``evals.csv``)."""
-    f = run / "evals.csv"
-    if not f.is_file():
-        return np.zeros(0), np.zeros(0)
-    with f.open(newline="") as fh:
-        data = [(float(r["timesteps"]), float(r["return"])) for r in csv.DictReader(fh)]
-    arr = np.array(data, dtype=np.float64).reshape(-1, 2)
+    arr = np.array(eval_curve(run), dtype=np.float64).reshape(-1, 2)
     return arr[:, 0], arr[:, 1]
 
 
