@@ -6,7 +6,9 @@ of overrides. For every world and training seed the arms take turns, one fresh p
 time pinned to CPU 0, as a study's worker runs a trial (one numba and one torch thread; the
 trial's config is the study file's with ``scenario=WORLD seed=K`` and, where the tree knows
 it, ``train.until=budget``, so the whole curve is there; started from the world's tuned
-constant law). ``--state busy`` keeps every other CPU spinning while a trial runs;
+constant law; an arm whose overrides say ``agent.init_gains=feedback`` first tunes its own
+feedback law from that constant law, ``baseline tune --law feedback --start``, on its own
+clock). ``--state busy`` keeps every other CPU spinning while a trial runs;
 ``--state pair`` runs two lanes, one per CPU, so each trial has the other core busy with
 another trial.
 
@@ -98,9 +100,20 @@ def child(spec: dict[str, object]) -> None:
         overrides.append("train.until=budget")  # the whole curve: time to R is read off it
     cfg = load_config(STUDY, overrides)
     out.mkdir(parents=True, exist_ok=True)
+    against = Path(str(spec["tune"]))
+    tuned: dict[str, float] = {}
+    if cfg.agent.init_gains == "feedback":  # its own feedback tune, on the arm's clock
+        from flockctl.baselines.tuner import tune_run
+        from flockctl.runs import create_run
+
+        fb_cfg = load_config(STUDY, [*overrides, "baseline.law=feedback"])
+        folder = create_run("tune", fb_cfg, root=out, name="feedback-tune")
+        tune_run(fb_cfg, folder, start=against)
+        against = folder
+        tuned["tune_seconds"] = time.perf_counter() - t0
     run = training.new_run(cfg, root=out, name="run")
-    training.start(cfg, run, against=Path(str(spec["tune"])))
-    (out / "done.json").write_text(json.dumps({"seconds": time.perf_counter() - t0}))
+    training.start(cfg, run, against=against)
+    (out / "done.json").write_text(json.dumps({"seconds": time.perf_counter() - t0, **tuned}))
 
 
 def tune(world: str, folder: Path, tree: Path) -> Path:

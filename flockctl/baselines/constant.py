@@ -8,7 +8,13 @@ from pathlib import Path
 
 from flockctl.config import Config, ConfigError, ConfigSource, compose_saved
 from flockctl.config.schema import gains_problem
-from flockctl.measure.evaluation import EvalResult, constant, eval_seeds, evaluate
+from flockctl.measure.evaluation import (
+    Controller,
+    EvalResult,
+    constant,
+    eval_seeds,
+    evaluate,
+)
 from flockctl.runs import (
     RunError,
     create_run,
@@ -40,7 +46,8 @@ def preflight(cfg: Config, kind: str) -> list[str]:
     """Refuse a ``constant-gains`` or ``tune`` run that cannot be done (too large for this
     machine's memory, a world that cannot be sampled); returns warnings about its cost."""
     b = cfg.baseline
-    batch = b.tune_population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
+    population = max(b.tune_population, b.feedback_population if b.law == "feedback" else 0)
+    batch = population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
     flocks = max(batch, cfg.eval.episodes)
     warning = budget.check(cfg.env, flocks, "flocks", cut=budget.cut_sum(cfg))
     scene.check(cfg.env, cfg.scenario)
@@ -104,13 +111,18 @@ def _first_difference(x: object, y: object, path: str) -> str | None:
 
 
 def evaluate_gains(
-    cfg: Config, gains: Sequence[float], run: Path, on_episode: Callable[[int], None] | None
+    cfg: Config,
+    gains: Sequence[float],
+    run: Path,
+    on_episode: Callable[[int], None] | None,
+    fly: Controller | None = None,
 ) -> EvalResult:
-    """``gains`` on the evaluation seeds, episodes recorded in ``run`` if the config asks."""
+    """``gains`` (or the law ``fly``) on the evaluation seeds, episodes recorded in ``run`` if
+    the config asks."""
     record = run / "episodes" if cfg.eval.record_mcap else None
     return evaluate(
         cfg,
-        constant(gains),
+        constant(gains) if fly is None else fly,
         eval_seeds(cfg),
         record_dir=record,
         record=cfg.eval.record_episodes,

@@ -20,15 +20,17 @@ and how much its last rounds still gained.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from flockctl.baselines.constant import evaluate_gains
+from flockctl.baselines.feedback import FeedbackLaw, per_flock_law
 from flockctl.config import Config
 from flockctl.measure.evaluation import (
+    Controller,
     EvalResult,
     Reference,
     evaluate,
@@ -37,6 +39,7 @@ from flockctl.measure.evaluation import (
     seeds_from,
 )
 from flockctl.runs import (
+    read_json,
     running,
     save_metrics,
     write_json,
@@ -51,14 +54,15 @@ class Candidate:
 
     round: int
     gains: tuple[float, ...]
+    """The gains (a constant tune) or the law's parameters (a feedback tune)."""
     mean_return: float
     arrival: float
 
-    def as_row(self) -> dict[str, float | int]:
-        """A leaderboard row."""
+    def as_row(self, names: Sequence[str] = GAIN_NAMES) -> dict[str, float | int]:
+        """A leaderboard row, the parameters named by ``names``."""
         return {
             "round": self.round,
-            **dict(zip(GAIN_NAMES, self.gains, strict=True)),
+            **dict(zip(names, self.gains, strict=True)),
             "mean_return": self.mean_return,
             "arrival_fraction": self.arrival,
         }
@@ -107,8 +111,16 @@ def score(cfg: Config, candidates: FloatArray, seeds: list[int]) -> tuple[FloatA
 
     All P × S episodes run in one batch: flock ``p·S + s`` flies candidate p on seed s.
     """
+    return _scored(cfg, per_flock(np.repeat(candidates, len(seeds), axis=0)), candidates, seeds)
+
+
+def _scored(
+    cfg: Config, fly: Controller, candidates: FloatArray, seeds: list[int]
+) -> tuple[FloatArray, FloatArray]:
+    """Mean return and arrival per candidate of ``fly``, which flies candidate p on flocks
+    ``p·S … p·S + S − 1``."""
     p, s = candidates.shape[0], len(seeds)
-    result = evaluate(cfg, per_flock(np.repeat(candidates, s, axis=0)), seeds * p)
+    result = evaluate(cfg, fly, seeds * p)
     ret = np.array([r["return"] for r in result.rows]).reshape(p, s).mean(axis=1)
     arr = np.array([r["arrival_fraction"] for r in result.rows]).reshape(p, s).mean(axis=1)
     return ret, arr
@@ -139,6 +151,50 @@ def tune(
     """
     search = _cmaes if cfg.baseline.tuner == "cmaes" else _cross_entropy
     return search(cfg, on_round, _Board(cfg, scorer))
+
+
+def feedback_rounds(cfg: Config) -> int:
+    """Rounds of a feedback tune: ``baseline.feedback_budget`` in rounds of
+    ``baseline.feedback_population``, rounded up."""
+    b = cfg.baseline
+    return math.ceil(b.feedback_budget / b.feedback_population)
+
+
+def tune_feedback(
+    cfg: Config,
+    gains: Sequence[float],
+    on_round: Callable[[int, int, Candidate], None] | None = None,
+    scorer: Scorer | None = None,
+) -> TuneResult:
+    """Search the state-feedback law (``flockctl.baselines.feedback``) with CMA-ES, started
+    at constant ``gains`` with weights 0: the first candidate *is* that constant law, so the
+    winner is never worse on the tuning seeds. Later runs (the budget left once one converged)
+    start there again with a fresh seed. ``scorer`` maps (P, 5 + 5F) laws to returns
+    (default the simulator on the tuning seeds, candidates × seeds batched)."""
+    start = FeedbackLaw.start(cfg, gains).vector
+    b = cfg.baseline
+    seeds = seeds_from(b.tune_seed_offset, b.tune_seeds)
+
+    def fly(laws: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return _scored(cfg, per_flock_law(cfg, np.repeat(laws, len(seeds), axis=0)), laws, seeds)
+
+    space = Space(start, N_GAINS, lambda x: x, lambda _rng: start, sigma=FEEDBACK_SIGMA)
+    board = _Board(cfg, scorer or fly)
+    out = _cmaes(
+        cfg,
+        on_round,
+        board,
+        space,
+        feedback_rounds(cfg),
+        b.feedback_population,
+        b.feedback_patience,
+    )
+    return replace(out, tuner="cmaes-feedback")
+
+
+FEEDBACK_SIGMA = 0.1
+"""CMA-ES's first step for the feedback law, in box units per unit of a feature: a tenth of
+the box, so the first rounds stay near the constant law they start from."""
 
 
 class _Board:
@@ -182,27 +238,60 @@ def _box(cfg: Config) -> tuple[FloatArray, FloatArray]:
     return lo, hi
 
 
+@dataclass(frozen=True)
+class Space:
+    """What CMA-ES searches: vectors of ``dim`` numbers, the first ``bounded`` of them kept in
+    [0, 1], the first run started at ``start``; ``decode`` turns a vector into what the
+    scorer flies, ``restart`` gives a later run its starting point."""
+
+    start: FloatArray
+    bounded: int
+    decode: Callable[[FloatArray], FloatArray]
+    restart: Callable[[np.random.Generator], FloatArray]
+    sigma: float = 0.25
+
+
+def gain_space(cfg: Config) -> Space:
+    """The 5-D gain box scaled to [0, 1]^5, started at ``baseline.gains``, restarted at a
+    uniform point of the box."""
+    lo, hi = _box(cfg)
+    span = np.maximum(hi - lo, 1e-12)
+    start = (np.clip(np.asarray(cfg.baseline.gains, dtype=np.float64), lo, hi) - lo) / span
+    return Space(
+        start, N_GAINS, lambda x: lo + x * span, lambda rng: rng.uniform(0.0, 1.0, N_GAINS)
+    )
+
+
 def _cmaes(
-    cfg: Config, on_round: Callable[[int, int, Candidate], None] | None, board: _Board
+    cfg: Config,
+    on_round: Callable[[int, int, Candidate], None] | None,
+    board: _Board,
+    space: Space | None = None,
+    rounds: int | None = None,
+    population: int | None = None,
+    patience: int | None = None,
 ) -> TuneResult:
-    """CMA-ES on the box scaled to [0, 1]^5, restarted while budget is left (see above)."""
+    """CMA-ES on ``space`` (default the gain box), restarted while budget is left (see
+    above)."""
     from cmaes import CMA
 
     b = cfg.baseline
-    lo, hi = _box(cfg)
-    span = np.maximum(hi - lo, 1e-12)
+    space = space or gain_space(cfg)
     rng = np.random.default_rng(cfg.seed)
-    rounds = tune_rounds(cfg)
-    start = (np.clip(np.asarray(b.gains, dtype=np.float64), lo, hi) - lo) / span
+    rounds = tune_rounds(cfg) if rounds is None else rounds
+    population = population or b.tune_population
+    patience = patience or b.tune_patience
+    start = space.start
     k, runs = 0, 0
     run_of_round: list[int] = []  # which run each round belongs to
     stopped: list[bool] = []  # whether each run stopped on its criterion
+    n = space.bounded
     while k < rounds:
         opt = CMA(
-            mean=start,
-            sigma=0.25,
+            mean=start.copy(),
+            sigma=space.sigma,
             seed=int(rng.integers(2**31)),
-            population_size=b.tune_population,
+            population_size=population,
         )
         runs += 1
         stopped.append(False)
@@ -210,14 +299,15 @@ def _cmaes(
         while k < rounds:
             xs = np.array([opt.ask() for _ in range(opt.population_size)])
             if k == 0:
-                xs[0] = start  # baseline.gains in round 1
+                xs[0] = start  # the search's first candidate is its start
             # Good gains sit on the box's edges (K_c = 0): a sample outside flies its nearest
             # point of the box and is told that point's return less the squared distance
             # (scaled to the spread of returns this run has seen, so the pull back does not
             # fade as the population closes in), rather than being redrawn until inside,
             # which kept CMA-ES off the edges (at 256 candidates, -245 against CE's -90).
-            inside = np.clip(xs, 0.0, 1.0)
-            ret = board.score(k, lo + inside * span)
+            inside = xs.copy()
+            inside[:, :n] = np.clip(xs[:, :n], 0.0, 1.0)
+            ret = board.score(k, space.decode(inside))
             spread = max(spread, float(np.ptp(ret)))
             outside = ((xs - inside) ** 2).sum(axis=1)
             opt.tell(
@@ -231,10 +321,10 @@ def _cmaes(
                 run_best, stale = float(ret.max()), 0
             else:
                 stale += 1
-            if stale >= b.tune_patience or opt.should_stop():
+            if stale >= patience or opt.should_stop():
                 stopped[-1] = True
                 break
-        start = rng.uniform(0.0, 1.0, N_GAINS)  # the budget left: a fresh point of the box
+        start = space.restart(rng)
     best_run = run_of_round[board.best().round]
     return TuneResult(board.ranked(), board.history, runs - 1, stopped[best_run], "cmaes")
 
@@ -277,14 +367,65 @@ def save_tune(result: TuneResult, run: Path, patience: int = 5) -> None:
     write_json(run / "search.json", result.summary(patience))
 
 
+def feedback_names(cfg: Config) -> tuple[str, ...]:
+    """The leaderboard's names of a law's parameters: ``c.K_a`` …, then ``w.K_a.distance`` …"""
+    from flockctl.baselines.feedback import features_of
+    from flockctl.sim import SimParams
+
+    feats = features_of(SimParams.from_config(cfg))
+    return (*(f"c.{g}" for g in GAIN_NAMES), *(f"w.{g}.{f}" for g in GAIN_NAMES for f in feats))
+
+
+def save_feedback(
+    result: TuneResult, cfg: Config, run: Path, start: dict[str, object]
+) -> FeedbackLaw:
+    """``feedback_leaderboard.csv`` (every law, best first), ``feedback.json`` (the winner,
+    its tuning return and where it started: ``start``) and the search under ``search.json``'s
+    ``feedback``; returns the winner."""
+    names = feedback_names(cfg)
+    rows = [c.as_row(names) for c in result.leaderboard]
+    header = list(rows[0])
+    lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
+    (run / "feedback_leaderboard.csv").write_text("\n".join(lines) + "\n")
+    law = FeedbackLaw.from_vector(cfg, result.best.gains)
+    write_json(
+        run / "feedback.json",
+        {
+            **law.as_dict(),
+            "mean_return": result.best.mean_return,
+            "arrival_fraction": result.best.arrival,
+            "start": start,
+        },
+    )
+    searched = read_json(run / "search.json")
+    summary = searched if isinstance(searched, dict) else {}
+    write_json(
+        run / "search.json",
+        {**summary, "feedback": result.summary(cfg.baseline.feedback_patience)},
+    )
+    return law
+
+
 @dataclass(frozen=True)
 class TuneOutcome:
     """A tune run: the search, its winner on the evaluation seeds, and ``baseline.gains``
     on the same seeds."""
 
     search: TuneResult
+    """The constant tune (``search.best.gains``), this run's or the one it started from."""
     winner: EvalResult
+    """The constant winner, or under ``baseline.law=feedback`` the feedback law."""
     reference: Reference
+    """``baseline.gains`` on the same seeds, or under ``feedback`` the tuned constant."""
+    feedback: TuneResult | None = None
+    law: FeedbackLaw | None = None
+
+
+def tune_rounds_total(cfg: Config, started: bool = False) -> int:
+    """Rounds a tune run searches: the constant tune's (none when ``started`` from another
+    tune), then under ``baseline.law=feedback`` the feedback law's."""
+    constant_rounds = 0 if started else tune_rounds(cfg)
+    return constant_rounds + (feedback_rounds(cfg) if cfg.baseline.law == "feedback" else 0)
 
 
 def tune_run(
@@ -292,19 +433,75 @@ def tune_run(
     run: Path,
     on_round: Callable[[int, int, Candidate], None] | None = None,
     on_episode: Callable[[int], None] | None = None,
+    start: Path | None = None,
 ) -> TuneOutcome:
-    """Search the best constant gains on the tuning seeds, then evaluate the winner and
-    ``baseline.gains`` on the evaluation seeds; files in ``run`` (``save_tune``)."""
+    """Search the best constant gains on the tuning seeds (or take them from the tune run
+    ``start``), then under ``baseline.law=feedback`` the feedback law from them; evaluate the
+    winner on the evaluation seeds beside ``baseline.gains`` (constant) or the tuned constant
+    (feedback); files in ``run`` (``save_tune``, ``save_feedback``)."""
+    total = tune_rounds_total(cfg, start is not None)
     with running(run):
-        search = tune(cfg, on_round)
-        save_tune(search, run, cfg.baseline.tune_patience)
-        won = evaluate_gains(cfg, search.best.gains, run, on_episode)
-        ref = reference(cfg, won, cfg.baseline.gains)
+        if start is None:
+            search = tune(cfg, on_round and (lambda k, _n, c: on_round(k, total, c)))
+            save_tune(search, run, cfg.baseline.tune_patience)
+        else:
+            search = _adopt(cfg, start, run)
+        if cfg.baseline.law == "constant":
+            won = evaluate_gains(cfg, search.best.gains, run, on_episode)
+            ref = reference(cfg, won, cfg.baseline.gains)
+            save_metrics(
+                run,
+                f"{cfg.experiment}/tuned",
+                won,
+                gains=list(search.best.gains),
+                reference=ref.as_dict(),
+            )
+            return TuneOutcome(search, won, ref)
+        done = len(search.history) if start is None else 0
+        gains = search.best.gains
+        fb = tune_feedback(cfg, gains, on_round and (lambda k, _n, c: on_round(done + k, total, c)))
+        origin = str(start) if start is not None else "this run's constant tune"
+        law = save_feedback(
+            fb,
+            cfg,
+            run,
+            {"gains": list(gains), "source": origin, "mean_return": search.best.mean_return},
+        )
+        won = evaluate_gains(cfg, gains, run, on_episode, law.controller(cfg))
+        ref = reference(cfg, won, gains, f"tuned constant ({origin})")
+        base = reference(cfg, won, cfg.baseline.gains)
         save_metrics(
             run,
-            f"{cfg.experiment}/tuned",
+            f"{cfg.experiment}/feedback",
             won,
-            gains=list(search.best.gains),
+            gains=list(gains),
+            law=law.as_dict(),
             reference=ref.as_dict(),
+            baseline_reference=base.as_dict(),
         )
-    return TuneOutcome(search, won, ref)
+    return TuneOutcome(search, won, ref, fb, law)
+
+
+def _adopt(cfg: Config, start: Path, run: Path) -> TuneResult:
+    """The constant tune of run ``start`` (checked to be of this world), its
+    ``best_gains.json`` and ``search.json`` copied into ``run`` so the run stands alone."""
+    from flockctl.baselines.constant import tuned_gains
+
+    gains, source = tuned_gains(start, cfg)
+    folder = start if start.is_dir() else start.parent
+    best = read_json(folder / "best_gains.json")
+    write_json(
+        run / "best_gains.json", {**(best if isinstance(best, dict) else {}), "from": source}
+    )
+    searched = folder / "search.json"
+    summary = read_json(searched) if searched.is_file() else {}
+    summary = (
+        {k: v for k, v in summary.items() if k != "feedback"} if isinstance(summary, dict) else {}
+    )
+    write_json(run / "search.json", {**summary, "constant_from": source})
+    ret = float(best.get("mean_return", float("nan"))) if isinstance(best, dict) else float("nan")
+    history = [float(h) for h in summary.get("best_so_far", [])] if summary else []
+    cand = Candidate(0, gains, ret, float("nan"))
+    return TuneResult(
+        [cand], history, int(summary.get("restarts", 0)), bool(summary.get("converged")), "cmaes"
+    )

@@ -12,6 +12,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -25,7 +26,9 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from flockctl.measure.stats import CI_METHOD, Summary
+from flockctl.measure.evaluation import EvalResult, Reference
+from flockctl.measure.metrics import paired_difference
+from flockctl.measure.stats import CI_METHOD, Summary, share_two_way
 from flockctl.runs import Status
 
 console = Console()
@@ -154,6 +157,21 @@ def paired_line(what: str, diff: Summary) -> str:
     else:
         verdict = "no significant difference: the interval includes 0"
     return f"{what}: {diff.mean:+.4g} [{diff.low:+.4g}, {diff.high:+.4g}] per seed ({verdict})"
+
+
+def headroom_line(result: EvalResult, constant: Reference, feedback: Reference) -> str:
+    """The headroom of a world (feedback law − tuned constant, paired on the same seeds) and,
+    where its interval excludes 0, the share of it ``result`` takes:
+    (learned − constant) / (feedback − constant), with its bootstrap interval."""
+    head = paired_difference(feedback.result.rows, constant.result.rows)
+    line = paired_line("headroom (feedback law − tuned constant)", head).replace(" per seed", "")
+    if not (head.excludes_zero and head.low is not None and head.low > 0):
+        return f"{line}: no headroom shown, so no share of it to take"
+    rows = zip(result.rows, constant.result.rows, feedback.result.rows, strict=True)
+    gains = [(r["return"] - c["return"], f["return"] - c["return"]) for r, c, f in rows]
+    gained, room = np.asarray(gains).T
+    share, low, high = share_two_way(gained[None, :], room)
+    return f"{line}; the learner takes {share:.0%} [{low:.0%}, {high:.0%}] of it"
 
 
 def note(message: str) -> None:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from flockctl.baselines.constant import constant_run, new_run
-from flockctl.baselines.tuner import TuneResult, tune_rounds, tune_run
+from flockctl.baselines.constant import constant_run, new_run, tuned_gains
+from flockctl.baselines.tuner import TuneResult, tune_rounds_total, tune_run
 from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,
@@ -83,6 +84,18 @@ def tune(
         int | None, typer.Option("--budget", help="Candidates to evaluate (baseline.tune_budget).")
     ] = None,
     episodes: EpisodesOpt = None,
+    law: Annotated[
+        str | None,
+        typer.Option("--law", help="constant | feedback (sets baseline.law)."),
+    ] = None,
+    start: Annotated[
+        Path | None,
+        typer.Option(
+            "--start",
+            help="With --law feedback: take the constant gains from this tune run of the "
+            "same world instead of tuning them first.",
+        ),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Search the gain box for the best constant gains, then evaluate the winner.
@@ -92,18 +105,28 @@ def tune(
     then the winner and baseline.gains on the evaluation seeds. Saves best_gains.json,
     leaderboard.csv and metrics.json in a run folder.
 
+    With --law feedback, the state-feedback law (docs/model.md §6.1) is tuned next, started
+    at the tuned constant gains (or those of --start), and evaluated beside them:
+    feedback.json and feedback_leaderboard.csv join the constant tune's files.
+
     Example: flockctl baseline tune --budget 512
+    Example: flockctl baseline tune scenario=nofly --law feedback
     """
     extra = episodes_override(episodes)
     extra += [f"baseline.tune_budget={budget}"] if budget is not None else []
+    extra += [f"baseline.law={law}"] if law is not None else []
     cfg, source = load(conf, [*(overrides or []), *extra])
+    if start is not None:
+        if cfg.baseline.law != "feedback":
+            raise typer.BadParameter("--start serves --law feedback only", param_hint="--start")
+        tuned_gains(start, cfg)  # a tune of this world, before the run folder exists
     run, warnings = new_run("tune", cfg, source)
     for w in warnings:
         note(f"warning: {w}")
     announce_compilation()
-    rounds = tune_rounds(cfg)
+    rounds = tune_rounds_total(cfg, start is not None)
     with progress_bar("search rounds", rounds, quiet=as_json) as advance:
-        out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k))
+        out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k), start=start)
     best = out.search.best
     if as_json:
         emit_json(
@@ -114,8 +137,33 @@ def tune(
                 "search": out.search.summary(cfg.baseline.tune_patience),
                 "metrics": summaries(out.winner.aggregates),
                 "reference": out.reference.as_dict(),
+                **(
+                    {
+                        "law": out.law.as_dict(),
+                        "feedback_search": out.feedback.summary(cfg.baseline.feedback_patience),
+                    }
+                    if out.law is not None and out.feedback is not None
+                    else {}
+                ),
             }
         )
+        return
+    if out.law is not None and out.feedback is not None:
+        show(
+            metrics_table(
+                "feedback law vs the tuned constant gains on the evaluation seeds",
+                [
+                    ("feedback law", out.winner.aggregates),
+                    (
+                        f"tuned {[round(g, 3) for g in best.gains]}",
+                        out.reference.result.aggregates,
+                    ),
+                ],
+            )
+        )
+        typer.echo(paired_line("feedback − tuned constant, return", out.reference.difference))
+        typer.echo(search_line(out.feedback, cfg.baseline.feedback_patience, "feedback law"))
+        typer.echo(f"run folder: {run}")
         return
     show(
         metrics_table(
@@ -131,7 +179,7 @@ def tune(
     typer.echo(f"run folder: {run}")
 
 
-def search_line(search: TuneResult, patience: int) -> str:
+def search_line(search: TuneResult, patience: int, what: str = "") -> str:
     """How the search went, in one line: converged or still improving when it stopped."""
     rounds = len(search.history)
     gain = search.gain_over(patience)
@@ -141,8 +189,10 @@ def search_line(search: TuneResult, patience: int) -> str:
         how = f"converged ({search.restarts} restart{'s' if search.restarts != 1 else ''})"
     else:
         how = "did not converge: raise --budget"
-    last = f"its last {patience} rounds gained {gain:+.3g}"
-    return f"search: {search.tuner}, {rounds} rounds, {how}; {last}"
+    span = f"its last {patience} rounds" if rounds > patience else f"its {rounds} rounds"
+    last = f"{span} gained {gain:+.3g}"
+    head = f"search{f' ({what})' if what else ''}: {search.tuner}"
+    return f"{head}, {rounds} rounds, {how}; {last}"
 
 
 def register(parent: typer.Typer) -> None:

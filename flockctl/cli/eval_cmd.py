@@ -17,6 +17,7 @@ from flockctl.cli._common import (
 )
 from flockctl.cli._report import (
     emit_json,
+    headroom_line,
     metrics_table,
     note,
     paired_line,
@@ -91,6 +92,7 @@ def command(
                 "deterministic": ev.deterministic,
                 "metrics": summaries(ev.result.aggregates),
                 "reference": ev.reference.as_dict(),
+                **({"feedback": ev.feedback.as_dict()} if ev.feedback is not None else {}),
                 "other": {
                     "deterministic": not ev.deterministic,
                     "metrics": summaries(ev.other.aggregates),
@@ -111,6 +113,11 @@ def command(
                     ev.result.aggregates,
                 ),
                 (f"{what} {gains}", ev.reference.result.aggregates),
+                *(
+                    [("feedback law (tuned)", ev.feedback.result.aggregates)]
+                    if ev.feedback is not None
+                    else []
+                ),
                 (
                     f"agent ({'sampled' if ev.deterministic else 'mean action'}, not compared)",
                     ev.other.aggregates,
@@ -119,6 +126,9 @@ def command(
         )
     )
     typer.echo(paired_line(f"return − {what}", diff))
+    if ev.feedback is not None:
+        typer.echo(paired_line("return − feedback law", ev.feedback.difference))
+        typer.echo(headroom_line(ev.result, ev.reference, ev.feedback))
     typer.echo(f"metrics: {ev.folder / 'metrics.json'}")
 
 

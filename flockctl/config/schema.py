@@ -493,12 +493,14 @@ class AgentConfig(Strict):
     """Torch intra-op threads [-]."""
     params: dict[str, AgentParam] = Field(default_factory=dict)
     """Extra keyword arguments of the SB3 algorithm constructor (e.g. n_steps)."""
-    init_gains: Literal["baseline", "center", "reference"] = "baseline"
+    init_gains: Literal["baseline", "center", "reference", "feedback"] = "baseline"
     """Initial mean action: baseline.gains (a schedule that starts at the classical law, the
     output layer's weights at 1 %), the centre of the gain box, or ``reference``: exactly the
     gains the run is compared with (the tune given by ``train --against``, a sweep cell's
     tune, else baseline.gains), the output layer's weights at zero, so the start is the
-    static law itself for every observation."""
+    static law itself for every observation; or ``feedback``: the actor fitted to the
+    feedback law of the tune given by ``train --against`` (``baseline tune --law feedback``,
+    docs/model.md §5), by regression on the law's own states."""
     log_std_init: float | None = Field(default=-1.0, ge=-10, le=2)
     """Initial log standard deviation of the Gaussian policy (PPO, A2C, SAC) [-]; null keeps
     the algorithm's default."""
@@ -614,6 +616,16 @@ class BaselineConfig(Strict):
     """Tuning: episodes per candidate (seeds tune_seed_offset + k) [-]."""
     tune_seed_offset: Int = Field(default=30_000, ge=0)
     """Tuning: first seed of the tuning episodes, apart from the evaluation seeds [-]."""
+    law: Literal["constant", "feedback"] = "constant"
+    """What ``baseline tune`` tunes: the constant gains, or after them the state-feedback law
+    (gains affine in a few per-drone features, docs/model.md §6.1) started at them."""
+    feedback_budget: Int = Field(default=640, ge=1)
+    """Tuning, feedback law: laws evaluated in all (rounded up to whole rounds) [-]."""
+    feedback_population: Int = Field(default=16, ge=2)
+    """Tuning, feedback law: laws per round of CMA-ES, batched together [-]."""
+    feedback_patience: Int = Field(default=10, ge=1)
+    """Tuning, feedback law: a run has converged when its best gained less than
+    tune_tolerance in this many rounds (30 parameters move slower than 5) [-]."""
 
 
 class AuditConfig(Strict):

@@ -235,6 +235,13 @@ def check_params(cfg: Config) -> None:
         "verbose",
         "tensorboard_log",
     }
+    if cfg.agent.init_gains == "feedback" and not (
+        cfg.agent.algo in ("ppo", "a2c") and cfg.agent.squashed
+    ):
+        raise ConfigError(
+            "agent.init_gains=feedback fits PPO's or A2C's squashed actor "
+            "(agent.distribution=squashed)"
+        )
     if cfg.agent.distribution == "squashed" and cfg.agent.params.get("use_sde"):
         raise ConfigError(
             "agent.params.use_sde: gSDE brings its own distribution; "
@@ -304,7 +311,7 @@ def build_model(
     scale = GainScale(cfg.env.action.low, cfg.env.action.high)
     if cfg.agent.init_gains == "baseline":
         start_at(model, cfg.baseline.gains, scale)
-    elif cfg.agent.init_gains == "reference":
+    elif cfg.agent.init_gains in ("reference", "feedback"):  # feedback: then fitted to it
         start_at(model, reference or tuple(cfg.baseline.gains), scale, exact=True)
     return model
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from flockctl.baselines.constant import tuned_gains
+from flockctl.baselines.feedback import feedback_reference, tuned_law
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
 from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
@@ -48,6 +49,8 @@ class RunEvaluation:
     other: EvalResult
     """The same policy the other way, on the same seeds: sampled beside the mean action (or
     the mean beside sampled), so the law training flew is seen beside the one judged."""
+    feedback: Reference | None = None
+    """The feedback law of ``against`` on the same seeds, when that tune has one."""
 
 
 def checkpoint_path(run: Path, which: str) -> Path:
@@ -83,6 +86,8 @@ def evaluate_run(
     )
     path = checkpoint_path(run, checkpoint)
     cfg = fit_observation(cfg, path)
+    if against is not None:
+        tuned_law(against, cfg)  # its layout and numbers checked before any work
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     load_weights(model, path, cfg)
     large = budget.recording(cfg)
@@ -103,6 +108,7 @@ def evaluate_run(
         on_episode_end=on_episode,
     )
     ref = reference(cfg, result, gains, source)
+    above = feedback_reference(cfg, result, against)
     torch.manual_seed(cfg.eval.seed_offset)
     other = evaluate(cfg, controller(model, cfg, not mean_action), eval_seeds(cfg))
     save_metrics(
@@ -114,10 +120,13 @@ def evaluate_run(
         deterministic=mean_action,
         overrides=list(overrides),
         reference=ref.as_dict(),
+        **({"feedback": above.as_dict()} if above is not None else {}),
         other={
             "deterministic": not mean_action,
             "aggregates": {k: v.as_dict() for k, v in other.aggregates.items()},
             "episodes": other.rows,
         },
     )
-    return RunEvaluation(run, handle.status, path, cfg, mean_action, result, ref, folder, other)
+    return RunEvaluation(
+        run, handle.status, path, cfg, mean_action, result, ref, folder, other, above
+    )

@@ -30,6 +30,7 @@ from contextlib import closing
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -37,6 +38,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, KVWriter, Logger, m
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from flockctl.baselines.constant import tuned_gains
+from flockctl.baselines.feedback import FeedbackLaw, feedback_reference, tuned_law
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
 from flockctl.learn.agents import (
@@ -69,6 +71,7 @@ from flockctl.runs import (
     create_run,
     locked,
     mcap_metadata,
+    read_json,
     running,
     save_metrics,
     update_info,
@@ -95,6 +98,8 @@ class TrainOutcome:
     final: EvalResult
     reference: Reference
     stop: Stop
+    feedback: Reference | None = None
+    """The feedback law of the tune compared with (``against``), when it has one."""
 
 
 def preflight(cfg: Config) -> list[str]:
@@ -138,16 +143,56 @@ def _model(cfg: Config, run: Path, reference: tuple[float, ...] | None = None) -
 def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
     """Train ``cfg.agent`` from scratch in ``run`` (made by ``new_run``); the final
     evaluation is compared with ``baseline.gains``, or with a tune run's best gains
-    (``against``, its folder or ``best_gains.json``), on the same seeds."""
+    (``against``, its folder or ``best_gains.json``), on the same seeds, and with the tune's
+    feedback law when it has one. Under ``agent.init_gains=feedback`` the policy is first
+    fitted to that law (``flockctl.learn.imitation``)."""
     gains = _reference_gains(cfg, against)
-    with running(run, agent_arguments=model_arguments(cfg, _slots(cfg))):
-        return _learn(cfg, run, _model(cfg, run, gains[0]), None, gains)
+    law = start_law(cfg, against)
+    with running(
+        run,
+        agent_arguments=model_arguments(cfg, _slots(cfg)),
+        **({"against": str(against)} if against is not None else {}),
+    ):
+        model = _model(cfg, run, gains[0])
+        if law is not None:
+            from flockctl.learn.imitation import fit_start
+
+            update_info(run, start_fit={"law": law[1], **fit_start(model, cfg, law[0]).as_dict()})
+        return _learn(cfg, run, model, None, gains, against)
+
+
+def start_law(cfg: Config, against: Path | None) -> tuple[FeedbackLaw, str] | None:
+    """The feedback law ``agent.init_gains=feedback`` starts at (the tune ``against``'s),
+    checked before any work; None under any other start."""
+    if cfg.agent.init_gains != "feedback":
+        return None
+    found = tuned_law(against, cfg) if against is not None else None
+    if found is None:
+        raise ConfigError(
+            "agent.init_gains=feedback starts at a tuned feedback law: give --against a tune "
+            "run made with baseline tune --law feedback"
+        )
+    return found
+
+
+def check_against(cfg: Config, against: Path) -> None:
+    """Refuse a tune ``against`` that cannot serve ``cfg`` (another world, a layout its
+    feedback law does not read, numbers that are not a law) before any work."""
+    _reference_gains(cfg, against)
+    tuned_law(against, cfg)
+    start_law(cfg, against)
 
 
 def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ...], str]:
     if against is None:
         return tuple(cfg.baseline.gains), "baseline.gains"
     return tuned_gains(against, cfg)
+
+
+def recorded_against(run: Path) -> Path | None:
+    """The tune a training run was compared with (``run.json``'s ``against``), if any."""
+    value = read_json(run / "run.json").get("against")
+    return Path(value) if isinstance(value, str) else None
 
 
 @dataclass(frozen=True)
@@ -203,6 +248,7 @@ def resume(
     Run.open(run)  # a folder that is a run, before its lock is taken
     with locked(run):  # taken before the checks: a second resume writes nothing
         plan = plan_resume(run, overrides)
+        against = against if against is not None else recorded_against(run)
         gains = _reference_gains(plan.cfg, against)
         if on_ready is not None:
             on_ready(plan)
@@ -219,7 +265,7 @@ def resume(
         with running(
             run, resumes=resumes, agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))
         ):
-            return _learn(plan.cfg, run, plan.model, plan.steps, gains)
+            return _learn(plan.cfg, run, plan.model, plan.steps, gains, against)
 
 
 def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = None) -> TrainOutcome:
@@ -327,6 +373,7 @@ def _learn(
     model: BaseAlgorithm,
     resumed_from: int | None,
     against: tuple[tuple[float, ...], str],
+    tune: Path | None = None,
 ) -> TrainOutcome:
     """The learning loop with its callbacks, then ``final.zip`` and the final evaluation
     beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
@@ -382,6 +429,8 @@ def _learn(
             metadata=meta,
         )
         ref = reference(cfg, final, against[0], against[1])
+        above = feedback_reference(cfg, final, tune)
+        higher: dict[str, Any] = {"feedback": above.as_dict()} if above is not None else {}
         ended: Ended = "cap" if evaluations.plateau_at is None else "plateau"
         ending = Stop.of(cfg.train, evaluations.returns, model.num_timesteps, ended)
         save_metrics(
@@ -394,5 +443,6 @@ def _learn(
             selection=_selection(chosen, model.num_timesteps, evaluations, final),
             reference=ref.as_dict(),
             stop=ending.as_dict(),
+            **higher,
         )
-    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref, ending)
+    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref, ending, above)

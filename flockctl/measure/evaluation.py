@@ -96,6 +96,9 @@ class Reference:
     """Per-seed return of the evaluation minus the reference's."""
     source: str = ""
     """Where the gains came from (``baseline.gains``, a tune run's ``best_gains.json``)."""
+    law: Mapping[str, Any] | None = None
+    """A state-feedback law's parameters (``feedback.json``) when the reference is one;
+    ``gains`` are then its constant part."""
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form, as ``metrics.json`` stores it (the per-episode rows included, so a
@@ -103,6 +106,7 @@ class Reference:
         return {
             "gains": list(self.gains),
             "source": self.source,
+            **({"law": dict(self.law)} if self.law is not None else {}),
             "aggregates": {k: v.as_dict() for k, v in self.result.aggregates.items()},
             "return_difference": self.difference.as_dict(),
             "episodes": self.result.rows,
@@ -187,11 +191,21 @@ def _step_metrics(acc: EpisodeMetrics, b: int) -> dict[str, float]:
 
 
 def reference(
-    cfg: Config, result: EvalResult, gains: Sequence[float], source: str = "baseline.gains"
+    cfg: Config,
+    result: EvalResult,
+    gains: Sequence[float],
+    source: str = "baseline.gains",
+    law: tuple[Controller, Mapping[str, Any]] | None = None,
 ) -> Reference:
-    """Constant ``gains`` on the seeds of ``result``, and the paired difference of returns
-    (``result`` − reference)."""
-    ref = evaluate(cfg, constant(gains), [r["seed"] for r in result.rows])
+    """Constant ``gains`` — or ``law`` (its controller and parameters), a state-feedback law
+    whose constant part is ``gains`` — on the seeds of ``result``, and the paired difference
+    of returns (``result`` − reference)."""
+    fly = constant(gains) if law is None else law[0]
+    ref = evaluate(cfg, fly, [r["seed"] for r in result.rows])
     return Reference(
-        tuple(float(g) for g in gains), ref, paired_difference(result.rows, ref.rows), source
+        tuple(float(g) for g in gains),
+        ref,
+        paired_difference(result.rows, ref.rows),
+        source,
+        None if law is None else law[1],
     )

@@ -92,6 +92,27 @@ def two_way(
     return _percentiles(statistic(resampled.reshape(RESAMPLES, runs * tasks)))
 
 
+def share_two_way(
+    gained: FloatArray, headroom: FloatArray, seed: int = 0
+) -> tuple[float, float, float]:
+    """mean(gained) / mean(headroom) for a (training seeds × episodes) matrix ``gained`` and
+    the per-episode ``headroom`` (episodes,) on the same episodes, with the two-way interval
+    of ``two_way``: whole seeds and whole episodes resampled, the episodes drawn alike for
+    both."""
+    m = np.asarray(gained, dtype=np.float64)
+    h = np.asarray(headroom, dtype=np.float64)
+    value = float(m.mean() / h.mean())
+    runs, tasks = m.shape
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(0, runs, size=(RESAMPLES, runs))
+    cols = rng.integers(0, tasks, size=(RESAMPLES, tasks))
+    num = m[rows[:, :, None], cols[:, None, :]].mean(axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = num / h[cols].mean(axis=1)
+    low, high = _percentiles(ratios[np.isfinite(ratios)])
+    return value, low, high
+
+
 @dataclass(frozen=True)
 class Summary:
     """A metric over episodes (or seeds): mean, IQM, standard deviation, bootstrap interval.

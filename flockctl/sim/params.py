@@ -257,6 +257,16 @@ class SimParams:
         per_mate = 1.0 / (e.tile_share - 1) if e.tile_share > 1 else 0.0
         return 1.0 / v_ref, 1.0 / r_p, 1.0 / e.width, 1.0 / e.height, 1.0 / self.h, per_mate
 
+    def column_scales(self) -> dict[str, float]:
+        """The factor of every scale name of ``flockctl.sim.layout.SCALES``, as the
+        observation applies it (the first six 1 when ``env.obs.normalize`` is off)."""
+        main = self.obs_scales() if self.env.obs.normalize else (1.0,) * 6
+        names = ("velocity", "cohesion", "x", "y", "diagonal", "count")
+        features = dict(
+            zip(("range", "beam", "wind", "window"), self.feature_scales(), strict=True)
+        )
+        return {"one": 1.0, **dict(zip(names, main, strict=True)), **features}
+
     def feature_scales(self) -> tuple[float, float, float, float]:
         """Factors (range, beam, wind, window) of the obstacle, beam and wind features of
         docs/model.md §11 and of the stall feature (§4.1), applied whether or not the rest is

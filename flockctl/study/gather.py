@@ -41,7 +41,7 @@ import numpy as np
 
 from flockctl.config import ConfigError
 from flockctl.learn.stopping import Stop, eval_curve
-from flockctl.measure.stats import Summary, bootstrap, iqm_rows
+from flockctl.measure.stats import Summary, bootstrap, iqm_rows, share_two_way
 from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
@@ -77,6 +77,9 @@ class SeedRun:
     source: str
     stop: Stop
     """How its training ended: plateaued, or at the cap ``train.total_timesteps``."""
+    feedback: dict[str, list[float]] | None = None
+    """Per-episode values of the cell's tuned feedback law on the same seeds, when its tune
+    has one (docs/model.md §6.1)."""
 
 
 @dataclass
@@ -99,6 +102,34 @@ class CellReport:
     reward: str = ""
     """The reward the cell trained under: preset, the flocking term's normaliser (and its
     cut, docs/model.md §3.1) and N, e.g. ``delivery, r_f over others, N = 9``."""
+    feedback: dict[str, Summary] = field(default_factory=dict)
+    """The tuned feedback law's metrics (empty when the cell's tune has none)."""
+    headroom: Summary | None = None
+    """Feedback law − tuned constant, paired per episode: what a schedule of the law's family
+    gains here."""
+    above_feedback: Summary | None = None
+    """Learned − feedback law, paired (training seeds × episodes)."""
+    share: tuple[float, float, float] | None = None
+    """Where the headroom's interval lies above 0: (learned − tuned) / headroom and its
+    two-way interval, the share of the headroom the learner takes."""
+
+    @property
+    def verdict(self) -> str:
+        """Between the two yardsticks: ``no headroom`` (the feedback law's gain over the
+        tuned constant has an interval that includes 0 or lies below), ``learner beats the
+        feedback law``, or ``headroom: learner takes X %``; with the constant-law verdict's
+        contact rule and seed count. Without a feedback law, the constant-law ``winner``."""
+        if self.headroom is None:
+            return self.winner
+        if len(self.runs) < 2:
+            return ONE_SEED
+        above = self.above_feedback
+        if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
+            return MORE_CONTACT if self.contact_rose() else "learner beats the feedback law"
+        h = self.headroom
+        if not (h.excludes_zero and h.low is not None and h.low > 0) or self.share is None:
+            return "no headroom"
+        return f"headroom: learner takes {self.share[0]:.0%}"
 
     @property
     def at_cap(self) -> int:
@@ -215,9 +246,24 @@ def seed_run(run: Path) -> SeedRun:
             gains=tuple(float(g) for g in ref.get("gains", ())),
             source=str(ref.get("source", "")),
             stop=Stop.read(m.get("stop"), int(m.get("timesteps", 0))),
+            feedback=_feedback_values(m, learned),
         )
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None
+
+
+def _feedback_values(
+    metrics: dict[str, Any], learned: Sequence[dict[str, Any]]
+) -> dict[str, list[float]] | None:
+    """The feedback law's per-episode values in ``metrics.json`` (None without one); its
+    seeds must be the learned run's."""
+    above = metrics.get("feedback")
+    if not isinstance(above, dict):
+        return None
+    rows = above.get("episodes", [])
+    if [r["seed"] for r in rows] != [r["seed"] for r in learned]:
+        raise RunError("its feedback law was not flown on the evaluation seeds")
+    return {k: _values(rows, k) for k in EPISODE_METRICS}
 
 
 def _cell_of_run(run: Path) -> tuple[str, str]:
@@ -305,7 +351,25 @@ def cell_report(name: str, runs: list[SeedRun]) -> CellReport:
         arrived = _matrix(runs_, side, "arrival_fraction")
         if np.isfinite(arrived).all():
             rep.stranded[side] = (int((arrived < 1.0).sum()), int(arrived.size))
+    if all(r.feedback is not None for r in rep.runs):
+        _between_yardsticks(rep, learned, tuned)
     return rep
+
+
+def _between_yardsticks(rep: CellReport, learned: np.ndarray, tuned: np.ndarray) -> None:
+    """The feedback law's columns of a cell: its metrics, the headroom over the tuned
+    constant, learned − feedback, and the share of the headroom the learner takes."""
+    first = rep.runs[0].feedback
+    assert first is not None
+    for key in EPISODE_METRICS:
+        values = first[key]
+        rep.feedback[key] = Summary.of(values) if np.isfinite(values).all() else Summary.of([])
+    above = np.array([r.feedback["return"] for r in rep.runs if r.feedback], dtype=np.float64)
+    rep.headroom = Summary.of(list(above[0] - tuned[0]))
+    rep.above_feedback = Summary.of_matrix(learned - above)
+    h = rep.headroom
+    if h.excludes_zero and h.low is not None and h.low > 0:
+        rep.share = share_two_way(learned - tuned, above[0] - tuned[0])
 
 
 def _reward_of(run: Path) -> str:

@@ -98,6 +98,7 @@ def markdown(report: Report) -> str:
             f"{_share(c.stranded.get('learned'))} | {_share(c.stranded.get('tuned'))} |"
         )
     lines += tail
+    lines += _yardsticks(report)
     lines += ["", "Tuned constant gains per cell (K_a, K_s, K_al, K_c, K_d):", ""]
     for c in report.cells:
         r = c.runs[0]
@@ -132,6 +133,37 @@ def markdown(report: Report) -> str:
     if report.skipped:
         lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
     return "\n".join(lines) + "\n"
+
+
+def _yardsticks(report: Report) -> list[str]:
+    """The table between the two yardsticks, for the cells whose tune has a feedback law."""
+    cells = [c for c in report.cells if c.headroom is not None]
+    if not cells:
+        return []
+    lines = [
+        "",
+        "## Between the two yardsticks",
+        "",
+        "The tuned feedback law (docs/model.md §6.1) beside the tuned constant law on the same "
+        "episodes. Headroom: feedback − constant, paired; where its interval lies above 0, the "
+        "share of it the learner takes, (learned − constant) / headroom, with the two-way "
+        "interval. The verdict: no headroom, the learner's share, or a learner that beats the "
+        "feedback law (with the contact rule above).",
+        "",
+        "| cell | tuned constant | feedback law | headroom (feedback − constant) | "
+        "learned − feedback | share of the headroom | verdict | contact, feedback law "
+        "(collisions / incursions) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        share = f"{c.share[0]:.0%} [{c.share[1]:.0%}, {c.share[2]:.0%}]" if c.share else "–"
+        lines.append(
+            f"| {c.name} | {_ci(c.tuned['return'])} | {_ci(c.feedback['return'])} | "
+            f"{_ci(c.headroom, signed=True)} | {_ci(c.above_feedback, signed=True)} | {share} | "
+            f"{_verdict(c.verdict)} | {_num(c.feedback['collisions'].mean, '.2f')} / "
+            f"{_num(c.feedback['incursions'].mean, '.2f')} |"
+        )
+    return lines
 
 
 def _ended(at_cap: int, trials: int) -> str:
@@ -200,6 +232,14 @@ def rows(report: Report) -> list[dict[str, Any]]:
         for side in ("learned", "tuned"):
             k, n = c.stranded.get(side, (None, None))
             row |= {f"{side}_stranded_episodes": k, f"{side}_episodes": n}
+        if c.headroom is not None:
+            row["verdict"] = c.verdict
+            row["feedback_return_mean"] = c.feedback["return"].mean
+            for name, s in (("headroom", c.headroom), ("above_feedback", c.above_feedback)):
+                if s is not None:
+                    row |= {f"{name}_{k}": v for k, v in s.as_dict().items() if k != "n"}
+            share = c.share or (None, None, None)
+            row |= dict(zip(("share", "share_ci_low", "share_ci_high"), share, strict=True))
         row["tuned_gains"] = " ".join(f"{g:.6g}" for g in c.runs[0].gains)
         row["reward"] = c.reward
         out.append(row)
@@ -247,7 +287,7 @@ def write(report: Report, out: Path) -> list[Path]:
     (out / "report.md").write_text(markdown(report))
     table = rows(report)
     with (out / "results.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in table for k in r)))
         w.writeheader()
         w.writerows(table)
     if report.generalisation:

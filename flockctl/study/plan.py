@@ -25,7 +25,7 @@ from datetime import datetime
 from pathlib import Path
 
 from flockctl.baselines.constant import new_run as new_baseline_run
-from flockctl.config import ConfigSource, compose, display_path
+from flockctl.config import ConfigError, ConfigSource, compose, display_path
 from flockctl.runs import (
     RunError,
     Status,
@@ -201,6 +201,11 @@ def create(
     configs = [compose(conf, p.overrides)[0] for p in points]
     for cfg in configs:
         preflight(cfg)
+        if cfg.agent.init_gains == "feedback" and cfg.baseline.law != "feedback":
+            raise ConfigError(
+                "agent.init_gains=feedback starts each trial at its cell's feedback law: "
+                "set baseline.law=feedback so the cell's tune tunes one"
+            )
     cells: dict[tuple[str, ...], Point] = {}
     for p in points:
         cells.setdefault(p.cell, p)
