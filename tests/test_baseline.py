@@ -64,6 +64,25 @@ def test_cmaes_converges_on_a_known_quadratic_and_restarts_with_the_budget_left(
     assert again.best.gains == result.best.gains  # seeded
 
 
+def test_cmaes_stops_once_a_restart_confirms_its_best_and_records_each_run() -> None:
+    budget = ["baseline.tune_budget=2400", "baseline.tune_population=12"]
+    cfg = load_config(None, [*budget, "baseline.tune_tolerance=1e-6", "seed=3"])
+    result = tune(cfg, scorer=_quadratic)
+    rounds = len(result.history)
+    assert result.converged and rounds < 200  # the budget's 200 rounds were not all needed
+    assert [r for _, _, r in result.runs] and sum(r for _, _, r in result.runs) == rounds
+    best_run = max(range(len(result.runs)), key=lambda i: result.runs[i][0])
+    later = [stopped for _, stopped, _ in result.runs[best_run + 1 :]]
+    assert result.runs[best_run][1] and sum(later) == cfg.baseline.tune_confirm == 1
+    assert result.spread is not None and result.spread >= 0
+    alone = tune(load_config(None, [*budget, "baseline.tune_tolerance=1e-6", "seed=3",
+                                    "baseline.tune_confirm=0"]), scorer=_quadratic)  # fmt: skip
+    assert alone.converged and len(alone.runs) == 1 and alone.spread is None
+    cut = tune(load_config(None, ["baseline.tune_budget=24", "baseline.tune_population=12"]),
+               scorer=_quadratic)  # fmt: skip
+    assert not cut.converged and len(cut.history) == 2  # the budget ended it
+
+
 def test_cmaes_converges_on_a_seeded_world_no_lower_than_the_cross_entropy_method() -> None:
     """The tuning seeds make the objective deterministic: CMA-ES stops on its criterion with
     budget left and ends no lower than the cross-entropy search (benchmarks/tuner.py has the

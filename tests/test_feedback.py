@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import SMOKE, not_one_line_errors, only_run, run_json
+from conftest import SMOKE, fixture_study, not_one_line_errors, only_run, run_json
 from reference import make_sim, pose
 
 from flockctl.baselines.feedback import (
@@ -253,3 +253,50 @@ def test_bad_feedback_inputs_are_one_line_and_write_nothing(
     failures = not_one_line_errors(cli, cases)
     assert not failures, failures
     assert set(runs.iterdir()) == before
+
+
+def _with_yardsticks(
+    folder: Path, root: Path, converged: bool, feedback: list[float] | None
+) -> None:
+    """The fixture study's tune record (``search.json`` beside its gains) and, per trial, the
+    feedback law's episodes in ``metrics.json``."""
+    (root / "search.json").write_text(json.dumps({"converged": converged, "rounds": 9,
+                                                  "runs": [], "restart_spread": None}))  # fmt: skip
+    if feedback is None:
+        return
+    for metrics in folder.glob("trials/*/metrics.json"):
+        m = json.loads(metrics.read_text())
+        rows = [
+            {**r, "return": v} for r, v in zip(m["reference"]["episodes"], feedback, strict=True)
+        ]
+        m["feedback"] = {"gains": [1, 2, 3, 4, 5], "source": "law", "episodes": rows}
+        metrics.write_text(json.dumps(m))
+
+
+def test_report_between_the_two_yardsticks_by_hand(tmp_path: Path) -> None:
+    from flockctl.study.gather import build
+    from flockctl.study.output import markdown, rows
+
+    folder = fixture_study(tmp_path)
+    _with_yardsticks(folder, tmp_path, True, [-85.0, -95.0, -84.0])
+    (cell,) = build([folder]).cells
+    # headroom per episode 7, 6, 6 (learned − tuned over seeds × episodes: 22/9)
+    assert cell.headroom is not None and cell.headroom.mean == pytest.approx(19 / 3)
+    assert cell.share is not None and cell.share[0] == pytest.approx((22 / 9) / (19 / 3))
+    assert cell.verdict == "headroom: learner takes 39%" and cell.tune_converged is True
+    text = markdown(build([folder]))
+    assert "## Between the two yardsticks" in text and "learner takes 39%" in text
+    row = rows(build([folder]))[0]
+    assert row["verdict"] == cell.verdict and row["tune_converged"] is True
+
+
+def test_report_names_no_winner_against_an_unconverged_tune(tmp_path: Path) -> None:
+    from flockctl.study.gather import NOT_CONVERGED, build
+    from flockctl.study.output import markdown
+
+    folder = fixture_study(tmp_path)
+    _with_yardsticks(folder, tmp_path, False, None)
+    (cell,) = build([folder]).cells
+    assert cell.winner == NOT_CONVERGED == cell.verdict
+    text = markdown(build([folder]))
+    assert "the constant tune did not converge" in text and "Between the two" not in text

@@ -78,9 +78,20 @@ class TuneResult:
     restarts: int = 0
     """Runs of the search started after the first converged."""
     converged: bool = False
-    """Whether the run that found the best candidate stopped on its convergence criterion
-    (CMA-ES; the cross-entropy search has none)."""
+    """Whether the search converged (CMA-ES; the cross-entropy search has no criterion): the
+    run that found the best stopped on its criterion, and ``baseline.tune_confirm`` runs
+    after it stopped on theirs without beating it."""
     tuner: str = "ce"
+    runs: list[tuple[float, bool, int]] = field(default_factory=list)
+    """Each run of the search: its best mean return, whether it stopped on its criterion
+    (else the budget cut it), its rounds."""
+
+    @property
+    def spread(self) -> float | None:
+        """How far apart the runs that converged ended: the best of them less the worst
+        (None with fewer than two)."""
+        ends = [b for b, stopped, _ in self.runs if stopped]
+        return max(ends) - min(ends) if len(ends) > 1 else None
 
     @property
     def best(self) -> Candidate:
@@ -101,6 +112,8 @@ class TuneResult:
             "candidates": len(self.leaderboard),
             "restarts": self.restarts,
             "converged": self.converged,
+            "runs": [{"best": b, "converged": c, "rounds": r} for b, c, r in self.runs],
+            "restart_spread": self.spread,
             f"gain_over_last_{patience}_rounds": self.gain_over(patience),
             "best_so_far": self.history,
         }
@@ -285,7 +298,9 @@ def _cmaes(
     k, runs = 0, 0
     run_of_round: list[int] = []  # which run each round belongs to
     stopped: list[bool] = []  # whether each run stopped on its criterion
+    ends: list[tuple[float, bool, int]] = []
     n = space.bounded
+    converged = False
     while k < rounds:
         opt = CMA(
             mean=start.copy(),
@@ -295,7 +310,7 @@ def _cmaes(
         )
         runs += 1
         stopped.append(False)
-        run_best, stale, spread = -np.inf, 0, 1.0
+        run_best, stale, spread, first = -np.inf, 0, 1.0, k
         while k < rounds:
             xs = np.array([opt.ask() for _ in range(opt.population_size)])
             if k == 0:
@@ -324,9 +339,14 @@ def _cmaes(
             if stale >= patience or opt.should_stop():
                 stopped[-1] = True
                 break
+        ends.append((run_best, stopped[-1], k - first))
+        best_run = run_of_round[board.best().round]
+        confirmed = sum(stopped[best_run + 1 :])
+        if stopped[best_run] and confirmed >= b.tune_confirm:
+            converged = True
+            break
         start = space.restart(rng)
-    best_run = run_of_round[board.best().round]
-    return TuneResult(board.ranked(), board.history, runs - 1, stopped[best_run], "cmaes")
+    return TuneResult(board.ranked(), board.history, runs - 1, converged, "cmaes", ends)
 
 
 def _cross_entropy(

@@ -186,7 +186,9 @@ def search_line(search: TuneResult, patience: int, what: str = "") -> str:
     if search.tuner == "ce":
         how = "no convergence criterion (baseline.tuner=cmaes has one)"
     elif search.converged:
-        how = f"converged ({search.restarts} restart{'s' if search.restarts != 1 else ''})"
+        runs = search.restarts + 1
+        apart = f", ending {search.spread:.3g} apart" if search.spread is not None else ""
+        how = f"converged ({runs} run{'s' if runs != 1 else ''}{apart})"
     else:
         how = "did not converge: raise --budget"
     span = f"its last {patience} rounds" if rounds > patience else f"its {rounds} rounds"

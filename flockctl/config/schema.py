@@ -597,8 +597,8 @@ class BaselineConfig(Strict):
     gains: Gains = (5.0, 20.0, 1.0, 0.1, 0.25)
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
     tune_budget: Int = Field(default=512, ge=1)
-    """Tuning: candidate gain vectors evaluated in all (CMA-ES rounds it up to whole
-    rounds) [-]."""
+    """Tuning: candidate gain vectors evaluated at most (CMA-ES rounds it up to whole rounds,
+    and stops sooner once it has converged) [-]."""
     tuner: Literal["cmaes", "ce"] = "cmaes"
     """Tuning: the search, CMA-ES (the ``cmaes`` package, restarted from random points of the
     box once a run converges) or the cross-entropy method."""
@@ -608,10 +608,15 @@ class BaselineConfig(Strict):
     """Tuning, cross-entropy: share of a round's best candidates that shapes the next [-]."""
     tune_patience: Int = Field(default=5, ge=1)
     """Tuning, CMA-ES: a run has converged when its best gained less than tune_tolerance in
-    this many rounds (or CMA-ES's own criteria stop it); the budget left restarts it [-]."""
+    this many rounds (or CMA-ES's own criteria stop it); then a restart from a random point
+    of the box checks it (tune_confirm) [-]."""
     tune_tolerance: float = Field(default=0.1, ge=0)
     """Tuning, CMA-ES: the least gain in mean return over tune_patience rounds that counts
     as progress [return]."""
+    tune_confirm: Int = Field(default=1, ge=0)
+    """Tuning, CMA-ES: the search has converged, and stops before its budget, once the run
+    that found the best stopped on its criterion and this many restarts after it stopped on
+    theirs without beating it [-]."""
     tune_seeds: Int = Field(default=32, ge=1)
     """Tuning: episodes per candidate (seeds tune_seed_offset + k) [-]."""
     tune_seed_offset: Int = Field(default=30_000, ge=0)

@@ -48,6 +48,9 @@ from flockctl.study.plan import STUDY_FILE, Study
 
 ONE_SEED = "one seed"
 """The verdict of a cell of a single training seed."""
+NOT_CONVERGED = "tune not converged"
+"""The verdict of a cell whose constant tune did not converge (its ``search.json``): the
+lower yardstick may still rise, so no winner is named against it."""
 MORE_CONTACT = "more contact"
 """The verdict of a cell whose learned schedule wins on return with collisions or incursions
 risen past ``CONTACT_MARGIN``."""
@@ -80,6 +83,9 @@ class SeedRun:
     feedback: dict[str, list[float]] | None = None
     """Per-episode values of the cell's tuned feedback law on the same seeds, when its tune
     has one (docs/model.md §6.1)."""
+    tune: dict[str, Any] = field(default_factory=dict)
+    """The cell's tune's ``search.json`` (empty when it cannot be read): whether it
+    converged, how far apart its restarts ended, and the feedback law's search."""
 
 
 @dataclass
@@ -119,10 +125,8 @@ class CellReport:
         tuned constant has an interval that includes 0 or lies below), ``learner beats the
         feedback law``, or ``headroom: learner takes X %``; with the constant-law verdict's
         contact rule and seed count. Without a feedback law, the constant-law ``winner``."""
-        if self.headroom is None:
+        if self.headroom is None or self.winner in (ONE_SEED, NOT_CONVERGED):
             return self.winner
-        if len(self.runs) < 2:
-            return ONE_SEED
         above = self.above_feedback
         if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
             return MORE_CONTACT if self.contact_rose() else "learner beats the feedback law"
@@ -130,6 +134,12 @@ class CellReport:
         if not (h.excludes_zero and h.low is not None and h.low > 0) or self.share is None:
             return "no headroom"
         return f"headroom: learner takes {self.share[0]:.0%}"
+
+    @property
+    def tune_converged(self) -> bool | None:
+        """Whether the cell's constant tune converged (None: its record says nothing)."""
+        value = self.runs[0].tune.get("converged")
+        return value if isinstance(value, bool) else None
 
     @property
     def at_cap(self) -> int:
@@ -145,6 +155,8 @@ class CellReport:
         d = self.difference
         if len(self.runs) < 2:
             return ONE_SEED
+        if self.tune_converged is False:
+            return NOT_CONVERGED
         if d is None or not d.excludes_zero or d.low is None:
             return "tie"
         if d.low > 0 and self.contact_rose():
@@ -247,9 +259,23 @@ def seed_run(run: Path) -> SeedRun:
             source=str(ref.get("source", "")),
             stop=Stop.read(m.get("stop"), int(m.get("timesteps", 0))),
             feedback=_feedback_values(m, learned),
+            tune=_search_of(str(ref.get("source", ""))),
         )
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None
+
+
+def _search_of(source: str) -> dict[str, Any]:
+    """The ``search.json`` beside a tune's ``best_gains.json`` (empty if none is readable)."""
+    if not source:
+        return {}
+    folder = Path(source)
+    folder = folder if folder.is_dir() else folder.parent
+    try:
+        data = read_json(folder / "search.json")
+    except RunError:
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def _feedback_values(

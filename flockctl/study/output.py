@@ -18,6 +18,7 @@ from flockctl.study.gather import (
     CONTACT_MARGIN,
     EPISODE_METRICS,
     MORE_CONTACT,
+    NOT_CONVERGED,
     ONE_SEED,
     Report,
 )
@@ -38,6 +39,8 @@ def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
 def _verdict(winner: str) -> str:
     if winner == ONE_SEED:
         return "none: one training seed (the interval holds no seed variance)"
+    if winner == NOT_CONVERGED:
+        return "none: the constant tune did not converge (raise baseline.tune_budget)"
     if winner == MORE_CONTACT:
         floor, share = CONTACT_MARGIN
         return (
@@ -104,7 +107,7 @@ def markdown(report: Report) -> str:
         r = c.runs[0]
         lines.append(
             f"- {c.name}: [{', '.join(f'{g:.3g}' for g in r.gains)}] "
-            f"({_relative(r.source, report.sources)})"
+            f"({_relative(r.source, report.sources)}; {_search(r.tune)})"
         )
     lines += ["", "Reward per cell (the flocking term's normaliser: docs/model.md §3.1):", ""]
     lines += [f"- {c.name}: {c.reward or 'unknown (no saved config)'}" for c in report.cells]
@@ -164,6 +167,24 @@ def _yardsticks(report: Report) -> list[str]:
             f"{_num(c.feedback['incursions'].mean, '.2f')} |"
         )
     return lines
+
+
+def _search(search: dict[str, Any]) -> str:
+    """How a cell's tune went, from its ``search.json``: converged or not, its runs, how far
+    apart those that converged ended; the feedback law's search after it."""
+    if "converged" not in search:
+        return "its search record is missing"
+    runs = len(search.get("runs", [])) or int(search.get("restarts", 0)) + 1
+    spread = search.get("restart_spread")
+    apart = f", ending {spread:.3g} apart" if isinstance(spread, int | float) else ""
+    how = "converged" if search["converged"] else "did not converge"
+    text = (
+        f"{how} in {search.get('rounds', '?')} rounds, {runs} run{'s' if runs != 1 else ''}{apart}"
+    )
+    law = search.get("feedback")
+    if isinstance(law, dict):
+        text += "; feedback law " + ("converged" if law.get("converged") else "did not converge")
+    return text
 
 
 def _ended(at_cap: int, trials: int) -> str:
@@ -240,6 +261,8 @@ def rows(report: Report) -> list[dict[str, Any]]:
                     row |= {f"{name}_{k}": v for k, v in s.as_dict().items() if k != "n"}
             share = c.share or (None, None, None)
             row |= dict(zip(("share", "share_ci_low", "share_ci_high"), share, strict=True))
+        row["tune_converged"] = c.tune_converged
+        row["tune_restart_spread"] = c.runs[0].tune.get("restart_spread")
         row["tuned_gains"] = " ".join(f"{g:.6g}" for g in c.runs[0].gains)
         row["reward"] = c.reward
         out.append(row)
