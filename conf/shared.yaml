@@ -13,3 +13,12 @@ defaults:
 experiment: shared
 env:
   control: shared
+# The policy starts at the task's tuned feedback law (docs/model.md §6.1), fitted by regression,
+# rather than at its tuned constant law: the law is found at the simulator's speed, and in the
+# corridor the learner then reaches in 46 s the return today's constant start reaches at its
+# 6M-step budget (benchmarks/learning_speed.py, README "Time to a return"). Every tune of
+# this experiment therefore tunes the feedback law after the constant one.
+agent:
+  init_gains: feedback
+baseline:
+  law: feedback

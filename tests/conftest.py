@@ -70,6 +70,18 @@ def cli(capsys: pytest.CaptureFixture[str]) -> Any:
     return run
 
 
+@pytest.fixture(scope="session")
+def _session_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("session-runs")
+
+
+@pytest.fixture(autouse=True)
+def _hermetic_runs(_session_runs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No test writes under the checkout's runs/: a test without its own ``runs`` root gets
+    one of the session (where, e.g., a task's cached tune is made once)."""
+    monkeypatch.setenv("FLOCKCTL_RUNS", str(_session_runs))
+
+
 @pytest.fixture
 def runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """An empty runs root (``$FLOCKCTL_RUNS``) for the test."""

@@ -99,8 +99,13 @@ def test_every_group_option_swaps_into_default(group: str, option: str) -> None:
     text = (CONF / group / f"{option}.yaml").read_text()
     preset = yaml.safe_load(text) or {}
     prefix = "" if "# @package _global_" in text else f"{group}."  # a preset of several groups
+    # Keys the default experiment's own file sets win over any group option (its _self_ comes
+    # last), e.g. conf/shared.yaml's agent.init_gains.
+    own = yaml.safe_load((CONF / "shared.yaml").read_text())
+    own = _leaves({k: v for k, v in own.items() if k not in ("defaults", "experiment")}, "")
     for key, value in _leaves(preset, prefix).items():
-        assert _get(cfg, key) == pytest.approx(value), key
+        if key not in own:
+            assert _get(cfg, key) == pytest.approx(value), key
 
 
 def test_experiment_presets() -> None:

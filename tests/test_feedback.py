@@ -240,7 +240,8 @@ def test_bad_feedback_inputs_are_one_line_and_write_nothing(
             ],
             "tuned in another world",
         ),
-        (["train", SMOKE, "agent.init_gains=feedback"], "give --against a tune run"),
+        (["train", SMOKE, "agent.init_gains=feedback", "--untuned"], "give --against a tune run"),
+        (["train", SMOKE, "--untuned", "--against", str(tune)], "drop --against"),
         (
             ["train", SMOKE, "agent.init_gains=feedback", "agent=sac", "--against", str(tune)],
             "squashed actor",

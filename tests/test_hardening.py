@@ -223,7 +223,7 @@ def test_a_full_disk_is_one_line_and_the_run_does_not_stay_running(tmp_path: Pat
     naming the file, exit 1, and the run reads ``failed`` (or ``stale``), never ``running``."""
     env = {**os.environ, "FLOCKCTL_RUNS": str(tmp_path)}
     proc = subprocess.run(
-        [sys.executable, "-m", "flockctl", "train", SMOKE, "train.progress=false"],
+        [sys.executable, "-m", "flockctl", "train", SMOKE, "train.progress=false", "--untuned"],
         cwd=REPO,
         env=env,
         capture_output=True,

@@ -155,3 +155,15 @@ def test_bad_plateau_settings_are_one_line_errors_before_any_work(cli: object, r
     ]
     assert not_one_line_errors(cli, cases) == []
     assert not list(runs.iterdir())
+
+
+def test_evaluations_inside_the_critic_warmup_count_as_the_start() -> None:
+    from flockctl.config.schema import TrainConfig
+    from flockctl.learn.stopping import stops
+
+    rule = {"until": "plateau", "plateau_patience": 3, "plateau_tolerance": 0.5}
+    flat = [-100.0, -100.0, -100.0, -100.0]  # step 0, 500k, 1M, 1.5M
+    assert stops(TrainConfig(**rule, eval_every=500_000), flat)
+    held = TrainConfig(**rule, eval_every=500_000, critic_warmup=1_000_000)
+    assert not stops(held, flat)  # 0, 500k and 1M judged one actor: one evaluation
+    assert stops(held, [*flat, -100.0, -100.0])  # three evaluations after the warm-up

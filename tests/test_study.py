@@ -484,7 +484,7 @@ def test_shared_policies_flown_at_a_larger_n_in_the_swarm_world(cli: Any, runs: 
     assert row["n"] == 40 and row["seconds"] > 0
     assert 0 <= row["arrival"][0] <= 1 and 0 <= row["stranded"][1] <= 1
     own = json.loads(next((folder / "tunes").glob("*/best_gains.json")).read_text())["gains"]
-    tune = next((folder / "report" / "tunes").glob("n40_*"))
+    tune = next((folder / "report" / "tunes").glob("*_n40_constant_*"))
     started = yaml.safe_load((tune / "config.yaml").read_text())["baseline"]["gains"]
     assert started == pytest.approx(own)  # the re-tune starts at the cell's own gains
     assert yaml.safe_load((tune / "config.yaml").read_text())["env"]["n_drones"] == 40

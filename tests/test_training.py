@@ -317,3 +317,27 @@ def test_bad_agent_params_fail_before_a_run_folder_exists(cli: object, runs: Pat
     assert res.code == 2
     assert "agent.params.n_stepz: PPO takes no such argument" in res.err
     assert not list(runs.iterdir())
+
+
+def test_critic_warmup_holds_the_actor_and_trains_the_critic(tmp_path: Path) -> None:
+    import torch
+
+    from flockctl.learn.agents import load_weights
+
+    cfg = load_config(SMOKE, ["train.progress=false", "train.critic_warmup=1000000"])
+    run = training.new_run(cfg, root=tmp_path)
+    training.start(cfg, run)
+    fresh = training._model(cfg, run)  # the start, as built for this seed
+    load_weights(fresh, run / "final.zip", cfg)
+    trained = fresh.policy.state_dict()
+    start = training._model(cfg, run).policy.state_dict()
+    actor = [
+        k for k in start if k.startswith(("mlp_extractor.policy_net", "action_net", "log_std"))
+    ]
+    critic = [k for k in start if k.startswith(("mlp_extractor.value_net", "value_net"))]
+    assert actor and critic
+    assert all(torch.equal(start[k], trained[k]) for k in actor)
+    assert any(not torch.equal(start[k], trained[k]) for k in critic)
+    bad = load_config(SMOKE, ["agent=sac", "train.critic_warmup=10"])
+    with pytest.raises(Exception, match="PPO and A2C only"):
+        training.preflight(bad)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from flockctl.baselines.task import UNSEEN_BY_CONSTANT_GAINS
 from flockctl.config import Config, ConfigError, ConfigSource, compose_saved
 from flockctl.config.schema import gains_problem
 from flockctl.measure.evaluation import (
@@ -79,10 +80,6 @@ def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
                 "(flockctl baseline tune with the same overrides) or drop --against"
             )
     return tuple(float(g) for g in gains), str(file)
-
-
-UNSEEN_BY_CONSTANT_GAINS = ("control", "obs")
-"""``env`` keys a constant law neither reads nor changes: its tune holds under any of them."""
 
 
 def world_difference(tuned_in: Config, cfg: Config) -> str | None:

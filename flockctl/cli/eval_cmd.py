@@ -50,14 +50,21 @@ def command(
         Path | None,
         typer.Option(
             "--against",
-            help="A tune run (or its best_gains.json) to compare with, instead of baseline.gains.",
+            help="A tune run (or its best_gains.json) to compare with (default: the tune the "
+            "run trained against, else this task's cached tune).",
         ),
     ] = None,
+    untuned: Annotated[
+        bool,
+        typer.Option("--untuned", help="Compare with baseline.gains only: no tune."),
+    ] = False,
     as_json: JsonFlag = False,
 ) -> None:
-    """Evaluate a trained policy on the evaluation seeds, beside baseline.gains (or the best
-    gains of a tune run, --against TUNE_RUN) on the same seeds, and the same policy flown the
-    other way (sampled beside the mean action) as a third column.
+    """Evaluate a trained policy on the evaluation seeds, beside the tuned constant law of
+    its task on the same seeds (the tune it trained against, else the task's tune, made once
+    and cached under runs/tunes/; --against TUNE_RUN names another), its feedback law when the
+    tune has one (with the headroom), baseline.gains, and the same policy flown the other way
+    (sampled beside the mean action).
 
     Writes evals/<stamp>/metrics.json and episodes/*.mcap into the run folder. Overrides
     apply to the run's config, group swaps too: a shared policy runs at any N
@@ -75,10 +82,13 @@ def command(
         announce_compilation()
         bar.start(episodes)
 
+    if against is not None and untuned:
+        raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")
     with progress_bar("episodes", quiet=as_json) as bar:
         ev = evaluate_run(
             run, items, checkpoint, deterministic, on_start=started, on_episode=bar,
             against=against, on_warning=lambda w: note(f"warning: {w}"),
+            tuned=not untuned, on_tune=_tuning,
         )  # fmt: skip
     if ev.status.unfinished:
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")
@@ -102,11 +112,14 @@ def command(
         )
         return
     seeds = [r["seed"] for r in ev.result.rows]
-    what = "baseline.gains" if against is None else "tuned"
+    what = "baseline.gains" if ev.baseline is None else "tuned"
     gains = [round(g, 3) for g in ev.reference.gains]
+    title = f"{ev.checkpoint.name} vs {what} gains, seeds {seeds[0]}–{seeds[-1]}"
+    if ev.baseline is not None:
+        title += f" (the tuned constant law of {ev.reference.source})"
     show(
         metrics_table(
-            f"{ev.checkpoint.name} vs {what} gains, seeds {seeds[0]}–{seeds[-1]}",
+            title,
             [
                 (
                     f"agent ({'mean action' if ev.deterministic else 'sampled'})",
@@ -116,6 +129,16 @@ def command(
                 *(
                     [("feedback law (tuned)", ev.feedback.result.aggregates)]
                     if ev.feedback is not None
+                    else []
+                ),
+                *(
+                    [
+                        (
+                            f"baseline.gains {list(ev.config.baseline.gains)}",
+                            ev.baseline.result.aggregates,
+                        )
+                    ]
+                    if ev.baseline is not None
                     else []
                 ),
                 (
@@ -129,7 +152,13 @@ def command(
     if ev.feedback is not None:
         typer.echo(paired_line("return − feedback law", ev.feedback.difference))
         typer.echo(headroom_line(ev.result, ev.reference, ev.feedback))
+    if ev.baseline is not None:
+        typer.echo(paired_line("return − baseline.gains", ev.baseline.difference))
     typer.echo(f"metrics: {ev.folder / 'metrics.json'}")
+
+
+def _tuning(folder: Path) -> None:
+    note(f"tuning this task's yardstick once, kept for later runs: {folder}")
 
 
 def register(parent: typer.Typer) -> None:

@@ -33,9 +33,14 @@ def command(
         typer.Option(
             "--against",
             help="A tune run of the same world to compare with (its constant gains, and its "
-            "feedback law when it has one); agent.init_gains=reference/feedback start there.",
+            "feedback law when it has one); agent.init_gains=reference/feedback start there. "
+            "Default: this task's tune, made once and cached under runs/tunes/.",
         ),
     ] = None,
+    untuned: Annotated[
+        bool,
+        typer.Option("--untuned", help="Compare with (and start from) baseline.gains: no tune."),
+    ] = False,
 ) -> None:
     """Train an SB3 agent that sets every drone's five gains each step.
 
@@ -43,6 +48,8 @@ def command(
     curves, periodic evaluations (best.zip), checkpoints, final.zip and a final evaluation.
     Ctrl-C or SIGTERM saves a checkpoint and exits with code 130; --resume continues it
     (overrides then apply to the run's own config, e.g. a larger train.total_timesteps).
+    The yardstick is the task's tuned law: --against TUNE, else the task's tune, made once
+    (a minute or two) and cached under runs/tunes/ for every later run of the task.
 
     Example: flockctl train conf/shared.yaml train.total_timesteps=2000000
     Example: flockctl train conf/shared.yaml scenario=nofly agent.init_gains=feedback \
@@ -61,21 +68,39 @@ def command(
         cfg, source = load(conf, overrides)
         for warning in training.preflight(cfg):
             note(f"warning: {warning}")
+        if against is not None and untuned:
+            raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")
+        if untuned:
+            training.start_law(cfg, None)  # agent.init_gains=feedback needs a tune
+        if against is None and not untuned:
+            from flockctl.learn.policy import task_tune
+
+            against = task_tune(cfg, lambda f: note(f"tuning this task's yardstick once: {f}"))
         if against is not None:
             training.check_against(cfg, against)
-        elif cfg.agent.init_gains == "feedback":
-            training.start_law(cfg, None)  # says what is missing
         run = training.new_run(cfg, source)
         _started(run, None)
         outcome = training.start(cfg, run, against)
     console.print(f"done: {outcome.stop.describe()}")
     chosen, ref = f"{outcome.config.train.final_checkpoint}.zip", outcome.reference
-    columns = [(chosen, outcome.final.aggregates), (ref.source, ref.result.aggregates)]
-    show(metrics_table(f"{chosen}, {len(outcome.final.rows)} evaluation episodes", columns))
-    typer.echo(paired_line(f"return − {ref.source}", ref.difference))
+    tuned = outcome.baseline is not None
+    label = f"tuned {[round(g, 3) for g in ref.gains]}" if tuned else ref.source
+    columns = [(chosen, outcome.final.aggregates), (label, ref.result.aggregates)]
+    if outcome.feedback is not None:
+        columns.append(("feedback law (tuned)", outcome.feedback.result.aggregates))
+    if outcome.baseline is not None:
+        gains = list(outcome.config.baseline.gains)
+        columns.append((f"baseline.gains {gains}", outcome.baseline.result.aggregates))
+    title = f"{chosen}, {len(outcome.final.rows)} evaluation episodes"
+    if tuned:
+        title += f", vs the tuned constant law of {ref.source}"
+    show(metrics_table(title, columns))
+    typer.echo(paired_line(f"return − {'tuned' if tuned else ref.source}", ref.difference))
     if outcome.feedback is not None:
         typer.echo(paired_line("return − feedback law", outcome.feedback.difference))
         typer.echo(headroom_line(outcome.final, ref, outcome.feedback))
+    if outcome.baseline is not None:
+        typer.echo(paired_line("return − baseline.gains", outcome.baseline.difference))
 
 
 def _started(run: Path, steps: int | None) -> None:

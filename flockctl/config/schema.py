@@ -541,6 +541,10 @@ class TrainConfig(Strict):
     plateau_tolerance: float = Field(default=0.5, ge=0)
     """Least rise of the best periodic evaluation's mean return over ``plateau_patience``
     evaluations that counts as still improving [return]."""
+    critic_warmup: Int = Field(default=0, ge=0)
+    """PPO and A2C: the first timesteps train the critic alone, the actor held where it
+    started (a start fitted to a law is not pulled about by a critic that knows nothing
+    yet) [timesteps]."""
     n_envs: Int = Field(default=8, ge=1)
     """Parallel flocks B [-]."""
     eval_every: Int = Field(default=20_000, ge=1)

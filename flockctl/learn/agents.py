@@ -242,6 +242,10 @@ def check_params(cfg: Config) -> None:
             "agent.init_gains=feedback fits PPO's or A2C's squashed actor "
             "(agent.distribution=squashed)"
         )
+    if cfg.train.critic_warmup > 0 and cfg.agent.algo not in ("ppo", "a2c"):
+        raise ConfigError(
+            f"train.critic_warmup: {cfg.agent.algo} has no separate critic phase (PPO and A2C only)"
+        )
     if cfg.agent.distribution == "squashed" and cfg.agent.params.get("use_sde"):
         raise ConfigError(
             "agent.params.use_sde: gSDE brings its own distribution; "

@@ -222,6 +222,40 @@ class TorchThreads(BaseCallback):
         torch.set_num_threads(self.threads)
 
 
+class CriticWarmup(BaseCallback):
+    """Holds the actor (its layers, its output and ``log_std``) while the critic learns, for
+    the first ``steps`` timesteps (``train.critic_warmup``): the actor's parameters take no
+    gradient, so the optimiser leaves them where they started, and PPO's ratio stays 1."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+
+    def _actor(self) -> list[torch.nn.Parameter]:
+        policy: Any = self.model.policy
+        return [
+            *policy.mlp_extractor.policy_net.parameters(),
+            *policy.action_net.parameters(),
+            policy.log_std,
+        ]
+
+    def _on_training_start(self) -> None:
+        self._hold(self.model.num_timesteps < self.steps)
+
+    def _on_rollout_end(self) -> None:
+        self._hold(self.model.num_timesteps < self.steps)
+
+    def _on_training_end(self) -> None:
+        self._hold(False)
+
+    def _hold(self, held: bool) -> None:
+        for p in self._actor():
+            p.requires_grad_(not held)
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class StopRequest:
     """SIGINT and SIGTERM while training, as a request to stop cleanly.
 

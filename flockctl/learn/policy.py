@@ -22,10 +22,12 @@ from flockctl.learn.agents import build_model, controller, fit_observation, load
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Run,
+    RunError,
     Status,
     latest_run,
     make_folder,
     mcap_metadata,
+    read_json,
     save_metrics,
     stamp,
 )
@@ -51,6 +53,36 @@ class RunEvaluation:
     the mean beside sampled), so the law training flew is seen beside the one judged."""
     feedback: Reference | None = None
     """The feedback law of ``against`` on the same seeds, when that tune has one."""
+    baseline: Reference | None = None
+    """``baseline.gains`` on the same seeds, when the comparison is with a tune."""
+
+
+def default_against(
+    run: Path, cfg: Config, on_tune: Callable[[Path], None] | None = None
+) -> Path:
+    """What ``eval`` compares a run with when not told: the tune it was trained against (its
+    ``run.json``), while that still fits the world ``cfg`` flies, else the cached tune of the
+    task (``task_tune``; ``on_tune`` is told before one is made)."""
+    recorded = read_json(run / "run.json").get("against")
+    if isinstance(recorded, str) and Path(recorded).exists():
+        try:
+            tuned_gains(Path(recorded), cfg)
+            return Path(recorded)
+        except RunError:
+            pass  # flown in another world than it was trained against
+    return task_tune(cfg, on_tune)
+
+
+def task_tune(cfg: Config, on_tune: Callable[[Path], None] | None = None) -> Path:
+    """The cached tune of ``cfg``'s task: its feedback tune where one is cached or
+    ``agent.init_gains=feedback`` needs one, else its constant tune (made now if missing)."""
+    from flockctl.baselines.task import cache_folder, cached_tune
+
+    feedback = (
+        cfg.agent.init_gains == "feedback"
+        or (cache_folder(cfg, "feedback") / "feedback.json").is_file()
+    )
+    return cached_tune(cfg, "feedback" if feedback else "constant", on_start=on_tune)
 
 
 def checkpoint_path(run: Path, which: str) -> Path:
@@ -67,10 +99,13 @@ def evaluate_run(
     on_episode: Callable[[int], None] | None = None,
     against: Path | None = None,
     on_warning: Callable[[str], None] | None = None,
+    tuned: bool = False,
+    on_tune: Callable[[Path], None] | None = None,
 ) -> RunEvaluation:
     """Evaluate a training run's policy (default the newest training run) beside
     ``baseline.gains`` — or a tune run's best gains, ``against`` (its folder or
-    ``best_gains.json``) — on the same seeds; ``deterministic`` None takes
+    ``best_gains.json``); with ``tuned`` and no ``against``, ``default_against``'s, once every
+    other check passed — on the same seeds; ``deterministic`` None takes
     ``eval.deterministic``.
 
     ``on_start(episodes)`` is called once every check passed, ``on_episode(k)`` with the
@@ -81,15 +116,19 @@ def evaluate_run(
     handle = Run.open(run, kind="train")
     cfg = handle.config(overrides)
     mean_action = cfg.eval.deterministic if deterministic is None else deterministic
-    gains, source = (
-        tuned_gains(against, cfg) if against is not None else (cfg.baseline.gains, "baseline.gains")
-    )
+    if against is not None:
+        tuned_gains(against, cfg)  # another world's tune is refused before any work
     path = checkpoint_path(run, checkpoint)
     cfg = fit_observation(cfg, path)
     if against is not None:
         tuned_law(against, cfg)  # its layout and numbers checked before any work
     model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
     load_weights(model, path, cfg)
+    if against is None and tuned:  # every check passed: the tune may take a while
+        against = default_against(run, cfg, on_tune)
+    gains, source = (
+        tuned_gains(against, cfg) if against is not None else (cfg.baseline.gains, "baseline.gains")
+    )
     large = budget.recording(cfg)
     if large and on_warning is not None:
         on_warning(large)
@@ -109,6 +148,7 @@ def evaluate_run(
     )
     ref = reference(cfg, result, gains, source)
     above = feedback_reference(cfg, result, against)
+    base = reference(cfg, result, cfg.baseline.gains) if against is not None else None
     torch.manual_seed(cfg.eval.seed_offset)
     other = evaluate(cfg, controller(model, cfg, not mean_action), eval_seeds(cfg))
     save_metrics(
@@ -121,6 +161,7 @@ def evaluate_run(
         overrides=list(overrides),
         reference=ref.as_dict(),
         **({"feedback": above.as_dict()} if above is not None else {}),
+        **({"baseline_reference": base.as_dict()} if base is not None else {}),
         other={
             "deterministic": not mean_action,
             "aggregates": {k: v.as_dict() for k, v in other.aggregates.items()},
@@ -128,5 +169,5 @@ def evaluate_run(
         },
     )
     return RunEvaluation(
-        run, handle.status, path, cfg, mean_action, result, ref, folder, other, above
+        run, handle.status, path, cfg, mean_action, result, ref, folder, other, above, base
     )

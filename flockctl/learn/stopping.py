@@ -39,10 +39,20 @@ def plateaued(returns: Sequence[float], patience: int, tolerance: float) -> bool
 
 def stops(train: TrainConfig, returns: Sequence[float]) -> bool:
     """Whether ``train``'s rule stops a run after the evaluations ``returns``: never under
-    ``until: budget``, once they plateau under ``until: plateau``."""
+    ``until: budget``, once they plateau under ``until: plateau``. The evaluations inside
+    ``train.critic_warmup`` judge the actor it started with, so they count as step 0's one."""
     return train.until == "plateau" and plateaued(
-        returns, train.plateau_patience, train.plateau_tolerance
+        judged(train, returns), train.plateau_patience, train.plateau_tolerance
     )
+
+
+def judged(train: TrainConfig, returns: Sequence[float]) -> list[float]:
+    """The evaluations the rule reads: those inside ``train.critic_warmup`` (one actor, the
+    start) merged into step 0's."""
+    held = train.critic_warmup // train.eval_every
+    if held and len(returns) > 1:
+        return [max(returns[: held + 1]), *returns[held + 1 :]]
+    return list(returns)
 
 
 def eval_curve(run: Path) -> list[tuple[int, float]]:
@@ -88,7 +98,7 @@ class Stop:
             ended=ended,
             timesteps=int(timesteps),
             evaluations=len(returns),
-            gained=gained(returns, train.plateau_patience),
+            gained=gained(judged(train, returns), train.plateau_patience),
             patience=train.plateau_patience,
             tolerance=train.plateau_tolerance,
         )

@@ -53,6 +53,7 @@ from flockctl.learn.agents import (
 )
 from flockctl.learn.callbacks import (
     Checkpoints,
+    CriticWarmup,
     EpisodeLog,
     Evaluations,
     PeriodicEval,
@@ -100,6 +101,8 @@ class TrainOutcome:
     stop: Stop
     feedback: Reference | None = None
     """The feedback law of the tune compared with (``against``), when it has one."""
+    baseline: Reference | None = None
+    """``baseline.gains`` on the same seeds, when the comparison is with a tune."""
 
 
 def preflight(cfg: Config) -> list[str]:
@@ -390,6 +393,8 @@ def _learn(
             StopOnSignal(stop),
             TorchThreads(cfg.agent.torch_threads),  # last: after the evaluations' simulator
         ]
+        if cfg.train.critic_warmup > 0:
+            cbs.append(CriticWarmup(cfg.train.critic_warmup))
         if cfg.train.progress:
             cbs.append(ProgressBar(cfg.train.total_timesteps, evaluations))
         remaining = max(cfg.train.total_timesteps - model.num_timesteps, 0)
@@ -430,7 +435,10 @@ def _learn(
         )
         ref = reference(cfg, final, against[0], against[1])
         above = feedback_reference(cfg, final, tune)
+        base = reference(cfg, final, cfg.baseline.gains) if tune is not None else None
         higher: dict[str, Any] = {"feedback": above.as_dict()} if above is not None else {}
+        if base is not None:
+            higher["baseline_reference"] = base.as_dict()
         ended: Ended = "cap" if evaluations.plateau_at is None else "plateau"
         ending = Stop.of(cfg.train, evaluations.returns, model.num_timesteps, ended)
         save_metrics(
@@ -445,4 +453,6 @@ def _learn(
             stop=ending.as_dict(),
             **higher,
         )
-    return TrainOutcome(cfg, int(model.num_timesteps), resumed_from, final, ref, ending, above)
+    return TrainOutcome(
+        cfg, int(model.num_timesteps), resumed_from, final, ref, ending, above, base
+    )

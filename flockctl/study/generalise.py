@@ -7,45 +7,25 @@ checked (memory, a world that can be sampled) before the first tune starts.
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from flockctl.config import Config, to_yaml
+from flockctl.config import Config
 from flockctl.measure.stats import Summary
-from flockctl.runs import Run, Status, stamp, status
+from flockctl.runs import Run
 from flockctl.study.gather import GeneralisationRow, Report
 
 
-def _world_key(cfg: Config) -> str:
-    """What a tune depends on: the world, the reward and the tuner's settings."""
-    text = to_yaml(
-        {
-            "env": cfg.env.model_dump(mode="json"),
-            "scenario": cfg.scenario.model_dump(mode="json"),
-            "reward": cfg.reward.model_dump(mode="json"),
-            "baseline": cfg.baseline.model_dump(mode="json"),
-        }
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
-
-
 def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
-    """The best constant gains of ``cfg``'s world, tuned once and kept in ``cache``."""
-    from flockctl.baselines.constant import new_run, tuned_gains
-    from flockctl.baselines.tuner import tune_run
+    """The best constant gains of ``cfg``'s task (``flockctl.baselines.task``), tuned once
+    and kept in ``cache``."""
+    from flockctl.baselines.constant import tuned_gains
+    from flockctl.baselines.task import cached_tune as tuned_once
 
-    folder = cache / f"n{cfg.env.n_drones}_{_world_key(cfg)}"
-    if (folder / "best_gains.json").is_file() and status(folder) == Status.DONE:
-        return tuned_gains(folder, cfg)[0]
-    if folder.exists():  # an unfinished tune: start it again, its files set aside
-        folder.rename(folder.with_name(f"{folder.name}.unfinished-{stamp()}"))
-    cache.mkdir(parents=True, exist_ok=True)
-    run, _ = new_run("tune", cfg, root=cache, name=folder.name)
-    return tune_run(cfg, run).search.best.gains
+    return tuned_gains(tuned_once(cfg, root=cache), cfg)[0]
 
 
 def generalisation_worlds(
