@@ -15,11 +15,14 @@ so (SIGKILL, power loss) still reads ``running`` in ``run.json``; ``Run.status``
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import fcntl
 import json
 import os
 import platform
 import socket
+import stat
 import subprocess
 import sys
 import time
@@ -108,10 +111,53 @@ def git_commit() -> str:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    """Write JSON atomically (temporary file, then rename): a crash leaves the old file."""
+    """Write JSON atomically (temporary file, then rename): a crash leaves the old file. The
+    temporary file is made afresh, never through a link, and the rename replaces whatever
+    ``path`` is (a link included) without writing where it points."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
-    tmp.replace(path)
+    text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)  # a leftover, or a link someone left there: the link goes, not its target
+    fd = open_regular(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    try:
+        tmp.replace(path)
+    except OSError as exc:
+        raise RunError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def open_regular(path: Path, flags: int, mode: int = 0o644) -> int:
+    """``os.open`` of a file to write in a folder the tool may not have made: never through
+    a symbolic link, never a FIFO or device (a one-line ``RunError`` instead)."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK, mode)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise RunError(f"{path} is a symbolic link: refusing to write through it") from None
+        raise RunError(f"cannot open {path}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise RunError(f"{path} is not a regular file: refusing to write to it")
+    return fd
+
+
+def check_received(folder: Path) -> None:
+    """Refuse to write into ``folder`` (a run or study made earlier, perhaps elsewhere) while
+    anything inside it is a symbolic link or neither a file nor a folder: a write would
+    follow it out of the folder, or block on a FIFO."""
+    stack = [folder]
+    while stack:
+        with os.scandir(stack.pop()) as entries:
+            for e in entries:
+                if e.is_symlink():
+                    raise RunError(f"{e.path} is a symbolic link: refusing to write into {folder}")
+                if e.is_dir(follow_symlinks=False):
+                    stack.append(Path(e.path))
+                elif not e.is_file(follow_symlinks=False):
+                    raise RunError(
+                        f"{e.path} is not a regular file: refusing to write into {folder}"
+                    )
 
 
 def read_json(path: Path) -> Any:
@@ -405,32 +451,21 @@ def locked(folder: Path, what: str = "run", wait: float = 0.0) -> Iterator[Path]
 
     An advisory ``flock`` on ``folder/.lock``: taking it is the check (no check-then-act
     window between two processes), and the kernel releases it when its process dies, so a
-    killed holder never leaves it taken. The file stays; it only names the last holder.
-    Nested blocks of one process on one folder share the outer block's lock.
+    killed holder never leaves it taken. The file names its holder and is removed when the
+    lock is released (a waiter that took the lock of a removed file takes it again). Nested
+    blocks of one process on one folder share the outer block's lock. The folder is checked
+    first (``check_received``): nothing in it may be a link or a special file.
     """
     key = folder.resolve()
     if key in _held:
         yield folder
         return
+    if folder.is_dir():
+        check_received(folder)
     path = folder / LOCK_FILE
+    end = time.monotonic() + wait
+    fd = _take(folder, path, what, end)
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise RunError(f"cannot lock {folder}: {exc.strerror or exc}") from None
-    try:
-        end = time.monotonic() + wait
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() < end:
-                    time.sleep(0.05)
-                    continue
-                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
-                raise RunError(
-                    f"{what} {folder} is in use by {holder}; wait for it or stop it"
-                ) from None
         me = process()
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"process {me['pid']} on {me['host']}\n".encode(), 0)
@@ -439,8 +474,41 @@ def locked(folder: Path, what: str = "run", wait: float = 0.0) -> Iterator[Path]
             yield folder
         finally:
             _held.discard(key)
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # still ours: a waiter re-checks the file it locked
     finally:
         os.close(fd)  # releases the lock
+
+
+def _take(folder: Path, path: Path, what: str, end: float) -> int:
+    """The descriptor of ``path``, locked, once it is the file at ``path`` (not one a holder
+    removed on release while this process waited on it)."""
+    while True:
+        try:
+            fd = open_regular(path, os.O_RDWR | os.O_CREAT)
+        except RunError as exc:
+            if "cannot open" in str(exc):
+                raise RunError(f"cannot lock {folder}: {str(exc).split(': ', 1)[-1]}") from None
+            raise
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            if time.monotonic() < end:
+                time.sleep(0.05)
+                continue
+            raise RunError(
+                f"{what} {folder} is in use by {holder}; wait for it or stop it"
+            ) from None
+        try:
+            now = os.stat(path, follow_symlinks=False)
+        except FileNotFoundError:
+            now = None
+        mine = os.fstat(fd)
+        if now is not None and (now.st_ino, now.st_dev) == (mine.st_ino, mine.st_dev):
+            return fd
+        os.close(fd)  # the holder removed it as it released: take the new one
 
 
 @contextmanager

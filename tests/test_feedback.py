@@ -301,3 +301,17 @@ def test_report_names_no_winner_against_an_unconverged_tune(tmp_path: Path) -> N
     assert cell.winner == NOT_CONVERGED == cell.verdict
     text = markdown(build([folder]))
     assert "the constant tune did not converge" in text and "Between the two" not in text
+
+
+def test_a_rounding_difference_is_the_same_law_in_a_report(tmp_path: Path) -> None:
+    from flockctl.study.gather import SAME, build
+
+    folder = fixture_study(tmp_path)
+    for metrics in folder.glob("trials/*/metrics.json"):
+        m = json.loads(metrics.read_text())
+        for row, ref in zip(m["episodes"], m["reference"]["episodes"], strict=True):
+            row["return"] = ref["return"] + 0.0005  # float32 rounding of the same law
+        metrics.write_text(json.dumps(m))
+    (cell,) = build([folder]).cells
+    assert cell.difference is not None and cell.difference.excludes_zero
+    assert cell.winner == SAME

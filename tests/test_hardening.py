@@ -240,3 +240,42 @@ def test_a_full_disk_is_one_line_and_the_run_does_not_stay_running(tmp_path: Pat
 
     assert status(run) in ("failed", "stale")
     assert run_json(run)["status"] != "running" or status(run) == "stale"
+
+
+def _resume_refused(cli: Any, run: Path, fragment: str) -> None:
+    res = cli("train", "--resume", str(run), "train.total_timesteps=4096")
+    assert res.code == 2 and res.out == "", res.output
+    assert res.err.count("\n") == 1 and res.err.startswith("error: ") and fragment in res.err
+
+
+def test_a_received_folder_s_links_and_fifos_are_never_written_through(
+    cli: Any, trained: dict[str, Path], tmp_path: Path
+) -> None:
+    outside = tmp_path / "outside.txt"
+    outside.write_text("untouched\n")
+    linked = Path(shutil.copytree(trained["shared"], tmp_path / "linked"))
+    (linked / ".lock").symlink_to(outside)
+    _resume_refused(cli, linked, "is a symbolic link")
+    deep = Path(shutil.copytree(trained["shared"], tmp_path / "deep"))
+    (deep / "evals.csv").unlink()
+    (deep / "evals.csv").symlink_to(outside)
+    _resume_refused(cli, deep, "evals.csv is a symbolic link")
+    fifo = Path(shutil.copytree(trained["shared"], tmp_path / "fifo"))
+    os.mkfifo(fifo / ".lock")
+    _resume_refused(cli, fifo, "is not a regular file")
+    assert outside.read_text() == "untouched\n"
+    assert not (trained["shared"] / ".lock").exists()  # a released lock is removed
+
+
+def test_json_is_never_written_through_a_planted_temporary_link(tmp_path: Path) -> None:
+    from flockctl.runs import write_json
+
+    outside = tmp_path / "outside.txt"
+    outside.write_text("untouched\n")
+    (tmp_path / "run.json.tmp").symlink_to(outside)
+    write_json(tmp_path / "run.json", {"a": 1})
+    assert outside.read_text() == "untouched\n"
+    assert json.loads((tmp_path / "run.json").read_text()) == {"a": 1}
+    (tmp_path / "linked.json").symlink_to(outside)
+    write_json(tmp_path / "linked.json", {"b": 2})  # the link is replaced, not followed
+    assert outside.read_text() == "untouched\n" and not (tmp_path / "linked.json").is_symlink()

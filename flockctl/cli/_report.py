@@ -28,7 +28,7 @@ from rich.table import Table
 
 from flockctl.measure.evaluation import EvalResult, Reference
 from flockctl.measure.metrics import paired_difference
-from flockctl.measure.stats import CI_METHOD, Summary, share_two_way
+from flockctl.measure.stats import CI_METHOD, Summary, same_law, share_two_way
 from flockctl.runs import Status
 
 console = Console()
@@ -141,16 +141,11 @@ def progress_bar(what: str, total: int | None = None, quiet: bool = False) -> It
         bar.stop()
 
 
-ROUNDING = 1e-3
-"""|paired difference| of return below which two controllers fly the same law: a policy at
-its start is the constant law in float32 actions, 1e-7 of return apart (not "better")."""
-
-
 def paired_line(what: str, diff: Summary) -> str:
     """One line for a paired difference: mean and 95 % interval, and whether it excludes 0."""
     if not diff.n or diff.mean is None or diff.low is None or diff.high is None:
         return f"{what}: no episodes"
-    if max(abs(diff.low), abs(diff.high)) < ROUNDING:
+    if same_law(diff):
         verdict = "the same law: the difference is float32 rounding"
     elif diff.excludes_zero:
         verdict = "better" if diff.low > 0 else "worse"

@@ -57,9 +57,7 @@ class RunEvaluation:
     """``baseline.gains`` on the same seeds, when the comparison is with a tune."""
 
 
-def default_against(
-    run: Path, cfg: Config, on_tune: Callable[[Path], None] | None = None
-) -> Path:
+def default_against(run: Path, cfg: Config, on_tune: Callable[[Path], None] | None = None) -> Path:
     """What ``eval`` compares a run with when not told: the tune it was trained against (its
     ``run.json``), while that still fits the world ``cfg`` flies, else the cached tune of the
     task (``task_tune``; ``on_tune`` is told before one is made)."""

@@ -113,6 +113,21 @@ def share_two_way(
     return value, low, high
 
 
+SAME_LAW = 1e-3
+"""|paired difference of return| below which two controllers fly the same law (both ends of
+its interval): a policy at its start is the constant law in float32 actions, 1e-7 to 1e-3 of
+return apart, which is rounding, not a winner. ``eval``, reports and the N matrix share it."""
+
+
+def same_law(difference: Summary | None) -> bool:
+    """Whether a paired difference's interval lies within ``SAME_LAW`` of 0."""
+    d = difference
+    return bool(
+        d is not None and d.low is not None and d.high is not None
+        and max(abs(d.low), abs(d.high)) < SAME_LAW
+    )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Summary:
     """A metric over episodes (or seeds): mean, IQM, standard deviation, bootstrap interval.

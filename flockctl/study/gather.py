@@ -41,13 +41,15 @@ import numpy as np
 
 from flockctl.config import ConfigError
 from flockctl.learn.stopping import Stop, eval_curve
-from flockctl.measure.stats import Summary, bootstrap, iqm_rows, share_two_way
+from flockctl.measure.stats import Summary, bootstrap, iqm_rows, same_law, share_two_way
 from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 
 ONE_SEED = "one seed"
 """The verdict of a cell of a single training seed."""
+SAME = "same law"
+"""The verdict where learned and tuned differ by rounding only (``stats.SAME_LAW``)."""
 NOT_CONVERGED = "tune not converged"
 """The verdict of a cell whose constant tune did not converge (its ``search.json``): the
 lower yardstick may still rise, so no winner is named against it."""
@@ -125,7 +127,7 @@ class CellReport:
         tuned constant has an interval that includes 0 or lies below), ``learner beats the
         feedback law``, or ``headroom: learner takes X %``; with the constant-law verdict's
         contact rule and seed count. Without a feedback law, the constant-law ``winner``."""
-        if self.headroom is None or self.winner in (ONE_SEED, NOT_CONVERGED):
+        if self.headroom is None or self.winner in (ONE_SEED, NOT_CONVERGED, SAME):
             return self.winner
         above = self.above_feedback
         if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
@@ -157,6 +159,8 @@ class CellReport:
             return ONE_SEED
         if self.tune_converged is False:
             return NOT_CONVERGED
+        if same_law(d):
+            return SAME
         if d is None or not d.excludes_zero or d.low is None:
             return "tie"
         if d.low > 0 and self.contact_rose():
@@ -218,6 +222,8 @@ class GeneralisationRow:
     def winner(self) -> str:
         """As for ``CellReport.winner``."""
         d = self.difference
+        if same_law(d):
+            return SAME
         if not d.excludes_zero or d.low is None:
             return "tie"
         return "learned" if d.low > 0 else "tuned"

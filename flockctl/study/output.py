@@ -20,6 +20,7 @@ from flockctl.study.gather import (
     MORE_CONTACT,
     NOT_CONVERGED,
     ONE_SEED,
+    SAME,
     Report,
 )
 from flockctl.study.plan import STUDY_FILE
@@ -39,6 +40,8 @@ def _ci(s: Summary | None, fmt: str = ".1f", signed: bool = False) -> str:
 def _verdict(winner: str) -> str:
     if winner == ONE_SEED:
         return "none: one training seed (the interval holds no seed variance)"
+    if winner == SAME:
+        return "none: the same law (the difference is float32 rounding)"
     if winner == NOT_CONVERGED:
         return "none: the constant tune did not converge (raise baseline.tune_budget)"
     if winner == MORE_CONTACT:
