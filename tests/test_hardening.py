@@ -279,3 +279,16 @@ def test_json_is_never_written_through_a_planted_temporary_link(tmp_path: Path) 
     (tmp_path / "linked.json").symlink_to(outside)
     write_json(tmp_path / "linked.json", {"b": 2})  # the link is replaced, not followed
     assert outside.read_text() == "untouched\n" and not (tmp_path / "linked.json").is_symlink()
+
+
+def test_a_report_folder_holding_a_link_is_refused_before_any_work(
+    cli: Any, tmp_path: Path
+) -> None:
+    folder = fixture_study(tmp_path)
+    outside = tmp_path / "outside.md"
+    outside.write_text("untouched\n")
+    (folder / "report").mkdir()
+    (folder / "report" / "report.md").symlink_to(outside)
+    res = cli("report", str(folder))
+    assert res.code == 2 and res.err.startswith("error: ") and "symbolic link" in res.err
+    assert outside.read_text() == "untouched\n"

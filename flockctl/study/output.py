@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from flockctl.measure.stats import CI_METHOD, Summary
-from flockctl.runs import RunError, stamp
+from flockctl.runs import RunError, check_received, stamp
 from flockctl.study.gather import (
     AIM_ARRIVAL,
     AIM_SHARE,
@@ -294,8 +294,10 @@ def output_folder(sources: Sequence[Path], out: Path | None = None) -> Path:
         if study is None:
             return make_folder(runs_root(), f"{stamp()}_report")
         out = study / "report"
-    if out.exists() and not out.is_dir():
-        raise RunError(f"--out {out} is a file, not a folder")
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise RunError(f"--out {out} is a file or a link, not a folder")
+    if out.is_dir():
+        check_received(out)  # before any work: nothing already there is written through
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".writable"
@@ -310,6 +312,7 @@ def write(report: Report, out: Path) -> list[Path]:
     """Write ``report.md``, ``results.csv``, ``results.json`` (and ``generalisation.csv``)
     into ``out``; the figures are ``flockctl.plots.study.study_figures``'s."""
     out.mkdir(parents=True, exist_ok=True)
+    check_received(out)  # a report folder written before: nothing in it is followed
     (out / "report.md").write_text(markdown(report))
     table = rows(report)
     with (out / "results.csv").open("w", newline="") as f:
