@@ -16,11 +16,21 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import CONF, REPO, SMOKE, fixture_study, not_one_line_errors, run_json
+from conftest import (
+    CONF,
+    REPO,
+    SMOKE,
+    fixture_study,
+    not_one_line_errors,
+    run_json,
+    spawn,
+    wait_for,
+)
 
 from flockctl.study import plan
 from flockctl.study.gather import ONE_SEED, build
@@ -292,3 +302,48 @@ def test_a_report_folder_holding_a_link_is_refused_before_any_work(
     res = cli("report", str(folder))
     assert res.code == 2 and res.err.startswith("error: ") and "symbolic link" in res.err
     assert outside.read_text() == "untouched\n"
+
+
+def _interrupt_when(proc: subprocess.Popen[str], ready: Any) -> tuple[int, str]:
+    wait_for(ready, proc, timeout=240)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    return proc.returncode, out
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_a_tune_keeps_the_search_so_far_and_exits_130(tmp_path: Path) -> None:
+    """A signal inside the compiled kernels is acted on after the round: exit 130, the run
+    ``interrupted``, the leaderboard of the rounds done saved, no traceback."""
+    never = ["baseline.tune_patience=100000", "baseline.tune_confirm=100000"]  # no early end
+    args = ["baseline", "tune", SMOKE, "--budget", "100000", "--law", "constant", *never]
+    proc = spawn(args, tmp_path, stderr=subprocess.STDOUT)
+    runs_ = lambda: [p for p in tmp_path.iterdir() if (p / "run.json").is_file()]  # noqa: E731
+
+    def rounds_started() -> bool:  # running, and past the first rounds' compilation
+        found = runs_()
+        if not (found and run_json(found[0]).get("status") == "running"):
+            return False
+        time.sleep(5.0)
+        return True
+
+    code, out = _interrupt_when(proc, rounds_started)
+    assert code == 130 and "Traceback" not in out and "SystemError" not in out, out[-2000:]
+    assert "interrupted after" in out
+    (run,) = runs_()
+    assert run_json(run)["status"] == "interrupted"
+    assert len((run / "leaderboard.csv").read_text().splitlines()) > 1
+    assert json.loads((run / "search.json").read_text())["interrupted"] is True
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_an_evaluation_exits_130_without_a_traceback(
+    trained: dict[str, Path], tmp_path: Path
+) -> None:
+    run = Path(shutil.copytree(trained["shared"], tmp_path / "run"))
+    long = ["env.t_max=100000", "eval.record_mcap=false"]  # an evaluation of hours
+    args = ["eval", str(run), "--episodes", "3000", "--untuned", *long]
+    proc = spawn(args, tmp_path, stderr=subprocess.STDOUT)
+    code, out = _interrupt_when(proc, lambda: list((run / "evals").glob("2*")))  # its folder
+    assert code == 130 and "Traceback" not in out and "SystemError" not in out, out[-2000:]
+    assert out.strip().endswith("interrupted")

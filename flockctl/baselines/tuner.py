@@ -39,11 +39,13 @@ from flockctl.measure.evaluation import (
     seeds_from,
 )
 from flockctl.runs import (
+    Interrupted,
     read_json,
     running,
     save_metrics,
     write_json,
 )
+from flockctl.signals import StopRequest
 from flockctl.sim import GAIN_NAMES, N_GAINS
 from flockctl.types import FloatArray
 
@@ -85,6 +87,8 @@ class TuneResult:
     runs: list[tuple[float, bool, int]] = field(default_factory=list)
     """Each run of the search: its best mean return, whether it stopped on its criterion
     (else the budget cut it), its rounds."""
+    interrupted: bool = False
+    """Whether a signal ended the search after its last round (the board is what it had)."""
 
     @property
     def spread(self) -> float | None:
@@ -112,6 +116,7 @@ class TuneResult:
             "candidates": len(self.leaderboard),
             "restarts": self.restarts,
             "converged": self.converged,
+            **({"interrupted": True} if self.interrupted else {}),
             "runs": [{"best": b, "converged": c, "rounds": r} for b, c, r in self.runs],
             "restart_spread": self.spread,
             f"gain_over_last_{patience}_rounds": self.gain_over(patience),
@@ -153,6 +158,7 @@ def tune(
     cfg: Config,
     on_round: Callable[[int, int, Candidate], None] | None = None,
     scorer: Scorer | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> TuneResult:
     """Search the gain box for the best constant gains under ``cfg`` (``baseline.tuner``).
 
@@ -162,8 +168,10 @@ def tune(
     simulator on the tuning seeds); seeded by ``cfg.seed``. ``on_round(k, rounds, best)``
     reports progress.
     """
-    search = _cmaes if cfg.baseline.tuner == "cmaes" else _cross_entropy
-    return search(cfg, on_round, _Board(cfg, scorer))
+    board = _Board(cfg, scorer, stop)
+    if cfg.baseline.tuner == "cmaes":
+        return _cmaes(cfg, on_round, board)
+    return _cross_entropy(cfg, on_round, board)
 
 
 def feedback_rounds(cfg: Config) -> int:
@@ -178,6 +186,7 @@ def tune_feedback(
     gains: Sequence[float],
     on_round: Callable[[int, int, Candidate], None] | None = None,
     scorer: Scorer | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> TuneResult:
     """Search the state-feedback law (``flockctl.baselines.feedback``) with CMA-ES, started
     at constant ``gains`` with weights 0: the first candidate *is* that constant law, so the
@@ -192,7 +201,7 @@ def tune_feedback(
         return _scored(cfg, per_flock_law(cfg, np.repeat(laws, len(seeds), axis=0)), laws, seeds)
 
     space = Space(start, N_GAINS, lambda x: x, lambda _rng: start, sigma=FEEDBACK_SIGMA)
-    board = _Board(cfg, scorer or fly)
+    board = _Board(cfg, scorer or fly, stop)
     out = _cmaes(
         cfg,
         on_round,
@@ -213,13 +222,17 @@ the box, so the first rounds stay near the constant law they start from."""
 class _Board:
     """The candidates scored so far, and the best-so-far after each round."""
 
-    def __init__(self, cfg: Config, scorer: Scorer | None = None) -> None:
+    def __init__(
+        self, cfg: Config, scorer: Scorer | None = None, stop: Callable[[], bool] | None = None
+    ) -> None:
         b = cfg.baseline
         seeds = seeds_from(b.tune_seed_offset, b.tune_seeds)
         self.scorer = scorer or (lambda cand: score(cfg, cand, seeds))
         self.candidates: list[Candidate] = []
         self.history: list[float] = []
         self._best: Candidate | None = None
+        self.stop = stop or (lambda: False)
+        """Asked after every round: True ends the search there (a signal arrived)."""
 
     def score(self, k: int, cand: FloatArray) -> FloatArray:
         """Score round k's candidates; returns their mean returns."""
@@ -336,10 +349,16 @@ def _cmaes(
                 run_best, stale = float(ret.max()), 0
             else:
                 stale += 1
+            if board.stop():
+                break
             if stale >= patience or opt.should_stop():
                 stopped[-1] = True
                 break
         ends.append((run_best, stopped[-1], k - first))
+        if board.stop():
+            return TuneResult(
+                board.ranked(), board.history, runs - 1, False, "cmaes", ends, interrupted=True
+            )
         best_run = run_of_round[board.best().round]
         confirmed = sum(stopped[best_run + 1 :])
         if stopped[best_run] and confirmed >= b.tune_confirm:
@@ -371,6 +390,8 @@ def _cross_entropy(
         mean, std = elite.mean(axis=0), np.maximum(elite.std(axis=0), floor)
         if on_round is not None:
             on_round(k + 1, rounds, board.best())
+        if board.stop():
+            return TuneResult(board.ranked(), board.history, tuner="ce", interrupted=True)
     return TuneResult(board.ranked(), board.history, tuner="ce")
 
 
@@ -460,15 +481,28 @@ def tune_run(
     winner on the evaluation seeds beside ``baseline.gains`` (constant) or the tuned constant
     (feedback); files in ``run`` (``save_tune``, ``save_feedback``)."""
     total = tune_rounds_total(cfg, start is not None)
-    with running(run):
+    with running(run), StopRequest() as signal_, signal_.soft():
+
+        def halt(stage: str) -> None:  # a signal arrived: what is saved stays, then exit 130
+            if signal_.requested:
+                raise Interrupted(
+                    f"interrupted {stage}; the search so far is in {run} (leaderboard.csv, "
+                    "best_gains.json, search.json)"
+                )
+
         if start is None:
-            search = tune(cfg, on_round and (lambda k, _n, c: on_round(k, total, c)))
+            search = tune(
+                cfg, on_round and (lambda k, _n, c: on_round(k, total, c)), stop=_asked(signal_)
+            )
             save_tune(search, run, cfg.baseline.tune_patience)
+            halt(f"after {len(search.history)} rounds")
         else:
             search = _adopt(cfg, start, run)
         if cfg.baseline.law == "constant":
             won = evaluate_gains(cfg, search.best.gains, run, on_episode)
+            halt("while evaluating the winner")
             ref = reference(cfg, won, cfg.baseline.gains)
+            halt("while evaluating the winner")
             save_metrics(
                 run,
                 f"{cfg.experiment}/tuned",
@@ -479,7 +513,12 @@ def tune_run(
             return TuneOutcome(search, won, ref)
         done = len(search.history) if start is None else 0
         gains = search.best.gains
-        fb = tune_feedback(cfg, gains, on_round and (lambda k, _n, c: on_round(done + k, total, c)))
+        fb = tune_feedback(
+            cfg,
+            gains,
+            on_round and (lambda k, _n, c: on_round(done + k, total, c)),
+            stop=_asked(signal_),
+        )
         origin = str(start) if start is not None else "this run's constant tune"
         law = save_feedback(
             fb,
@@ -487,9 +526,11 @@ def tune_run(
             run,
             {"gains": list(gains), "source": origin, "mean_return": search.best.mean_return},
         )
+        halt(f"after {len(fb.history)} rounds of the feedback law (feedback_leaderboard.csv)")
         won = evaluate_gains(cfg, gains, run, on_episode, law.controller(cfg))
         ref = reference(cfg, won, gains, f"tuned constant ({origin})")
         base = reference(cfg, won, cfg.baseline.gains)
+        halt("while evaluating the feedback law")
         save_metrics(
             run,
             f"{cfg.experiment}/feedback",
@@ -500,6 +541,10 @@ def tune_run(
             baseline_reference=base.as_dict(),
         )
     return TuneOutcome(search, won, ref, fb, law)
+
+
+def _asked(request: StopRequest) -> Callable[[], bool]:
+    return lambda: request.requested
 
 
 def _adopt(cfg: Config, start: Path, run: Path) -> TuneResult:

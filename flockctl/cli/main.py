@@ -113,6 +113,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         args = list(argv) if argv is not None else None
         code = app(args=args, prog_name="flockctl", standalone_mode=False)
+        if code == EXIT_INTERRUPTED:  # typer turns a KeyboardInterrupt into a silent Exit(130)
+            typer.echo("interrupted", err=True)
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         code = EXIT_USER

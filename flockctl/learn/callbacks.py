@@ -17,13 +17,9 @@ from __future__ import annotations
 
 import csv
 import shutil
-import signal
-import threading
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -38,6 +34,7 @@ from flockctl.learn.agents import controller, save_checkpoint, save_state
 from flockctl.learn.stopping import stops
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
+from flockctl.signals import StopRequest
 
 EVAL_FIELDS = (
     "timesteps",
@@ -254,52 +251,6 @@ class CriticWarmup(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-
-class StopRequest:
-    """SIGINT and SIGTERM while training, as a request to stop cleanly.
-
-    Inside ``soft()`` (the learning loop, which checks ``requested`` every step through
-    ``StopOnSignal``) a signal only records itself; anywhere else it raises
-    ``KeyboardInterrupt`` at once. Installed for the whole training call, so a Ctrl-C sent to
-    a pipeline (``flockctl train … | tail``) ends the run ``interrupted`` wherever it lands.
-    Outside the main thread (where Python allows no handlers) it does nothing.
-    """
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._soft = False
-        self._old: dict[int, Any] = {}
-
-    @property
-    def requested(self) -> bool:
-        """Whether a stop signal arrived."""
-        return self.signum is not None
-
-    def __enter__(self) -> StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        self.signum = signum
-        if not self._soft:
-            raise KeyboardInterrupt
-
-    @contextmanager
-    def soft(self) -> Iterator[None]:
-        """A block in which a signal is only recorded."""
-        self._soft = True
-        try:
-            yield
-        finally:
-            self._soft = False
 
 
 class StopOnSignal(BaseCallback):

@@ -26,6 +26,7 @@ from flockctl.config import Config
 from flockctl.config.derived import recording_layout
 from flockctl.measure.metrics import EpisodeMetrics, aggregate, paired_difference
 from flockctl.measure.stats import Summary
+from flockctl.signals import between_steps
 from flockctl.sim import N_GAINS, FlockSim, SimParams
 from flockctl.trace import StepFrame
 from flockctl.types import FloatArray
@@ -165,7 +166,9 @@ def evaluate(
             w.write(StepFrame.from_sim(sim, b, _step_metrics(acc, b)))
         live = np.ones(len(seeds), dtype=np.bool_)
         done = 0
+        check = stack.enter_context(between_steps())  # Ctrl-C acts between steps
         while live.any():
+            check()
             sim.step(controller(sim))
             acc.update(live)
             ended = live & (sim.terminated | sim.truncated)
