@@ -22,6 +22,7 @@ import argparse
 import json
 import statistics
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,7 +71,7 @@ def main() -> None:
     meta = json.loads((args.out / "arms.json").read_text())
     tunes = dict(t.split("=", 1) for t in args.tune)
     cache = args.out / "headroom.json"
-    flown: dict[str, dict[str, object]] = json.loads(cache.read_text()) if cache.is_file() else {}
+    flown: dict[str, Any] = json.loads(cache.read_text()) if cache.is_file() else {}
     print(f"{args.out.name}: {args.episodes} evaluation episodes per trial")
     print(
         f"{'world':<9} {'arm':<8} {'seeds':>5} {'learned − constant':>24} "
@@ -82,6 +83,7 @@ def main() -> None:
         if tune is None:
             print(f"{world}: no feedback tune (give --tune {world}=FOLDER)")
             continue
+        yardstick: dict[str, Any] | None = None
         for arm in meta["arms"]:
             per_seed, walls = [], []
             for seed in meta["seeds"]:
@@ -99,6 +101,7 @@ def main() -> None:
                     walls.append(float(json.loads(done.read_text())["seconds"]))
             if not per_seed:
                 continue
+            yardstick = yardstick or per_seed[0]
             learned = np.array([d["learned"] for d in per_seed])
             const = np.array(per_seed[0]["constant"])
             above = np.array(per_seed[0]["feedback"])
@@ -119,10 +122,12 @@ def main() -> None:
                 f"{f'{share:.0%} [{lo:.0%}, {hi:.0%}]':>22} {f'{over}/{len(per_seed)}':>11} "
                 f"{contact:>17} {statistics.median(walls) if walls else float('nan'):>8.0f}"
             )
-        head = Summary.of(
-            list(np.array(per_seed[0]["feedback"]) - np.array(per_seed[0]["constant"]))
-        )
-        print(f"{world:<9} headroom (feedback − constant) on these episodes: {_ci(head)}  ({tune})")
+        if yardstick is not None:
+            room = np.array(yardstick["feedback"]) - np.array(yardstick["constant"])
+            head = Summary.of(list(room))
+            print(
+                f"{world:<9} headroom (feedback − constant) on these episodes: {_ci(head)} ({tune})"
+            )
 
 
 if __name__ == "__main__":
