@@ -341,7 +341,7 @@ def test_ctrl_c_in_an_evaluation_exits_130_without_a_traceback(
     trained: dict[str, Path], tmp_path: Path
 ) -> None:
     run = Path(shutil.copytree(trained["shared"], tmp_path / "run"))
-    long = ["env.t_max=100000", "eval.record_mcap=false"]  # an evaluation of hours
+    long = ["env.t_max=100000", "env.v_max=0.01", "eval.record_mcap=false"]  # hours of crawling
     args = ["eval", str(run), "--episodes", "3000", "--untuned", *long]
     proc = spawn(args, tmp_path, stderr=subprocess.STDOUT)
     code, out = _interrupt_when(proc, lambda: list((run / "evals").glob("2*")))  # its folder

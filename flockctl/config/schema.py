@@ -602,8 +602,8 @@ class BaselineConfig(Strict):
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
     tune_budget: Int = Field(default=3072, ge=1)
     """Tuning: candidate gain vectors evaluated at most (CMA-ES rounds it up to whole rounds,
-    and stops sooner once it has converged; the per-world tunes converged within 30–72
-    rounds of 32, the corridor's the slowest) [-]."""
+    and stops sooner once it has converged; the per-world tunes converged within 25–84
+    rounds of 32, the windy world's the slowest) [-]."""
     tuner: Literal["cmaes", "ce"] = "cmaes"
     """Tuning: the search, CMA-ES (the ``cmaes`` package, restarted from random points of the
     box once a run converges) or the cross-entropy method."""

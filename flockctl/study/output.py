@@ -294,8 +294,10 @@ def output_folder(sources: Sequence[Path], out: Path | None = None) -> Path:
         if study is None:
             return make_folder(runs_root(), f"{stamp()}_report")
         out = study / "report"
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise RunError(f"--out {out} is a file or a link, not a folder")
+    if out.is_symlink():
+        raise RunError(f"--out {out} is a symbolic link, not a folder")
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out} is a file, not a folder")
     if out.is_dir():
         check_received(out)  # before any work: nothing already there is written through
     try:
