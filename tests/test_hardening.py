@@ -343,7 +343,15 @@ def test_ctrl_c_in_an_evaluation_exits_130_without_a_traceback(
     run = Path(shutil.copytree(trained["shared"], tmp_path / "run"))
     long = ["env.t_max=100000", "env.v_max=0.01", "eval.record_mcap=false"]  # hours of crawling
     args = ["eval", str(run), "--episodes", "3000", "--untuned", *long]
+    before = set((run / "evals").glob("2*"))  # the session's other tests may have left some
     proc = spawn(args, tmp_path, stderr=subprocess.STDOUT)
-    code, out = _interrupt_when(proc, lambda: list((run / "evals").glob("2*")))  # its folder
+
+    def flying() -> bool:  # its own evaluation folder, then a moment into the episodes
+        if not set((run / "evals").glob("2*")) - before:
+            return False
+        time.sleep(3.0)
+        return True
+
+    code, out = _interrupt_when(proc, flying)
     assert code == 130 and "Traceback" not in out and "SystemError" not in out, out[-2000:]
     assert out.strip().endswith("interrupted")

@@ -49,7 +49,7 @@ def command(
     Ctrl-C or SIGTERM saves a checkpoint and exits with code 130; --resume continues it
     (overrides then apply to the run's own config, e.g. a larger train.total_timesteps).
     The yardstick is the task's tuned law: --against TUNE, else the task's tune, made once
-    (a minute or two) and cached under runs/tunes/ for every later run of the task.
+    (a few minutes) and cached under runs/tunes/ for every later run of the task.
 
     Example: flockctl train conf/shared.yaml train.total_timesteps=2000000
     Example: flockctl train conf/shared.yaml scenario=nofly agent.init_gains=feedback \
