@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from flockctl.baselines.constant import evaluate_gains
-from flockctl.baselines.feedback import FeedbackLaw, per_flock_law
+from flockctl.baselines.feedback import FeedbackLaw, per_flock_law, to_unit
 from flockctl.config import Config
 from flockctl.measure.evaluation import (
     Controller,
@@ -282,9 +282,11 @@ def gain_space(cfg: Config) -> Space:
     uniform point of the box."""
     lo, hi = _box(cfg)
     span = np.maximum(hi - lo, 1e-12)
-    start = (np.clip(np.asarray(cfg.baseline.gains, dtype=np.float64), lo, hi) - lo) / span
     return Space(
-        start, N_GAINS, lambda x: lo + x * span, lambda rng: rng.uniform(0.0, 1.0, N_GAINS)
+        to_unit(cfg.baseline.gains, cfg),
+        N_GAINS,
+        lambda x: lo + x * span,
+        lambda rng: rng.uniform(0.0, 1.0, N_GAINS),
     )
 
 
@@ -395,14 +397,18 @@ def _cross_entropy(
     return TuneResult(board.ranked(), board.history, tuner="ce")
 
 
+def _write_board(path: Path, rows: list[dict[str, float | int]]) -> None:
+    """A leaderboard: one CSV row per candidate, in the order given."""
+    header = list(rows[0])
+    lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
 def save_tune(result: TuneResult, run: Path, patience: int = 5) -> None:
     """``leaderboard.csv`` (every candidate, best first), ``best_gains.json`` and
     ``search.json`` (how the search went: rounds, restarts, convergence, the gain of its last
     ``patience`` rounds) in ``run``."""
-    rows = [c.as_row() for c in result.leaderboard]
-    header = list(rows[0])
-    lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
-    (run / "leaderboard.csv").write_text("\n".join(lines) + "\n")
+    _write_board(run / "leaderboard.csv", [c.as_row() for c in result.leaderboard])
     best = result.best
     write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
     write_json(run / "search.json", result.summary(patience))
@@ -424,10 +430,7 @@ def save_feedback(
     its tuning return and where it started: ``start``) and the search under ``search.json``'s
     ``feedback``; returns the winner."""
     names = feedback_names(cfg)
-    rows = [c.as_row(names) for c in result.leaderboard]
-    header = list(rows[0])
-    lines = [",".join(header)] + [",".join(f"{r[h]:.6g}" for h in header) for r in rows]
-    (run / "feedback_leaderboard.csv").write_text("\n".join(lines) + "\n")
+    _write_board(run / "feedback_leaderboard.csv", [c.as_row(names) for c in result.leaderboard])
     law = FeedbackLaw.from_vector(cfg, result.best.gains)
     write_json(
         run / "feedback.json",
@@ -500,7 +503,6 @@ def tune_run(
             search = _adopt(cfg, start, run)
         if cfg.baseline.law == "constant":
             won = evaluate_gains(cfg, search.best.gains, run, on_episode)
-            halt("while evaluating the winner")
             ref = reference(cfg, won, cfg.baseline.gains)
             halt("while evaluating the winner")
             save_metrics(

@@ -27,7 +27,6 @@ from flockctl.runs import (
     latest_run,
     make_folder,
     mcap_metadata,
-    read_json,
     save_metrics,
     stamp,
 )
@@ -61,11 +60,13 @@ def default_against(run: Path, cfg: Config, on_tune: Callable[[Path], None] | No
     """What ``eval`` compares a run with when not told: the tune it was trained against (its
     ``run.json``), while that still fits the world ``cfg`` flies, else the cached tune of the
     task (``task_tune``; ``on_tune`` is told before one is made)."""
-    recorded = read_json(run / "run.json").get("against")
-    if isinstance(recorded, str) and Path(recorded).exists():
+    from flockctl.learn.training import recorded_against
+
+    recorded = recorded_against(run)
+    if recorded is not None and recorded.exists():
         try:
-            tuned_gains(Path(recorded), cfg)
-            return Path(recorded)
+            tuned_gains(recorded, cfg)
+            return recorded
         except RunError:
             pass  # flown in another world than it was trained against
     return task_tune(cfg, on_tune)
@@ -114,8 +115,8 @@ def evaluate_run(
     handle = Run.open(run, kind="train")
     cfg = handle.config(overrides)
     mean_action = cfg.eval.deterministic if deterministic is None else deterministic
-    if against is not None:
-        tuned_gains(against, cfg)  # another world's tune is refused before any work
+    # another world's tune is refused before any work
+    given = tuned_gains(against, cfg) if against is not None else None
     path = checkpoint_path(run, checkpoint)
     cfg = fit_observation(cfg, path)
     if against is not None:
@@ -124,9 +125,9 @@ def evaluate_run(
     load_weights(model, path, cfg)
     if against is None and tuned:  # every check passed: the tune may take a while
         against = default_against(run, cfg, on_tune)
-    gains, source = (
-        tuned_gains(against, cfg) if against is not None else (cfg.baseline.gains, "baseline.gains")
-    )
+    if given is None and against is not None:
+        given = tuned_gains(against, cfg)
+    gains, source = given or (cfg.baseline.gains, "baseline.gains")
     large = budget.recording(cfg)
     if large and on_warning is not None:
         on_warning(large)

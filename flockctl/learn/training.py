@@ -182,8 +182,8 @@ def check_against(cfg: Config, against: Path) -> None:
     """Refuse a tune ``against`` that cannot serve ``cfg`` (another world, a layout its
     feedback law does not read, numbers that are not a law) before any work."""
     _reference_gains(cfg, against)
-    tuned_law(against, cfg)
-    start_law(cfg, against)
+    if start_law(cfg, against) is None:  # start_law reads and checks the law it needs
+        tuned_law(against, cfg)
 
 
 def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ...], str]:
