@@ -315,3 +315,38 @@ def test_a_rounding_difference_is_the_same_law_in_a_report(tmp_path: Path) -> No
     (cell,) = build([folder]).cells
     assert cell.difference is not None and cell.difference.excludes_zero
     assert cell.winner == SAME
+
+
+def test_the_n_matrix_carries_the_headroom_at_each_n(cli: Any, runs: Path) -> None:
+    """``report --eval-n`` of a cell compared with a feedback law tunes the law again at
+    each N (from that N's constant tune) and puts its headroom beside the learner's row."""
+    sweep = ["seed=range(2)", "env.control=shared", "baseline.law=feedback"]
+    res = cli("sweep", SMOKE, *sweep, *TINY, "train.total_timesteps=2000", "--jobs", "1")
+    assert res.code == 0, res.output
+    folder = Path(res.out.splitlines()[0].removeprefix("study folder: "))
+    res = cli("report", str(folder), "--eval-n", "5", *(f"--eval-set={o}" for o in TINY))
+    assert res.code == 0, res.output
+    (row,) = json.loads((folder / "report" / "results.json").read_text())["generalisation"]
+    assert row["n"] == 5 and row["feedback"]["n"] == 2  # the smoke world's two episodes
+    h = row["headroom"]
+    assert h["mean"] == pytest.approx(row["feedback"]["mean"] - row["tuned"]["mean"])
+    assert row["verdict"] and set(row["contact"]) == {"collisions", "incursions"}
+    (tune,) = (folder / "report" / "tunes").glob("*_n5_feedback_*")
+    assert (tune / "feedback.json").is_file() and (tune / "best_gains.json").is_file()
+    text = (folder / "report" / "report.md").read_text()
+    assert "Between the two yardsticks at each N" in text
+    header = (folder / "report" / "generalisation.csv").read_text().splitlines()[0]
+    assert "headroom_mean" in header and "verdict" in header
+    # the report's --eval-set can keep the N matrix to the constant law
+    res = cli(
+        "report",
+        str(folder),
+        "--eval-n",
+        "5",
+        "--out",
+        str(folder / "constant"),
+        *(f"--eval-set={o}" for o in [*TINY, "baseline.law=constant"]),
+    )
+    assert res.code == 0, res.output
+    (row,) = json.loads((folder / "constant" / "results.json").read_text())["generalisation"]
+    assert row["headroom"] is None and row["feedback"] is None

@@ -127,15 +127,9 @@ class CellReport:
         tuned constant has an interval that includes 0 or lies below), ``learner beats the
         feedback law``, or ``headroom: learner takes X %``; with the constant-law verdict's
         contact rule and seed count. Without a feedback law, the constant-law ``winner``."""
-        if self.headroom is None or self.winner in (ONE_SEED, NOT_CONVERGED, SAME):
-            return self.winner
-        above = self.above_feedback
-        if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
-            return MORE_CONTACT if self.contact_rose() else "learner beats the feedback law"
-        h = self.headroom
-        if not (h.excludes_zero and h.low is not None and h.low > 0) or self.share is None:
-            return "no headroom"
-        return f"headroom: learner takes {self.share[0]:.0%}"
+        return between_verdict(
+            self.winner, self.headroom, self.above_feedback, self.share, self.contact_rose()
+        )
 
     @property
     def tune_converged(self) -> bool | None:
@@ -189,14 +183,40 @@ class CellReport:
     def contact_rose(self) -> bool:
         """Whether the learned schedule's collisions or incursions per episode rose past
         ``CONTACT_MARGIN`` over the tuned law's."""
-        floor, share = CONTACT_MARGIN
-        for key in ("collisions", "incursions"):
-            learned, tuned = self.learned.get(key), self.tuned.get(key)
-            if learned is None or tuned is None or learned.mean is None or tuned.mean is None:
-                continue
-            if learned.mean > tuned.mean + max(floor, share * tuned.mean):
-                return True
+        return any(
+            contact_rose(self.learned.get(key), self.tuned.get(key))
+            for key in ("collisions", "incursions")
+        )
+
+
+def contact_rose(learned: Summary | None, tuned: Summary | None) -> bool:
+    """Whether the learned side's mean contact count per episode rose past
+    ``CONTACT_MARGIN`` over the tuned side's (False where either was not recorded)."""
+    if learned is None or tuned is None or learned.mean is None or tuned.mean is None:
         return False
+    floor, share = CONTACT_MARGIN
+    return learned.mean > tuned.mean + max(floor, share * tuned.mean)
+
+
+def between_verdict(
+    winner: str,
+    headroom: Summary | None,
+    above: Summary | None,
+    share: tuple[float, float, float] | None,
+    rose: bool,
+) -> str:
+    """The verdict between the two yardsticks (``CellReport.verdict``): the constant-law
+    ``winner`` where there is no feedback law or it names no comparison (one seed, a tune not
+    converged, the same law); else ``learner beats the feedback law`` (``more contact`` where
+    ``rose``), ``no headroom``, or ``headroom: learner takes X %``."""
+    if headroom is None or winner in (ONE_SEED, NOT_CONVERGED, SAME):
+        return winner
+    if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
+        return MORE_CONTACT if rose else "learner beats the feedback law"
+    h = headroom
+    if not (h.excludes_zero and h.low is not None and h.low > 0) or share is None:
+        return "no headroom"
+    return f"headroom: learner takes {share[0]:.0%}"
 
 
 @dataclass
@@ -216,17 +236,45 @@ class GeneralisationRow:
     stranded: tuple[float, float] = (math.nan, math.nan)
     """Share of episodes with a drone not landed at t_max: learned, tuned at N."""
     seconds: float = math.nan
-    """Wall time of this row: the tune at N and every evaluation [s]."""
+    """Wall time of this row: the tunes at N and every evaluation [s]."""
+    contact: dict[str, tuple[Summary, Summary]] = field(default_factory=dict)
+    """Collisions and incursions per episode: (learned, tuned at N)."""
+    tune_converged: bool | None = None
+    """Whether the constant tune at N converged (None: its record says nothing)."""
+    feedback: Summary | None = None
+    """The feedback law tuned at N, its return (None where the cell has no feedback law)."""
+    headroom: Summary | None = None
+    """Feedback − constant at N, paired per episode."""
+    above_feedback: Summary | None = None
+    """Learned − feedback at N, paired (training seeds × episodes)."""
+    share: tuple[float, float, float] | None = None
+    """Where the headroom lies above 0, the share of it the learner takes, with its
+    two-way interval."""
+
+    def contact_rose(self) -> bool:
+        """As for ``CellReport.contact_rose``."""
+        return any(contact_rose(*pair) for pair in self.contact.values())
 
     @property
     def winner(self) -> str:
-        """As for ``CellReport.winner``."""
+        """As for ``CellReport.winner`` (the row's own tune at N, its own contact)."""
         d = self.difference
+        if self.tune_converged is False:
+            return NOT_CONVERGED
         if same_law(d):
             return SAME
         if not d.excludes_zero or d.low is None:
             return "tie"
+        if d.low > 0 and self.contact_rose():
+            return MORE_CONTACT
         return "learned" if d.low > 0 else "tuned"
+
+    @property
+    def verdict(self) -> str:
+        """As for ``CellReport.verdict``."""
+        return between_verdict(
+            self.winner, self.headroom, self.above_feedback, self.share, self.contact_rose()
+        )
 
 
 @dataclass
@@ -265,13 +313,13 @@ def seed_run(run: Path) -> SeedRun:
             source=str(ref.get("source", "")),
             stop=Stop.read(m.get("stop"), int(m.get("timesteps", 0))),
             feedback=_feedback_values(m, learned),
-            tune=_search_of(str(ref.get("source", ""))),
+            tune=search_of(str(ref.get("source", ""))),
         )
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise RunError(f"{metrics_file} is malformed ({type(exc).__name__}: {exc})") from None
 
 
-def _search_of(source: str) -> dict[str, Any]:
+def search_of(source: str) -> dict[str, Any]:
     """The ``search.json`` beside a tune's ``best_gains.json`` (empty if none is readable)."""
     if not source:
         return {}

@@ -13,19 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
+from flockctl.baselines.task import Law
 from flockctl.config import Config
-from flockctl.measure.stats import Summary
+from flockctl.measure.stats import Summary, share_two_way
 from flockctl.runs import Run
-from flockctl.study.gather import GeneralisationRow, Report
+from flockctl.study.gather import CellReport, GeneralisationRow, Report, search_of
 
 
-def cached_tune(cfg: Config, cache: Path) -> tuple[float, ...]:
-    """The best constant gains of ``cfg``'s task (``flockctl.baselines.task``), tuned once
-    and kept in ``cache``."""
-    from flockctl.baselines.constant import tuned_gains
+def cached_tune(cfg: Config, cache: Path, law: Law = "constant") -> Path:
+    """The folder of ``cfg``'s task's ``law`` tune (``flockctl.baselines.task``), tuned once
+    and kept in ``cache``: a feedback tune holds the constant law it started from too."""
     from flockctl.baselines.task import cached_tune as tuned_once
 
-    return tuned_gains(tuned_once(cfg, root=cache), cfg)[0]
+    return tuned_once(cfg, law, root=cache)
 
 
 def generalisation_worlds(
@@ -63,6 +63,20 @@ def _tail(rows: Sequence[dict[str, float]]) -> tuple[float, float]:
     return float(np.mean(arrived)), float(np.mean([a < 1.0 for a in arrived]))
 
 
+def _law_at_n(cell: CellReport, world: Config) -> Law:
+    """The tune a cell's row at another N needs: the feedback law's too where the cell was
+    compared with one and the world (with the report's ``--eval-set``) still asks for it."""
+    return (
+        "feedback" if cell.headroom is not None and world.baseline.law == "feedback" else "constant"
+    )
+
+
+def _converged(folder: Path) -> bool | None:
+    """Whether the constant tune in ``folder`` converged, from its ``search.json``."""
+    value = search_of(str(folder)).get("converged")
+    return value if isinstance(value, bool) else None
+
+
 def generalise(
     report: Report,
     worlds: dict[str, list[Config]],
@@ -73,8 +87,12 @@ def generalise(
     """Fly every shared policy of the report in its cell's ``worlds`` (its config at other
     N with ``overrides``, from ``generalisation_worlds``; no retraining), beside constant
     gains re-tuned at that N (the search started from the cell's own tuned gains, which are
-    flown there too), on the evaluation seeds; fills ``report.generalisation``. Cells of
-    central policies are left out (their network is sized for one N)."""
+    flown there too), on the evaluation seeds; fills ``report.generalisation``. A cell
+    compared with a feedback law gets one tuned at each N too (from that N's constant tune),
+    and its headroom and the learner's share of it. Cells of central policies are left out
+    (their network is sized for one N)."""
+    from flockctl.baselines.constant import tuned_gains
+    from flockctl.baselines.feedback import tuned_law
     from flockctl.envs.vec import make_vec_env
     from flockctl.learn.agents import build_model, controller, load_weights
     from flockctl.measure.evaluation import constant, eval_seeds, evaluate
@@ -90,7 +108,9 @@ def generalise(
             n = cfg_n.env.n_drones
             if progress is not None:
                 progress(f"{cell.name}: N = {n}")
-            gains = cached_tune(cfg_n, cache)
+            folder = cached_tune(cfg_n, cache, _law_at_n(cell, world))
+            gains = tuned_gains(folder, cfg_n)[0]
+            found = tuned_law(folder, cfg_n)
             seeds = eval_seeds(cfg_n)
             tuned_rows = evaluate(cfg_n, constant(gains), seeds).rows
             moved = [r["return"] for r in evaluate(cfg_n, constant(own), seeds).rows]
@@ -107,18 +127,39 @@ def generalise(
             m, t = np.array(learned), np.array(tuned)
             l_arr, l_str = _tail(learned_rows)
             t_arr, t_str = _tail(tuned_rows)
-            report.generalisation.append(
-                GeneralisationRow(
-                    cell.name,
-                    n,
-                    Summary.of_matrix(m),
-                    Summary.of(list(t)),
-                    Summary.of_matrix(m - t[None, :]),
-                    gains,
-                    transferred=Summary.of(moved),
-                    arrival=(l_arr, t_arr),
-                    stranded=(l_str, t_str),
-                    seconds=time.perf_counter() - start,
-                )
+            row = GeneralisationRow(
+                cell.name,
+                n,
+                Summary.of_matrix(m),
+                Summary.of(list(t)),
+                Summary.of_matrix(m - t[None, :]),
+                gains,
+                transferred=Summary.of(moved),
+                arrival=(l_arr, t_arr),
+                stranded=(l_str, t_str),
+                contact={
+                    key: (
+                        Summary.of_matrix(
+                            np.array([r[key] for r in learned_rows]).reshape(m.shape)
+                        ),
+                        Summary.of([r[key] for r in tuned_rows]),
+                    )
+                    for key in ("collisions", "incursions")
+                    if all(key in r for r in learned_rows + tuned_rows)
+                },
+                tune_converged=_converged(folder),
             )
+            if found is not None:
+                law, _ = found
+                f = np.array(
+                    [r["return"] for r in evaluate(cfg_n, law.controller(cfg_n), seeds).rows]
+                )
+                row.feedback = Summary.of(list(f))
+                row.headroom = Summary.of(list(f - t))
+                row.above_feedback = Summary.of_matrix(m - f[None, :])
+                h = row.headroom
+                if h.excludes_zero and h.low is not None and h.low > 0:
+                    row.share = share_two_way(m - t[None, :], f - t)
+            row.seconds = time.perf_counter() - start
+            report.generalisation.append(row)
     return report

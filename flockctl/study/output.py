@@ -136,6 +136,7 @@ def markdown(report: Report) -> str:
                 f"{g.arrival[0]:.3f} / {g.arrival[1]:.3f} | "
                 f"{g.stranded[0]:.2f} / {g.stranded[1]:.2f} | {g.seconds / 60:.1f} min |"
             )
+        lines += _yardsticks_at_n(report)
     if report.skipped:
         lines += ["", "Left out:", "", *(f"- {s}" for s in report.skipped)]
     return "\n".join(lines) + "\n"
@@ -162,12 +163,40 @@ def _yardsticks(report: Report) -> list[str]:
         "|---|---|---|---|---|---|---|---|",
     ]
     for c in cells:
-        share = f"{c.share[0]:.0%} [{c.share[1]:.0%}, {c.share[2]:.0%}]" if c.share else "–"
         lines.append(
             f"| {c.name} | {_ci(c.tuned['return'])} | {_ci(c.feedback['return'])} | "
-            f"{_ci(c.headroom, signed=True)} | {_ci(c.above_feedback, signed=True)} | {share} | "
+            f"{_ci(c.headroom, signed=True)} | {_ci(c.above_feedback, signed=True)} | "
+            f"{_share_text(c.share)} | "
             f"{_verdict(c.verdict)} | {_num(c.feedback['collisions'].mean, '.2f')} / "
             f"{_num(c.feedback['incursions'].mean, '.2f')} |"
+        )
+    return lines
+
+
+def _share_text(share: tuple[float, float, float] | None) -> str:
+    return f"{share[0]:.0%} [{share[1]:.0%}, {share[2]:.0%}]" if share else "–"
+
+
+def _yardsticks_at_n(report: Report) -> list[str]:
+    """The N matrix between the two yardsticks: the rows whose cell has a feedback law,
+    tuned again at that N from that N's constant tune."""
+    rows_ = [g for g in report.generalisation if g.headroom is not None]
+    if not rows_:
+        return []
+    lines = [
+        "",
+        "Between the two yardsticks at each N: the feedback law tuned again there, from the "
+        "constant law tuned there; headroom and share as in the cells' table.",
+        "",
+        "| cell | N | tuned constant | feedback law | headroom (feedback − constant) | "
+        "learned − feedback | share of the headroom | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for g in rows_:
+        lines.append(
+            f"| {g.cell} | {g.n:,} | {_ci(g.tuned)} | {_ci(g.feedback)} | "
+            f"{_ci(g.headroom, signed=True)} | {_ci(g.above_feedback, signed=True)} | "
+            f"{_share_text(g.share)} | {_verdict(g.verdict)} |"
         )
     return lines
 
@@ -234,6 +263,11 @@ def _relative(path: str, sources: Sequence[Path]) -> str:
     return path
 
 
+def _interval(name: str, s: Summary | None) -> dict[str, Any]:
+    """``s``'s mean and interval as ``name_mean``, ``name_ci_low``, … (none for None)."""
+    return {f"{name}_{k}": v for k, v in (s.as_dict() if s else {}).items() if k != "n"}
+
+
 def rows(report: Report) -> list[dict[str, Any]]:
     """One row per cell, as ``results.csv`` holds them."""
     out = []
@@ -251,7 +285,7 @@ def rows(report: Report) -> list[dict[str, Any]]:
                 s = getattr(c, side)[key]
                 row |= {f"{side}_{key}_{k}": v for k, v in s.as_dict().items() if k != "n"}
         for name, s in (("difference", c.difference), ("improvement", c.improvement)):
-            row |= {f"{name}_{k}": v for k, v in (s.as_dict() if s else {}).items() if k != "n"}
+            row |= _interval(name, s)
         row["difference_median"] = c.median_difference
         for side in ("learned", "tuned"):
             k, n = c.stranded.get(side, (None, None))
@@ -259,9 +293,7 @@ def rows(report: Report) -> list[dict[str, Any]]:
         if c.headroom is not None:
             row["verdict"] = c.verdict
             row["feedback_return_mean"] = c.feedback["return"].mean
-            for name, s in (("headroom", c.headroom), ("above_feedback", c.above_feedback)):
-                if s is not None:
-                    row |= {f"{name}_{k}": v for k, v in s.as_dict().items() if k != "n"}
+            row |= _interval("headroom", c.headroom) | _interval("above_feedback", c.above_feedback)
             share = c.share or (None, None, None)
             row |= dict(zip(("share", "share_ci_low", "share_ci_high"), share, strict=True))
         row["tune_converged"] = c.tune_converged
@@ -279,7 +311,9 @@ def as_json(report: Report) -> dict[str, Any]:
         "sources": [str(s) for s in report.sources],
         "cells": rows(report),
         "runs": {c.name: [str(r.run) for r in c.runs] for c in report.cells},
-        "generalisation": [{**asdict(g), "winner": g.winner} for g in report.generalisation],
+        "generalisation": [
+            {**asdict(g), "winner": g.winner, "verdict": g.verdict} for g in report.generalisation
+        ],
         "skipped": report.skipped,
     }
 
@@ -331,6 +365,14 @@ def write(report: Report, out: Path) -> list[Path]:
                     **{f"tuned_{k}": v for k, v in g.tuned.as_dict().items()},
                     **{f"difference_{k}": v for k, v in g.difference.as_dict().items()},
                     "winner": g.winner,
+                    "verdict": g.verdict,
+                    "tune_converged": g.tune_converged,
+                    "feedback_mean": g.feedback.mean if g.feedback else None,
+                    **_interval("headroom", g.headroom),
+                    **_interval("above_feedback", g.above_feedback),
+                    "share": g.share[0] if g.share else None,
+                    "share_ci_low": g.share[1] if g.share else None,
+                    "share_ci_high": g.share[2] if g.share else None,
                     "transferred_mean": g.transferred.mean if g.transferred else None,
                     "learned_arrival": g.arrival[0],
                     "tuned_arrival": g.arrival[1],
@@ -340,7 +382,7 @@ def write(report: Report, out: Path) -> list[Path]:
                 }
                 for g in report.generalisation
             ]
-            w = csv.DictWriter(f, fieldnames=list(gen[0]))
+            w = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for r in gen for k in r)))
             w.writeheader()
             w.writerows(gen)
     (out / "results.json").write_text(json.dumps(as_json(report), indent=2, allow_nan=False))
