@@ -109,6 +109,10 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["report", str(badmetrics)], "is malformed"),
         (["report", str(study), "--out", str(afile)], "is a file, not a folder"),
         (["report", shared, "--eval-n", "1000001"], "must be >= 1 and <= 1000000"),
+        (["report", shared, "--eval-n", "3,5,3"], "names N = 3 twice"),
+        (["report", shared, "--eval-n", "3", "--eval-set", "env.n_drones=5"], "would replace"),
+        # a flag that changes the policy's layout is refused before a tune is written
+        (["report", shared, "--eval-n", "5", "--eval-set", "env.control=central"], "trained for"),
         (["eval", central, "--against", _tune_with(tmp, "t500", 500)], "K_d = 500 is outside"),
         (["eval", central, "--against", _tune_with(tmp, "tneg", -5)], "K_d = -5 is outside"),
         (["eval", central, "--against", _tune_with(tmp, "ttrue", True)], "is not a number"),
@@ -176,15 +180,20 @@ HOLD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("what", ["study", "run"])
+@pytest.mark.parametrize("what", ["study", "run", "report"])
 def test_a_second_process_is_refused_naming_the_holder(
     cli: Any, tmp_path: Path, trained: dict[str, Path], what: str
 ) -> None:
-    """The study's (or run's) lock is held by another process: ``sweep --resume`` (``train
-    --resume``) is one line naming it, and writes nothing."""
+    """The study's (run's, report folder's) lock is held by another process: ``sweep
+    --resume`` (``train --resume``, a second ``report`` to that ``--out``) is one line naming
+    it, and writes nothing."""
     if what == "study":
         folder = plan.create(STUDY_SMOKE, [], root=tmp_path).path
         args = ["sweep", "--resume", str(folder)]
+    elif what == "report":
+        folder = tmp_path / "report"
+        folder.mkdir()
+        args = ["report", str(fixture_study(tmp_path / "s")), "--out", str(folder)]
     else:
         folder = _copy(trained["shared"], tmp_path / "run")
         args = ["train", "--resume", str(folder), "train.total_timesteps=4096"]

@@ -466,6 +466,16 @@ def test_a_sweep_compiles_in_its_workers(
     assert [t.status for t in study.trials] == ["done"] and any((tmp_path / "cache").iterdir())
 
 
+def test_a_central_cell_left_out_of_the_n_matrix_is_said(
+    cli: Any, trained: dict[str, Path], tmp_path: Path
+) -> None:
+    res = cli("report", str(trained["central"]), "--eval-n", "3", "--out", str(tmp_path / "r"))
+    assert res.code == 0, res.output
+    assert "central control, not flown at other N" in res.err
+    assert "central control, not flown at other N" in (tmp_path / "r" / "report.md").read_text()
+    assert not (tmp_path / "r" / "tunes").exists()
+
+
 def test_shared_policies_flown_at_a_larger_n_in_the_swarm_world(cli: Any, runs: Path) -> None:
     """``report --eval-n`` with ``--eval-set``: two shared policies trained at N = 9 in the
     swarm world fly at N = 40 (four tiles) beside gains re-tuned there, the tune started

@@ -47,21 +47,26 @@ def command(
     Example: flockctl report runs/20261213-0900_study_sweep --eval-n 3,5,9,25,50
     """
     from flockctl.plots.study import study_figures  # torch and SB3 load only for this command
+    from flockctl.runs import locked
     from flockctl.study import gather, generalise, output
 
     ns = _ns(eval_n)
-    report = gather.build(sources)  # every check before the output folder exists
     overrides = list(eval_set or [])
     if overrides and not ns:
         raise typer.BadParameter("--eval-set applies to the flights of --eval-n: give --eval-n")
+    for o in overrides:
+        if o.split("=", 1)[0].lstrip("+~") == "env.n_drones":
+            raise typer.BadParameter(f"--eval-set {o} would replace --eval-n's drone counts")
+    report = gather.build(sources)  # every check before the output folder exists
     worlds = generalise.generalisation_worlds(report, ns, overrides)
     target = output.output_folder(sources, out)
-    if worlds:
-        report = generalise.generalise(
-            report, worlds, target / "tunes", progress=note, overrides=overrides
-        )
-    for path in [*output.write(report, target), *study_figures(report, target)]:
-        typer.echo(str(path))
+    with locked(target, "report"):  # two reports to one folder: the second is refused
+        if worlds:
+            report = generalise.generalise(
+                report, worlds, target / "tunes", progress=note, overrides=overrides
+            )
+        for path in [*output.write(report, target), *study_figures(report, target)]:
+            typer.echo(str(path))
     for line in report.skipped:
         note(f"left out: {line}")
 
@@ -75,6 +80,9 @@ def _ns(text: str | None) -> list[int]:
         raise typer.BadParameter(f"--eval-n takes drone counts like 3,5,9, got {text!r}") from None
     if not ns or min(ns) < 1:
         raise typer.BadParameter(f"--eval-n takes drone counts >= 1, got {text!r}")
+    twice = sorted({n for n in ns if ns.count(n) > 1})
+    if twice:
+        raise typer.BadParameter(f"--eval-n names N = {twice[0]} twice, in {text!r}")
     return ns
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.feedback import feedback_reference, tuned_law
@@ -84,6 +85,17 @@ def task_tune(cfg: Config, on_tune: Callable[[Path], None] | None = None) -> Pat
     return cached_tune(cfg, "feedback" if feedback else "constant", on_start=on_tune)
 
 
+def load_policy(cfg: Config, path: Path) -> tuple[Config, BaseAlgorithm]:
+    """The policy of checkpoint ``path`` as ``cfg`` flies it: ``cfg`` with the observation
+    fitted to the checkpoint (``fit_observation``), and the model with its weights loaded
+    (``load_weights`` refuses another layout in one line). ``eval`` and the report's other N
+    both fly a policy through this."""
+    cfg = fit_observation(cfg, path)
+    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
+    load_weights(model, path, cfg)
+    return cfg, model
+
+
 def checkpoint_path(run: Path, which: str) -> Path:
     """``best`` → ``run/best.zip``, ``final`` → ``run/final.zip``, else the path given."""
     return {"best": run / "best.zip", "final": run / "final.zip"}.get(which, Path(which))
@@ -118,11 +130,9 @@ def evaluate_run(
     # another world's tune is refused before any work
     given = tuned_gains(against, cfg) if against is not None else None
     path = checkpoint_path(run, checkpoint)
-    cfg = fit_observation(cfg, path)
+    cfg, model = load_policy(cfg, path)
     if against is not None:
         tuned_law(against, cfg)  # its layout and numbers checked before any work
-    model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-    load_weights(model, path, cfg)
     if against is None and tuned:  # every check passed: the tune may take a while
         against = default_against(run, cfg, on_tune)
     if given is None and against is not None:

@@ -36,6 +36,7 @@ def generalisation_worlds(
     checked (composes, fits in memory, the world can be sampled) before anything is tuned
     or flown."""
     from flockctl.baselines.constant import preflight
+    from flockctl.learn.policy import load_policy
 
     worlds: dict[str, list[Config]] = {}
     if not ns:
@@ -43,11 +44,26 @@ def generalisation_worlds(
     for cell in report.cells:
         first = Run.open(cell.runs[0].run)
         if first.config().env.control != "shared":
+            report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
             continue
         worlds[cell.name] = [first.config([f"env.n_drones={n}", *overrides]) for n in ns]
-        for cfg_n in worlds[cell.name]:
+        for k, cfg_n in enumerate(worlds[cell.name]):
             preflight(cfg_n, "tune")
+            # every policy loads there (an --eval-set may change its layout): each at the
+            # first N, the first at every N, before anything is tuned
+            for run in cell.runs if k == 0 else cell.runs[:1]:
+                load_policy(_run_config(run.run, cfg_n.env.n_drones, overrides), _weights(run.run))
     return worlds
+
+
+def _run_config(run: Path, n: int, overrides: Sequence[str]) -> Config:
+    """A trial's own config at ``n`` drones with the report's ``overrides``."""
+    return Run.open(run).config([f"env.n_drones={n}", *overrides])
+
+
+def _weights(run: Path) -> Path:
+    """The checkpoint a trial's final evaluation flew."""
+    return run / f"{Run.open(run).config().train.final_checkpoint}.zip"
 
 
 def _warm_start(cfg: Config, gains: Sequence[float]) -> Config:
@@ -91,16 +107,17 @@ def generalise(
     compared with a feedback law gets one tuned at each N too (from that N's constant tune),
     and its headroom and the learner's share of it. Cells of central policies are left out
     (their network is sized for one N)."""
+    import torch
+
     from flockctl.baselines.constant import tuned_gains
     from flockctl.baselines.feedback import tuned_law
-    from flockctl.envs.vec import make_vec_env
-    from flockctl.learn.agents import build_model, controller, load_weights
+    from flockctl.learn.agents import controller
+    from flockctl.learn.policy import load_policy
     from flockctl.measure.evaluation import constant, eval_seeds, evaluate
 
     for cell in report.cells:
         if cell.name not in worlds:
-            report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
-            continue
+            continue  # generalisation_worlds said why
         own = cell.runs[0].gains
         for world in worlds[cell.name]:
             start = time.perf_counter()
@@ -117,11 +134,12 @@ def generalise(
             tuned = [r["return"] for r in tuned_rows]
             learned, learned_rows = [], []
             for seed_run_ in cell.runs:
-                cfg = Run.open(seed_run_.run).config([f"env.n_drones={n}", *overrides])
-                weights = seed_run_.run / f"{cfg.train.final_checkpoint}.zip"
-                model = build_model(cfg, make_vec_env(cfg, n_flocks=1))
-                load_weights(model, weights, cfg)
-                rows = evaluate(cfg, controller(model, cfg), seeds).rows
+                cfg, model = load_policy(
+                    _run_config(seed_run_.run, n, overrides), _weights(seed_run_.run)
+                )
+                torch.manual_seed(cfg.eval.seed_offset)  # sampled actions: eval's draws
+                act = controller(model, cfg, cfg.eval.deterministic)
+                rows = evaluate(cfg, act, seeds).rows
                 learned.append([r["return"] for r in rows])
                 learned_rows += rows
             m, t = np.array(learned), np.array(tuned)
