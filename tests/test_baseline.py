@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.tuner import score, tune
 from flockctl.config import load_config
 from flockctl.measure.evaluation import seeds_from
+from flockctl.runs import RunError
 
 SMALL_TUNE = ["baseline.tune_budget=24", "baseline.tune_population=12", "baseline.tune_seeds=2"]
 WEAK = ["baseline.gains=[1,20,1,0.1,0.25]", "env.t_max=300"]
@@ -124,7 +127,7 @@ def test_cli_rejects_bad_gains_before_any_work(cli: Any, runs: Path) -> None:
     assert not list(runs.iterdir())  # no run folder for a config that does not validate
 
 
-def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path) -> None:
+def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path, tmp_path: Path) -> None:
     args = [
         "baseline",
         "tune",
@@ -146,6 +149,15 @@ def test_cli_tune_saves_leaderboard_and_best_gains(cli: Any, runs: Path) -> None
     search = json.loads((run / "search.json").read_text())
     assert search["tuner"] == "cmaes" and search["rounds"] == 2 and len(search["best_so_far"]) == 2
     assert "search: cmaes, 2 rounds, did not converge: raise --budget" in res.out
+    # best_gains.json names its world: away from its run it is still checked
+    alone = tmp_path / "alone.json"
+    shutil.copy(run / "best_gains.json", alone)
+    assert tuned_gains(alone, load_config("conf/smoke.yaml"))[0] == tuple(best["gains"])
+    with pytest.raises(RunError, match=r"tuned in another world \(scenario.name = 'uniform' there"):
+        tuned_gains(alone, load_config("conf/smoke.yaml", ["scenario=crossing"]))
+    alone.write_text(json.dumps({"gains": best["gains"]}))
+    with pytest.raises(RunError, match="does not say which world it was tuned in"):
+        tuned_gains(alone, load_config("conf/smoke.yaml"))
 
 
 @pytest.mark.slow

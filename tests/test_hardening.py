@@ -123,6 +123,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path]) -> list[tuple[list[str], str
         (["train", SMOKE, "env.wind.gust_std=1", "env.wind.tau=0.01"], "wind.tau = 0.01 s"),
         (["replay", str(episode), "--out", str(tmp / "dir.gif")], "it is a folder"),
         (["eval", central, "--against", str(elsewhere)], "env.n_drones = 5 there, 9 here"),
+        (["eval", central, "--against", _tune_with(tmp, "tbare", 0.25)], "does not say which"),
         (["eval", str(edited["seed"])], "seed is 'zero', not an integer"),
         (["eval", str(edited["status"])], "unknown status 'finished'"),
         (["report", str(edited["overrides"])], "overrides is 'seed=1', not a list"),

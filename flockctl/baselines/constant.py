@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from flockctl.baselines.task import UNSEEN_BY_CONSTANT_GAINS
 from flockctl.config import Config, ConfigError, ConfigSource, compose_saved
@@ -69,29 +70,45 @@ def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
     if problem:
         raise RunError(f"{file}: {problem}")
     saved = file.parent / "config.yaml"
-    if saved.is_file():  # a bare best_gains.json, without its run, is taken as it is
+    if saved.is_file():
         try:
-            tuned_in = compose_saved(saved)[0]
+            tuned_in = world_of(compose_saved(saved)[0])
         except ConfigError as exc:
             raise RunError(f"{saved}: {exc}") from None
-        if (where := world_difference(tuned_in, cfg)) is not None:
-            raise RunError(
-                f"{file} was tuned in another world ({where}): tune this one "
-                "(flockctl baseline tune with the same overrides) or drop --against"
-            )
+    elif isinstance(data.get("world"), dict):  # a best_gains.json away from its run
+        tuned_in = data["world"]
+    else:
+        raise RunError(
+            f"{file} does not say which world it was tuned in (no config.yaml beside it, no "
+            "'world' in it): give its tune run's folder, or fly the gains as baseline.gains=[…]"
+        )
+    if (where := _world_change(tuned_in, world_of(cfg))) is not None:
+        raise RunError(
+            f"{file} was tuned in another world ({where}): tune this one "
+            "(flockctl baseline tune with the same overrides) or drop --against"
+        )
     return tuple(float(g) for g in gains), str(file)
 
 
-def world_difference(tuned_in: Config, cfg: Config) -> str | None:
-    """The first setting of the world (``env`` but what constant gains do not see,
-    ``scenario``, ``reward``) where a tune's config and ``cfg`` differ, as
-    ``key: tuned value here value``; None for the same world."""
-    a, b = tuned_in.model_dump(mode="json"), cfg.model_dump(mode="json")
+def world_of(cfg: Config) -> dict[str, Any]:
+    """What a constant law's tune depends on, as JSON: ``env`` but what the law does not see,
+    ``scenario`` and ``reward``; ``best_gains.json`` carries it, so the file alone still
+    names its world."""
+    dumped = cfg.model_dump(mode="json")
     for key in UNSEEN_BY_CONSTANT_GAINS:
-        a["env"].pop(key, None)
-        b["env"].pop(key, None)
+        dumped["env"].pop(key, None)
+    return {section: dumped[section] for section in ("env", "scenario", "reward")}
+
+
+def world_difference(tuned_in: Config, cfg: Config) -> str | None:
+    """The first setting of the world (``world_of``) where a tune's config and ``cfg``
+    differ, as ``key = tuned value there, value here``; None for the same world."""
+    return _world_change(world_of(tuned_in), world_of(cfg))
+
+
+def _world_change(there: dict[str, Any], here: dict[str, Any]) -> str | None:
     for section in ("env", "scenario", "reward"):
-        found = _first_difference(a[section], b[section], section)
+        found = _first_difference(there.get(section), here[section], section)
         if found is not None:
             return found
     return None

@@ -404,14 +404,18 @@ def _write_board(path: Path, rows: list[dict[str, float | int]]) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def save_tune(result: TuneResult, run: Path, patience: int = 5) -> None:
-    """``leaderboard.csv`` (every candidate, best first), ``best_gains.json`` and
-    ``search.json`` (how the search went: rounds, restarts, convergence, the gain of its last
-    ``patience`` rounds) in ``run``."""
+def save_tune(result: TuneResult, run: Path, cfg: Config) -> None:
+    """``leaderboard.csv`` (every candidate, best first), ``best_gains.json`` (with the world
+    it was tuned in, ``constant.world_of``) and ``search.json`` (how the search went:
+    rounds, restarts, convergence, the gain of its last ``baseline.tune_patience`` rounds)
+    in ``run``."""
+    from flockctl.baselines.constant import world_of
+
     _write_board(run / "leaderboard.csv", [c.as_row() for c in result.leaderboard])
     best = result.best
-    write_json(run / "best_gains.json", {"gains": list(best.gains), **best.as_row()})
-    write_json(run / "search.json", result.summary(patience))
+    row = {"gains": list(best.gains), **best.as_row(), "world": world_of(cfg)}
+    write_json(run / "best_gains.json", row)
+    write_json(run / "search.json", result.summary(cfg.baseline.tune_patience))
 
 
 def feedback_names(cfg: Config) -> tuple[str, ...]:
@@ -497,7 +501,7 @@ def tune_run(
             search = tune(
                 cfg, on_round and (lambda k, _n, c: on_round(k, total, c)), stop=_asked(signal_)
             )
-            save_tune(search, run, cfg.baseline.tune_patience)
+            save_tune(search, run, cfg)
             halt(f"after {len(search.history)} rounds")
         else:
             search = _adopt(cfg, start, run)
