@@ -235,6 +235,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
     (conf / "broken.yaml").write_text("env: [1\n")
     (tmp / "empty.mcap").write_bytes(b"")
     (tmp / "text.mcap").write_text("not an episode")
+    episode = str(next(trained["central"].rglob("*.mcap")))
     notrun = tmp / "notrun"
     notrun.mkdir(exist_ok=True)
     badjson = Path(shutil.copytree(trained["central"], tmp / "badjson", dirs_exist_ok=True))
@@ -321,6 +322,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
         (["replay", str(tmp / "nope.mcap")], "no such episode file"),
         (["replay", str(tmp / "empty.mcap")], "empty file, not MCAP"),
         (["replay", str(tmp / "text.mcap")], "not an MCAP file"),
+        (["replay", episode, "--out", "/proc/flockctl.gif"], "cannot write /proc/flockctl.gif"),
         (["eval", str(tune_run)], "not a training run"),
         (["train", "--resume", str(tune_run)], "not a training run"),
     ]

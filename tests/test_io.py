@@ -613,3 +613,53 @@ def test_an_evaluation_records_a_swarm_layout(tmp_path: Path) -> None:
     assert trace.step.tolist() == sorted({*range(0, last + 1, 4), last})
     assert trace.track is not None and trace.track.step.tolist() == whole.step.tolist()
     np.testing.assert_array_equal(trace.track.positions, np.float32(whole.positions))
+
+
+def _rewrite(src: Path, dst: Path, edit: Callable[[str, bytes], bytes]) -> None:
+    """``src`` copied to ``dst`` message by message, each message's data through ``edit``."""
+    from mcap.writer import Writer
+
+    with src.open("rb") as f, dst.open("wb") as g:
+        reader, writer = make_reader(f), Writer(g)
+        writer.start(profile="flockctl", library="test")
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, m.metadata)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages():
+            assert schema is not None
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            data = edit(channel.topic, msg.data)
+            writer.add_message(
+                channels[channel.id], msg.log_time, data, msg.publish_time, msg.sequence
+            )
+        writer.finish()
+
+
+def test_a_file_with_nothing_to_replay_is_refused(tmp_path: Path, frames: list[StepFrame]) -> None:
+    """No messages, the magic alone, a swarm file cut before its first chunk, a point cloud
+    without the flock's drones: one line naming the file, before anything is drawn."""
+    from flockctl.io.points import encode_points
+
+    with EpisodeWriter(tmp_path / "none.mcap", META):
+        pass
+    (tmp_path / "magic.mcap").write_bytes(b"\x89MCAP0\r\n")
+    swarm = tmp_path / "swarm.mcap"
+    write_swarm(swarm, frames, every=5, chunk=1024)
+    (tmp_path / "cut.mcap").write_bytes(swarm.read_bytes()[:300])
+    for name in ("none", "magic", "cut"):
+        with warnings.catch_warnings(), pytest.raises(EpisodeFileError, match="no complete step"):
+            warnings.simplefilter("error")  # refused, not warned about
+            read_episode(tmp_path / f"{name}.mcap")
+    hollow = tmp_path / "hollow.mcap"
+    empty = encode_points(np.zeros((0, 2)), np.zeros(0, dtype=bool), 0)
+    _rewrite(swarm, hollow, lambda topic, data: empty if topic == "/flock/points" else data)
+    with pytest.raises(EpisodeFileError, match="holds 0 points, the flock 3 drones"):
+        read_episode(hollow)

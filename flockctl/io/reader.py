@@ -224,6 +224,9 @@ def read_episode(path: str | Path) -> EpisodeTrace:
         raise EpisodeFileError(f"{path}: MCAP file without flockctl channels ({DATA_TOPICS[0]})")
     steps, dropped = _group_steps(path, scan.messages)
     k, n = len(scan.messages), len(steps)
+    if not steps:
+        cut = "" if scan.data_end else ", and it ends mid-chunk"
+        raise EpisodeFileError(f"{path}: no complete step in it ({k} messages{cut})")
     if not scan.data_end:
         note = f"; {dropped}" if dropped else ""
         warnings.warn(
@@ -244,13 +247,15 @@ def read_episode(path: str | Path) -> EpisodeTrace:
         trace = build_trace(steps, scan.metadata, complete=complete, messages=k)
     except (KeyError, ValueError, TypeError) as exc:
         raise CorruptEpisodeError(f"{path}: a message does not fit its schema ({exc})") from None
-    trace.track = _track(path, scan.messages)
+    if trace.positions.shape[1] == 0:
+        raise CorruptEpisodeError(f"{path}: its steps hold no drone")
+    trace.track = _track(path, scan.messages, trace.positions.shape[1])
     return trace
 
 
-def _track(path: Path, messages: list[RawMessage]) -> Track | None:
+def _track(path: Path, messages: list[RawMessage], n: int) -> Track | None:
     """The ``/flock/points`` clouds of a swarm-layout file stacked into a ``Track`` (None
-    when the file has none)."""
+    when the file has none); each must hold the ``n`` drones of the file's frames."""
     from flockctl.io.points import decode_points
 
     clouds = [m for m in messages if m.topic == POINTS_TOPIC]
@@ -266,9 +271,10 @@ def _track(path: Path, messages: list[RawMessage]) -> Track | None:
             raise CorruptEpisodeError(
                 f"{path}: bad point cloud on {POINTS_TOPIC} at step {msg.sequence} ({exc})"
             ) from None
-        if positions and pos.shape != positions[0].shape:
+        if len(pos) != n:
             raise CorruptEpisodeError(
-                f"{path}: step {msg.sequence} has {len(pos)} points, earlier {len(positions[0])}"
+                f"{path}: the point cloud of step {msg.sequence} holds {len(pos)} points, "
+                f"the flock {n} drones"
             )
         steps.append(msg.sequence)
         positions.append(pos)

@@ -85,6 +85,14 @@ def check_output(out: Path, fps: int = 20) -> MovieWriter | PillowWriter:
         raise AnimationError(f"cannot write {out}: {exc.strerror or exc}") from None
     if not os.access(out if out.exists() else out.parent, os.W_OK):
         raise AnimationError(f"cannot write {out}: permission denied")
+    existed = out.exists()
+    try:  # what the writer will do, tried now: a folder like /proc accepts no new file
+        with open(out, "ab"):
+            pass
+    except OSError as exc:
+        raise AnimationError(f"cannot write {out}: {exc.strerror or exc}") from None
+    if not existed:
+        out.unlink(missing_ok=True)
     return writer
 
 
