@@ -303,7 +303,7 @@ def bad_inputs(tmp: Path, trained: dict[str, Path], conf: Path) -> list[tuple[li
                 "env.height=20",
                 "env.margin=1",
             ],
-            "could not place 400 starts",
+            "400 starts 2 m apart in a 18 m × 18 m box can never fit (at most 112 do)",
         ),
         (["eval", str(tmp / "nope")], "run folder not found"),
         (["eval", str(notrun)], "run.json not found"),

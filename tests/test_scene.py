@@ -205,3 +205,28 @@ def test_a_saved_swarm_config_recomposes_at_another_n(tmp_path: Path) -> None:
         path.write_text(yaml.safe_dump(saved))
         cfg = compose_saved(path, ["env.n_drones=10000"])[0]
         assert cfg.env.width == pytest.approx(1000 * (10000 / 900) ** 0.5)
+
+
+def test_an_impossible_scene_is_refused_by_the_packing_bound() -> None:
+    """Oler's bound by hand: points 2 m apart in an 18 m × 18 m box number at most
+    (2/√3)·324/4 + 36/2 + 1 = 112.5; past ``RANDOM_COVER`` random placement is refused too;
+    the corridor's drones share one start box, so the bound is that box's."""
+    from flockctl.config import load_config
+    from flockctl.sim.scene import check, packing_problem
+
+    def world(n: int, *more: str) -> Any:
+        cfg = load_config(None, [f"env.n_drones={n}", "env.width=20", "env.height=20",
+                                 "env.margin=1", *more])  # fmt: skip
+        return cfg.env, cfg.scenario
+
+    assert "can never fit (at most 112 do)" in str(packing_problem(*world(113)))
+    # 60 discs of 2 m cover 47 % of the 20 m × 20 m the centres' box grows to
+    assert "would cover 47% of it, beyond the 45%" in str(packing_problem(*world(60)))
+    assert packing_problem(*world(50)) is None
+    check(*world(50))  # and it is drawn
+    with pytest.raises(SceneError, match=r"1,000,000 starts 2 m apart .* can never fit"):
+        check(*world(1_000_000))  # at once: nothing is drawn
+    corridor = load_config(None, ["scenario=corridor", "env.n_drones=200"])
+    assert "200 starts 2 m apart in a 13.5 m × 13.5 m box" in str(
+        packing_problem(corridor.env, corridor.scenario)
+    )

@@ -11,6 +11,7 @@ no-fly circles are drawn to keep it). Without obstacles no draw changes: the wor
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -25,6 +26,13 @@ from flockctl.types import BoolArray, FloatArray, IntArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
 SCENE_ATTEMPTS = 5  # fresh starts tried when no destinations fit the drawn ones
+RANDOM_COVER = 0.45
+"""The share of a box that discs of diameter ``env.min_separation`` round the drones can
+cover before ``_place``'s rejection sampling stops finding room in ``MAX_ROUNDS`` rounds:
+measured at 200, 2,000 and 20,000 drones, every draw at 40 % succeeded and every draw at
+45 % failed (the densest packing covers 90.7 %). ``packing_problem`` refuses more than this
+at once, rather than after minutes of redraws."""
+CROWD = 50  # drones in a box below which only the packing bound itself is applied
 
 
 class SceneError(UserError, ValueError):
@@ -232,10 +240,63 @@ def _posed(options: Mapping[str, Any], key: str, n: int) -> FloatArray | None:
 POSE_KEYS = ("positions", "velocities", "destinations")
 
 
+def packing_problem(env: EnvConfig, scenario: ScenarioConfig) -> str | None:
+    """Why the drones' starts (or destinations) cannot be drawn ``env.min_separation`` apart
+    in their boxes (``regions``), from the boxes' sizes alone, or None. Two bounds, per box
+    shared by several drones: Oler's inequality, N ≤ (2/√3)·A/s² + P/(2s) + 1 for points s
+    apart in a convex region of area A and perimeter P (no arrangement fits more), and, for
+    ``CROWD`` drones or more, ``RANDOM_COVER`` (random placement finds no room beyond it)."""
+    sep = env.min_separation
+    if sep <= 0:
+        return None
+    for which, boxes in zip(("starts", "destinations"), regions(env, scenario), strict=True):
+        shapes, counts = _shared(boxes.reshape(len(boxes), 4))
+        w, h = shapes[:, 2] - shapes[:, 0], shapes[:, 3] - shapes[:, 1]
+        most = 2 / np.sqrt(3) * w * h / sep**2 + (w + h) / sep + 1
+        cover = counts * np.pi * sep**2 / 4 / ((w + sep) * (h + sep))
+        crowded = (counts >= CROWD) & (cover > RANDOM_COVER)
+        for k in np.flatnonzero((counts > most) | crowded)[:1]:
+            room = f"{counts[k]:,} {which} {sep:g} m apart in a {w[k]:.3g} m × {h[k]:.3g} m box"
+            if counts[k] > most[k]:
+                return f"{room} can never fit (at most {int(most[k]):,} do)" + _PACKING_FIX
+            return (
+                f"{room} would cover {cover[k]:.0%} of it, beyond the {RANDOM_COVER:.0%} "
+                "random placement reaches" + _PACKING_FIX
+            )
+    return None
+
+
+_PACKING_FIX = ": lower env.n_drones or env.min_separation, or enlarge the map"
+
+
+def _shared(rows: FloatArray) -> tuple[FloatArray, IntArray]:
+    """The distinct rows of ``rows`` and how many times each occurs (a lexicographic sort:
+    ``np.unique(axis=0)`` takes ten times as long on 10⁶ rows)."""
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    first = np.flatnonzero(np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)])
+    return ordered[first], np.diff(np.r_[first, len(rows)])
+
+
+LONG_DRAW = 200_000
+"""Drones from which ``check`` says on stderr that it is drawing a scene first: a scene of 10⁶
+swarm drones took 11 s here (``DRAW_SECONDS`` a drone)."""
+DRAW_SECONDS = 1.1e-5
+
+
 def check(env: EnvConfig, scenario: ScenarioConfig) -> None:
-    """Draw one scene of the world (seed 0) so that a world that cannot be sampled — blocks
-    that do not fit, too many drones for the map, circles with no room — is refused
-    (``SceneError``) before any work and before a run folder is made."""
+    """Refuse (``SceneError``) before any work and before a run folder is made a world that
+    cannot be sampled: first by the packing bound of ``packing_problem``, then by drawing one
+    scene (seed 0) — blocks that do not fit, circles with no room."""
+    problem = packing_problem(env, scenario)
+    if problem is not None:
+        raise SceneError(problem)
+    if env.n_drones >= LONG_DRAW:
+        warnings.warn(
+            f"drawing one scene of {env.n_drones:,} drones to check the world (about "
+            f"{env.n_drones * DRAW_SECONDS:.0f} s)",
+            stacklevel=2,
+        )
     make_scene(np.random.default_rng(0), env, scenario, env.diagonal)
 
 
