@@ -10,7 +10,7 @@ from rich.table import Table
 from flockctl.baselines.audit import audit as run_audit
 from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, announce_compilation, load
 from flockctl.cli._report import emit_json, note, show
-from flockctl.sim import budget
+from flockctl.sim import budget, scene
 
 app = typer.Typer(
     name="reward",
@@ -33,6 +33,7 @@ def audit(conf: ConfArg = None, overrides: OverridesArg = None, as_json: JsonFla
     warning = budget.check(cfg.env, cfg.audit.episodes, "episodes", cut=budget.cut_sum(cfg))
     if warning:
         note(f"warning: {warning}")
+    scene.check(cfg.env, cfg.scenario)  # a world that cannot be sampled, before any episode
     announce_compilation()
     rows = run_audit(cfg)
     ranked = sorted(rows, key=lambda r: r.mean_return, reverse=True)
