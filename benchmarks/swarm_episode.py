@@ -1,6 +1,6 @@
 """One recorded episode of the swarm world at each N: wall time, steps/s, MB of MCAP, read-back.
 
-The scaling table of the README: ``env=swarm`` (the default world's density, 100 m tiles,
+The scaling table of docs/performance.md: ``env=swarm`` (the default world's density, 100 m tiles,
 the flocking sum cut at ε = 1e-6; docs/model.md §2.8), scenario ``uniform`` or ``crossing``,
 the constant ``baseline.gains`` flown for one episode on one numba thread and recorded as
 ``flockctl eval`` and ``flockctl baseline constant-gains`` record it (``eval.record_layout=auto``:

@@ -16,7 +16,7 @@ env:
 # The policy starts at the task's tuned feedback law (docs/model.md §6.1), fitted by regression,
 # rather than at its tuned constant law: the law is found at the simulator's speed, and in the
 # corridor the learner then reaches in 46 s the return today's constant start reaches at its
-# 6M-step budget (benchmarks/learning_speed.py, README "Time to a return"). Every tune of
+# 6M-step budget (benchmarks/learning_speed.py, docs/performance.md "Time to a return"). Every tune of
 # this experiment therefore tunes the feedback law after the constant one. The first 1M steps
 # train the critic alone (train.critic_warmup): from the fitted start the no-fly learner then
 # reached that return in 122 s rather than 187 s.

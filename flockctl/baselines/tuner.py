@@ -275,6 +275,8 @@ class Space:
     decode: Callable[[FloatArray], FloatArray]
     restart: Callable[[np.random.Generator], FloatArray]
     sigma: float = 0.25
+    scale: FloatArray | None = None
+    """Each coordinate's first step relative to ``sigma`` (None: all alike)."""
 
 
 def gain_space(cfg: Config) -> Space:
@@ -322,6 +324,7 @@ def _cmaes(
             sigma=space.sigma,
             seed=int(rng.integers(2**31)),
             population_size=population,
+            cov=None if space.scale is None else np.diag(space.scale**2),
         )
         runs += 1
         stopped.append(False)
