@@ -384,21 +384,25 @@ class Run:
         return Status.STALE if recorded == Status.RUNNING and not self._alive() else recorded
 
     def _alive(self) -> bool:
-        """Whether the process ``run.json`` names still runs; True when it cannot be told
-        (another host, or a run.json without a pid)."""
-        pid, host = self.info.pid, self.info.host
-        if pid is None or host != socket.gethostname():
+        """Whether the run's process still works on it: its lock is held (on any host: the
+        kernel drops a dead holder's lock), or — before a new run takes its lock — the
+        process ``run.json`` names is this host's and provably the same (pid and start
+        time). Anything else is stale: another host's run whose lock is free, a pid without
+        its start time, a pid reused."""
+        pid, host, start = self.info.pid, self.info.host, self.info.pid_start
+        if self.path.resolve() in _held:  # this process holds it: alive if it is the one named
+            return pid == os.getpid() and host == socket.gethostname()
+        if lock_held(self.path):
             return True
+        if pid is None or start is None or host != socket.gethostname():
+            return False
         try:
             os.kill(pid, 0)
         except ProcessLookupError:
             return False
         except PermissionError:
             pass  # exists, owned by someone else
-        if _zombie(pid):  # dead, not yet reaped by its parent
-            return False
-        start = self.info.pid_start
-        return start is None or _start_ticks(pid) in (None, start)
+        return not _zombie(pid) and _start_ticks(pid) == start
 
     def config(self, overrides: Sequence[str] = ()) -> Config:
         """The resolved config the run was made with, with ``overrides`` (group swaps too)."""
@@ -463,7 +467,7 @@ def locked(folder: Path, what: str = "run", wait: float = 0.0) -> Iterator[Path]
     if folder.is_dir():
         check_received(folder)
     path = folder / LOCK_FILE
-    end = time.monotonic() + wait
+    end = time.monotonic() + max(wait, LOCK_GRACE)
     fd = _take(folder, path, what, end)
     try:
         me = process()
@@ -478,6 +482,33 @@ def locked(folder: Path, what: str = "run", wait: float = 0.0) -> Iterator[Path]
                 os.unlink(path)  # still ours: a waiter re-checks the file it locked
     finally:
         os.close(fd)  # releases the lock
+
+
+class RunInUse(RunError):
+    """Another process holds the folder's lock: it is working on it."""
+
+
+def lock_held(folder: Path) -> bool:
+    """Whether another process holds ``folder``'s lock (``locked``), as a shared lock attempt
+    finds it. A lock file left by a killed holder is free."""
+    try:
+        fd = os.open(folder / LOCK_FILE, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:  # none (released locks are removed), or not a file we may read
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)  # drops the shared lock, if taken
+    return False
+
+
+LOCK_GRACE = 0.25
+"""Seconds ``locked`` keeps trying a lock another process holds before it refuses: a
+``lock_held`` probe holds it (shared) for an instant."""
 
 
 def _take(folder: Path, path: Path, what: str, end: float) -> int:
@@ -498,7 +529,7 @@ def _take(folder: Path, path: Path, what: str, end: float) -> int:
             if time.monotonic() < end:
                 time.sleep(0.05)
                 continue
-            raise RunError(
+            raise RunInUse(
                 f"{what} {folder} is in use by {holder}; wait for it or stop it"
             ) from None
         try:

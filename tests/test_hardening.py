@@ -365,3 +365,22 @@ def test_ctrl_c_in_an_evaluation_exits_130_without_a_traceback(
     code, out = _interrupt_when(proc, flying)
     assert code == 130 and "Traceback" not in out and "SystemError" not in out, out[-2000:]
     assert out.strip().endswith("interrupted")
+
+
+def test_a_task_whose_lock_another_process_holds_is_running_not_failed(tmp_path: Path) -> None:
+    """A worker handed a tune another process is working on (it holds the run's lock) says
+    so, and the study reads it ``running``, not ``failed``."""
+    from flockctl.study.worker import Task, execute
+
+    study = plan.create(STUDY_SMOKE, [], root=tmp_path).path
+    tune = next((study / "tunes").iterdir())
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(tune), "run"], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        out = execute(Task("tune", tune))
+        assert out.status == "running" and f"in use by process {holder.pid}" in str(out.error)
+    finally:
+        holder.kill()
+        holder.wait()

@@ -402,6 +402,11 @@ def test_truncated_file_loads_its_complete_chunks(
     for offset, n_messages in cut_points(episode):
         path = tmp_path / f"cut{offset}.mcap"
         path.write_bytes(data[:offset])
+        whole, rest = divmod(n_messages, 5)  # a step's 4 data messages precede its scene
+        if whole + (rest >= 4) == 0:  # not one step to read: refused, not an empty trace
+            with pytest.raises(EpisodeFileError, match="no complete step"):
+                read_episode(path)
+            continue
         with pytest.warns(UserWarning, match=rf"cut{offset}\.mcap: file ends mid-chunk") as rec:
             trace = read_episode(path)
         assert len(rec) == 1 and "\n" not in str(rec[0].message)
@@ -409,7 +414,6 @@ def test_truncated_file_loads_its_complete_chunks(
         assert not trace.complete and trace.messages == n_messages
         assert trace.metadata == META
         # every step whose four data messages were in complete chunks, and no more
-        whole, rest = divmod(n_messages, 5)  # a step's 4 data messages precede its scene
         assert trace.n_steps == whole + (rest >= 4)
         assert_prefix(trace, frames)
 

@@ -72,10 +72,39 @@ def test_a_run_whose_process_died_is_stale(tmp_path: Path) -> None:
     run = Path(out.stdout.strip())
     assert run_json(run)["status"] == "running"  # it never said otherwise
     assert status(run) == "stale"
-    other_host = {**run_json(run), "host": "elsewhere"}
-    (run / "run.json").write_text(json.dumps(other_host))
-    assert status(run) == "running"  # a process on another host cannot be checked
     assert cfg.experiment == "default"
+
+
+def test_liveness_is_the_lock_on_every_host(tmp_path: Path) -> None:
+    """A run recorded ``running`` by another host, or by a live pid without its start time,
+    is stale while nobody holds its lock, and running while a process holds it."""
+    import textwrap
+
+    run = create_run("train", load_config(None), root=tmp_path)
+    info = run_json(run)
+    (run / "run.json").write_text(json.dumps({**info, "host": "elsewhere"}))
+    assert status(run) == "stale"  # what a dead Ray worker node leaves
+    (run / "run.json").write_text(json.dumps({**info, "pid_start": None}))
+    assert status(run) == "stale"  # our own live pid, but not provably the run's process
+    hold = textwrap.dedent("""
+        import sys, time
+        from pathlib import Path
+        from flockctl.runs import locked
+        with locked(Path(sys.argv[1])):
+            print("held", flush=True)
+            time.sleep(60)
+    """)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", hold, str(run)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        (run / "run.json").write_text(json.dumps({**info, "host": "elsewhere"}))
+        assert status(run) == "running"  # held: alive, wherever it runs
+    finally:
+        holder.kill()
+        holder.wait()
+    assert status(run) == "stale"  # the kernel dropped a killed holder's lock
 
 
 def test_a_reused_pid_is_not_mistaken_for_the_run(tmp_path: Path) -> None:

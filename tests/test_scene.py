@@ -179,6 +179,10 @@ def test_tiled_count_scale_and_bound() -> None:
         ),
         (["env.tile=8"], "2\\*margin must be < each tile's side"),
         (["env.density=0"], "density"),
+        # a density that would make an absurd map is named itself, not by the map's size
+        (["env.density=1e-300"], "env.density: must be >= 1"),
+        (["env.density=nan"], "env.density: must be a finite number"),
+        (["env.density=inf"], "env.density: must be a finite number"),
     ],
 )
 def test_swarm_settings_refused(overrides: list[str], message: str) -> None:

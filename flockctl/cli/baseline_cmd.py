@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -27,6 +28,7 @@ from flockctl.cli._report import (
     show,
     summaries,
 )
+from flockctl.config import Config
 
 app = typer.Typer(
     name="baseline",
@@ -125,6 +127,8 @@ def tune(
         note(f"warning: {w}")
     announce_compilation()
     rounds = tune_rounds_total(cfg, start is not None)
+    if not as_json:
+        note(search_plan(cfg, start is not None))
     with progress_bar("search rounds", rounds, quiet=as_json) as advance:
         out = tune_run(cfg, run, on_round=lambda k, _n, _best: advance(k), start=start)
     best = out.search.best
@@ -179,6 +183,30 @@ def tune(
     typer.echo(f"run folder: {run}")
 
 
+def search_plan(cfg: Config, adopted: bool) -> str:
+    """What the search will do at most, said before it starts: rounds of how many
+    candidates on how many seeds, a budget below one round rounded up to one."""
+    b = cfg.baseline
+    parts = []
+    searches = [] if adopted else [("constant law", b.tune_budget, b.tune_population)]
+    if b.law == "feedback":
+        searches.append(("feedback law", b.feedback_budget, b.feedback_population))
+    for what, budget, population in searches:
+        rounds = math.ceil(budget / population)
+        short = (
+            f" (a budget of {budget} is less than a round: one round)"
+            if budget < population
+            else ""
+        )
+        parts.append(f"the {what} in up to {_plural(rounds, 'round')} of {population}{short}")
+    seeds = _plural(b.tune_seeds, "tuning seed")
+    return f"searching {', then '.join(parts)}; each candidate on {seeds}"
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n:,} {word}{'' if n == 1 else 's'}"
+
+
 def search_line(search: TuneResult, patience: int, what: str = "") -> str:
     """How the search went, in one line: converged or still improving when it stopped."""
     rounds = len(search.history)
@@ -191,10 +219,10 @@ def search_line(search: TuneResult, patience: int, what: str = "") -> str:
         how = f"converged ({runs} run{'s' if runs != 1 else ''}{apart})"
     else:
         how = "did not converge: raise --budget"
-    span = f"its last {patience} rounds" if rounds > patience else f"its {rounds} rounds"
+    span = f"its last {patience} rounds" if rounds > patience else f"its {_plural(rounds, 'round')}"
     last = f"{span} gained {gain:+.3g}"
     head = f"search{f' ({what})' if what else ''}: {search.tuner}"
-    return f"{head}, {rounds} rounds, {how}; {last}"
+    return f"{head}, {_plural(rounds, 'round')}, {how}; {last}"
 
 
 def register(parent: typer.Typer) -> None:

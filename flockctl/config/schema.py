@@ -180,7 +180,7 @@ class EnvConfig(Strict):
     neighbours: Literal["auto", "sweep", "grid"] = "auto"
     """How flockmates are found: sweep and prune along x, or on a grid of cells of side r_p,
     O(N·k) at any N; auto = the grid above 256 drones (docs/model.md §2.2)."""
-    density: PositiveFloat | None = Field(default=None, le=1e6)
+    density: float | None = Field(default=None, ge=1, le=1e6)
     """Drones per km²: when set, the map is a square of side 1000·sqrt(N/density) m, so a
     swarm keeps this density at any N (the default world's is 900); width and height then
     follow from it (docs/model.md §2.8) [1/km²]."""
@@ -197,8 +197,11 @@ class EnvConfig(Strict):
             return data
         try:
             n = data.get("n_drones", cls.model_fields["n_drones"].default)
-            side = 1000.0 * math.sqrt(float(n) / float(data["density"]))
-        except (TypeError, ValueError, ZeroDivisionError):
+            density = float(data["density"])
+            if not (math.isfinite(density) and 1 <= density <= 1e6):
+                return data  # the field's own check names it (not the map it would make)
+            side = 1000.0 * math.sqrt(float(n) / density)
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError):
             return data  # the fields' own checks name the problem
         for key in ("width", "height"):
             given = data.get(key)
@@ -600,7 +603,7 @@ class BaselineConfig(Strict):
 
     gains: Gains = (5.0, 20.0, 1.0, 0.1, 0.25)
     """Constant gains K_a, K_s, K_al, K_c, K_d that land all drones on the default world."""
-    tune_budget: Int = Field(default=3072, ge=1)
+    tune_budget: Int = Field(default=3072, ge=1, le=1_000_000)
     """Tuning: candidate gain vectors evaluated at most (CMA-ES rounds it up to whole rounds,
     and stops sooner once it has converged; the per-world tunes converged within 25–84
     rounds of 32, the windy world's the slowest) [-]."""
@@ -629,7 +632,7 @@ class BaselineConfig(Strict):
     law: Literal["constant", "feedback"] = "constant"
     """What ``baseline tune`` tunes: the constant gains, or after them the state-feedback law
     (gains affine in a few per-drone features, docs/model.md §6.1) started at them."""
-    feedback_budget: Int = Field(default=640, ge=1)
+    feedback_budget: Int = Field(default=640, ge=1, le=1_000_000)
     """Tuning, feedback law: laws evaluated in all (rounded up to whole rounds) [-]."""
     feedback_population: Int = Field(default=16, ge=2)
     """Tuning, feedback law: laws per round of CMA-ES, batched together [-]."""

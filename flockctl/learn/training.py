@@ -216,8 +216,8 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
     info, now = handle.info, handle.status
     if now == Status.RUNNING:
         raise RunError(
-            f"{run} is being trained by process {info.pid} on {info.host}; "
-            "stop it first (or wait: a dead process makes the run stale)"
+            f"{run} is being trained by process {info.pid} on {info.host} (it holds the "
+            "run's lock): stop it first"
         )
     cfg = handle.config(overrides)
     preflight(cfg)

@@ -80,7 +80,7 @@ def execute(task: Task) -> Outcome:
     import numba
 
     from flockctl.errors import UserError
-    from flockctl.runs import Interrupted
+    from flockctl.runs import Interrupted, RunInUse
 
     numba.set_num_threads(1)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -94,6 +94,8 @@ def execute(task: Task) -> Outcome:
         if _stop is not None:  # a terminal's Ctrl-C may reach this worker before the sweep
             _stop.set()
         return Outcome(Status.INTERRUPTED, time.monotonic() - t0)
+    except RunInUse as exc:  # another process works on it: running there, not failed here
+        return Outcome(Status.RUNNING, time.monotonic() - t0, str(exc))
     except UserError as exc:
         return Outcome(Status.FAILED, time.monotonic() - t0, str(exc))
     except Exception as exc:  # a bug in a trial must not take the sweep down
