@@ -350,3 +350,24 @@ def test_the_n_matrix_carries_the_headroom_at_each_n(cli: Any, runs: Path) -> No
     assert res.code == 0, res.output
     (row,) = json.loads((folder / "constant" / "results.json").read_text())["generalisation"]
     assert row["headroom"] is None and row["feedback"] is None
+
+
+def test_a_learner_above_the_constant_says_so_where_the_headroom_is_not_shown() -> None:
+    """No-fly on 10 episodes: the learner +20.9 [+0.5, +59.7] over the constant law, the
+    headroom +20.8 [−0.3, +60.4]: the verdict names the win and that no headroom is shown."""
+    from flockctl.measure.stats import Summary
+    from flockctl.study.gather import between_verdict
+
+    def s(mean: float, low: float, high: float) -> Summary:
+        return Summary.from_dict(
+            {"mean": mean, "iqm": mean, "std": 1.0, "ci_low": low, "ci_high": high, "n": 10}
+        )
+
+    above = s(0.0, -2.1, 1.2)
+    assert between_verdict("learned", s(20.8, -0.3, 60.4), above, None, False) == (
+        "learned; no headroom shown"
+    )
+    assert between_verdict("tie", s(0.0, -0.1, 0.1), above, None, False) == "no headroom"
+    assert between_verdict("learned", s(6.0, 5.0, 7.0), above, (0.9, 0.7, 1.1), False) == (
+        "headroom: learner takes 90%"
+    )

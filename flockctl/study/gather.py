@@ -208,14 +208,17 @@ def between_verdict(
     """The verdict between the two yardsticks (``CellReport.verdict``): the constant-law
     ``winner`` where there is no feedback law or it names no comparison (one seed, a tune not
     converged, the same law); else ``learner beats the feedback law`` (``more contact`` where
-    ``rose``), ``no headroom``, or ``headroom: learner takes X %``."""
+    ``rose``), ``no headroom`` (``learned; no headroom shown`` where the learner still beats
+    the constant law), or ``headroom: learner takes X %``."""
     if headroom is None or winner in (ONE_SEED, NOT_CONVERGED, SAME):
         return winner
     if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
         return MORE_CONTACT if rose else "learner beats the feedback law"
     h = headroom
     if not (h.excludes_zero and h.low is not None and h.low > 0) or share is None:
-        return "no headroom"
+        # a learner that beats (or loses to) the constant law says so even where the
+        # headroom's own interval cannot be told from 0 on these episodes
+        return f"{winner}; no headroom shown" if winner in ("learned", "tuned") else "no headroom"
     return f"headroom: learner takes {share[0]:.0%}"
 
 
