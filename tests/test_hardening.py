@@ -384,3 +384,20 @@ def test_a_task_whose_lock_another_process_holds_is_running_not_failed(tmp_path:
     finally:
         holder.kill()
         holder.wait()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_a_replay_exits_130_and_leaves_no_half_animation(tmp_path: Path) -> None:
+    from flockctl.config import load_config
+    from flockctl.measure.evaluation import constant, evaluate
+
+    slow = ["env.t_max=800", "env.v_max=0.2", "env.n_drones=3", "eval.record_every=1"]
+    cfg = load_config(SMOKE, slow)
+    (episode,) = evaluate(cfg, constant(cfg.baseline.gains), [1], record_dir=tmp_path / "e").files
+    gif = tmp_path / "out" / "replay.gif"
+    proc = spawn(["replay", str(episode), "--out", str(gif)], tmp_path, stderr=subprocess.STDOUT)
+    started = time.monotonic()
+    code, out = _interrupt_when(proc, lambda: time.monotonic() - started > 8.0)
+    assert code == 130 and "Traceback" not in out, out[-2000:]
+    assert out.strip().endswith("interrupted")
+    assert not gif.exists() and not list(gif.parent.glob("*partial*"))

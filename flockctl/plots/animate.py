@@ -226,5 +226,12 @@ def render_animation(
         repeat=False,
     )
     callback = None if progress is None else (lambda i, n: progress(i + 1, n))
-    anim.save(str(out), writer=writer, dpi=dpi, progress_callback=callback)
+    # Drawn into a file beside ``out`` and renamed once whole: an interrupted or failed
+    # render leaves neither a half animation nor a damaged earlier one.
+    partial = out.with_name(f".{out.stem}.partial{out.suffix}")
+    try:
+        anim.save(str(partial), writer=writer, dpi=dpi, progress_callback=callback)
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
     return out
