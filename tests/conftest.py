@@ -78,8 +78,11 @@ def _session_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(autouse=True)
 def _hermetic_runs(_session_runs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """No test writes under the checkout's runs/: a test without its own ``runs`` root gets
-    one of the session (where, e.g., a task's cached tune is made once)."""
+    one of the session (where, e.g., a task's cached tune is made once); SB3's own logger
+    folder, made by a ``learn`` given no logger, goes there too rather than the system's
+    temporary folder."""
     monkeypatch.setenv("FLOCKCTL_RUNS", str(_session_runs))
+    monkeypatch.setenv("SB3_LOGDIR", str(_session_runs / "sb3"))
 
 
 @pytest.fixture
