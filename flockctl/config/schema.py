@@ -436,10 +436,6 @@ class DeliveryReward(_RewardBase):
     flocking term can pay for it at any N (docs/model.md §3.2) [-]."""
 
 
-REWARD_PRESETS: dict[str, type[_RewardBase]] = {"paper": PaperReward, "delivery": DeliveryReward}
-"""Reward presets by name: the options of `reward.preset`."""
-
-
 UNION_TAGS = {"reward": "preset", "scenario": "name"}
 """The field that picks the member of each tagged union of config models, by config key."""
 
@@ -722,7 +718,7 @@ class Config(Strict):
         if self.env.tiles == (1, 1):
             return self
         sc = self.scenario
-        if sc.name == "city":
+        if isinstance(sc, CityScenario):
             raise ValueError(
                 "scenario city fills the whole map with its blocks and is not tiled: with "
                 "env.tile use uniform, crossing, corridor or nofly"

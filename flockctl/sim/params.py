@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import assert_never
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from flockctl.config import (
     UniformScenario,
 )
 from flockctl.config.derived import reward_constants
+from flockctl.config.schema import CityScenario, CorridorScenario, CrossingScenario, NoflyScenario
 from flockctl.sim.layout import observation_columns
 from flockctl.types import FloatArray
 
@@ -123,7 +125,15 @@ def grid_guidance(env: EnvConfig) -> bool:
 
 def has_obstacles(scenario: ScenarioConfig) -> bool:
     """Whether a scenario's world holds obstacles (fixed ones, or drawn per episode)."""
-    drawn = (scenario.name == "nofly" and scenario.count > 0) or scenario.name == "city"
+    match scenario:
+        case NoflyScenario(count=count):
+            drawn = count > 0
+        case CityScenario():
+            drawn = True
+        case UniformScenario() | CrossingScenario() | CorridorScenario():
+            drawn = False
+        case _:
+            assert_never(scenario)
     return bool(scenario.circles or scenario.boxes or drawn)
 
 

@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, assert_never
 
 import numba as nb
 import numpy as np
 
 from flockctl.config import EnvConfig, ScenarioConfig
-from flockctl.config.schema import CityScenario, NoflyScenario
+from flockctl.config.schema import (
+    CityScenario,
+    CorridorScenario,
+    CrossingScenario,
+    NoflyScenario,
+    UniformScenario,
+)
 from flockctl.errors import UserError
 from flockctl.sim.world import BOX, CIRCLE, N_OBST_COLS, distances
 from flockctl.types import BoolArray, FloatArray, IntArray
@@ -82,18 +88,29 @@ def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
     rows = [[CIRCLE, x, y, r, 0.0] for x, y, r in scenario.circles]
     rows += [[BOX, x0, y0, x1, y1] for x0, y0, x1, y1 in scenario.boxes]
     out = np.array(rows, dtype=np.float64).reshape(-1, N_OBST_COLS)
-    if scenario.name == "city":
-        out = np.vstack([out, city_blocks(env, scenario)])
-    return out
+    match scenario:
+        case CityScenario():
+            return np.vstack([out, city_blocks(env, scenario)])
+        case UniformScenario() | CrossingScenario() | CorridorScenario() | NoflyScenario():
+            return out
+        case _:
+            assert_never(scenario)
 
 
 def max_obstacles(scenario: ScenarioConfig, env: EnvConfig) -> int:
     """The most obstacles an episode of ``scenario`` can have on ``env``'s map (the no-fly
     circles are drawn per tile)."""
     nx, ny = env.tiles
-    drawn = scenario.count * nx * ny if scenario.name == "nofly" else 0
-    city = scenario.blocks[0] * scenario.blocks[1] if scenario.name == "city" else 0
-    return len(scenario.circles) + len(scenario.boxes) + drawn + city
+    fixed = len(scenario.circles) + len(scenario.boxes)
+    match scenario:
+        case NoflyScenario():
+            return fixed + scenario.count * nx * ny
+        case CityScenario():
+            return fixed + scenario.blocks[0] * scenario.blocks[1]
+        case UniformScenario() | CrossingScenario() | CorridorScenario():
+            return fixed
+        case _:
+            assert_never(scenario)
 
 
 def drone_tiles(env: EnvConfig) -> IntArray:
@@ -118,18 +135,21 @@ def regions(env: EnvConfig, scenario: ScenarioConfig) -> tuple[FloatArray, Float
     full = np.array([[m, m], [w - m, h - m]])
     start = np.repeat(full[None], n, axis=0)
     dest = start.copy()
-    if scenario.name == "crossing":
-        s = scenario.spread
-        even, odd = slice(0, None, 2), slice(1, None, 2)
-        start[even, 1, 0] = m + s * (w - 2 * m)
-        dest[even, 0, 0] = w - m - s * (w - 2 * m)
-        start[odd, 1, 1] = m + s * (h - 2 * m)
-        dest[odd, 0, 1] = h - m - s * (h - 2 * m)
-    elif scenario.name == "corridor":
-        s = scenario.spread
-        y_lo, y_hi = h / 2 - s * (h - 2 * m) / 2, h / 2 + s * (h - 2 * m) / 2
-        start[:] = [[m, y_lo], [m + s * (w - 2 * m), y_hi]]
-        dest[:] = [[w - m - s * (w - 2 * m), y_lo], [w - m, y_hi]]
+    match scenario:
+        case CrossingScenario(spread=s):
+            even, odd = slice(0, None, 2), slice(1, None, 2)
+            start[even, 1, 0] = m + s * (w - 2 * m)
+            dest[even, 0, 0] = w - m - s * (w - 2 * m)
+            start[odd, 1, 1] = m + s * (h - 2 * m)
+            dest[odd, 0, 1] = h - m - s * (h - 2 * m)
+        case CorridorScenario(spread=s):
+            y_lo, y_hi = h / 2 - s * (h - 2 * m) / 2, h / 2 + s * (h - 2 * m) / 2
+            start[:] = [[m, y_lo], [m + s * (w - 2 * m), y_hi]]
+            dest[:] = [[w - m - s * (w - 2 * m), y_lo], [w - m, y_hi]]
+        case UniformScenario() | NoflyScenario() | CityScenario():
+            pass  # the whole map, less the margin
+        case _:
+            assert_never(scenario)
     nx, ny = env.tiles
     if nx * ny > 1:
         tile = drone_tiles(env)
@@ -316,7 +336,7 @@ def make_scene(
     """
     fixed = fixed_obstacles(env, scenario)
     pos, vel, dest = _drones(rng, env, scenario, h, options or {}, fixed)
-    if scenario.name == "nofly" and scenario.count:
+    if isinstance(scenario, NoflyScenario) and scenario.count:
         fixed = np.vstack([fixed, nofly_circles(rng, env, scenario, np.vstack([pos, dest]))])
     return pos, vel, dest, fixed
 
