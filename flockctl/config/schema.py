@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -475,6 +476,29 @@ scenario.blocks=[4,4]`) is an error, not a silent no-op."""
 AgentParam = int | float | str | bool | None
 
 
+@dataclass(frozen=True)
+class Algorithm:
+    """What the tool needs to know of a learner, in one place (every check and branch on an
+    algorithm reads it)."""
+
+    on_policy: bool
+    """Learns from rollouts it just flew (a critic phase, ``SquashedPolicy``, the start
+    fitted to the feedback law)."""
+    squashes: bool
+    """Always tanh-squashes its actions."""
+    log_std: bool
+    """Has a state-independent exploration scale (``agent.log_std_init``)."""
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "ppo": Algorithm(on_policy=True, squashes=False, log_std=True),
+    "a2c": Algorithm(on_policy=True, squashes=False, log_std=True),
+    "sac": Algorithm(on_policy=False, squashes=True, log_std=True),
+    "td3": Algorithm(on_policy=False, squashes=True, log_std=False),
+}
+"""The learners by ``agent.algo`` (docs/extending.md)."""
+
+
 class AgentConfig(Strict):
     """The learning algorithm and its policy network."""
 
@@ -510,9 +534,14 @@ class AgentConfig(Strict):
     action (docs/model.md §5.1). Null: the algorithm's own (gaussian for PPO and A2C; SAC and
     TD3 always squash)."""
 
+    @property
+    def spec(self) -> Algorithm:
+        """``ALGORITHMS[algo]``: what this learner is."""
+        return ALGORITHMS[self.algo]
+
     @model_validator(mode="after")
     def _distribution_fits(self) -> AgentConfig:
-        if self.algo in ("sac", "td3") and self.distribution == "gaussian":
+        if self.spec.squashes and self.distribution == "gaussian":
             raise ValueError(
                 f"distribution: {self.algo} always squashes its actions (squashed or null)"
             )
@@ -521,7 +550,7 @@ class AgentConfig(Strict):
     @property
     def squashed(self) -> bool:
         """Whether the policy's actions are tanh-squashed."""
-        return self.algo in ("sac", "td3") or self.distribution == "squashed"
+        return self.spec.squashes or self.distribution == "squashed"
 
 
 class TrainConfig(Strict):

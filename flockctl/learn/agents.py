@@ -39,6 +39,7 @@ from torch import nn
 
 from flockctl import __version__
 from flockctl.config import Config, ConfigError
+from flockctl.config.schema import ALGORITHMS
 from flockctl.envs.structure import slot_gains, slot_observations
 from flockctl.envs.wrappers import GainScale
 from flockctl.errors import UserError
@@ -161,7 +162,9 @@ class PolicyLayout:
     def describe(self) -> str:
         """E.g. ``a2c, central control, N = 9, observation paper-15``."""
         n = f", N = {self.n_drones}" if self.n_drones is not None else ""
-        squash = ", squashed actions" if self.squashed and self.algo in ("ppo", "a2c") else ""
+        spec = ALGORITHMS.get(self.algo)
+        on_policy = spec is not None and spec.on_policy
+        squash = ", squashed actions" if self.squashed and on_policy else ""
         return f"{self.algo}{squash}, {self.control} control{n}, observation {self.observation}"
 
 
@@ -235,14 +238,12 @@ def check_params(cfg: Config) -> None:
         "verbose",
         "tensorboard_log",
     }
-    if cfg.agent.init_gains == "feedback" and not (
-        cfg.agent.algo in ("ppo", "a2c") and cfg.agent.squashed
-    ):
+    if cfg.agent.init_gains == "feedback" and not (cfg.agent.spec.on_policy and cfg.agent.squashed):
         raise ConfigError(
             "agent.init_gains=feedback fits PPO's or A2C's squashed actor "
             "(agent.distribution=squashed)"
         )
-    if cfg.train.critic_warmup > 0 and cfg.agent.algo not in ("ppo", "a2c"):
+    if cfg.train.critic_warmup > 0 and not cfg.agent.spec.on_policy:
         raise ConfigError(
             f"train.critic_warmup: {cfg.agent.algo} has no separate critic phase (PPO and A2C only)"
         )
@@ -272,7 +273,7 @@ def model_arguments(cfg: Config, num_envs: int) -> dict[str, Any]:
     """
     a = cfg.agent
     policy_kwargs: dict[str, Any] = {"net_arch": list(a.net_arch), "activation_fn": a.activation}
-    if a.log_std_init is not None and a.algo in ("ppo", "a2c", "sac"):
+    if a.log_std_init is not None and a.spec.log_std:
         policy_kwargs["log_std_init"] = a.log_std_init
     if a.algo == "ppo":
         policy_kwargs["optimizer_kwargs"] = dict(PPO_ADAM)
@@ -307,7 +308,7 @@ def build_model(
         **args["policy_kwargs"],
         "activation_fn": ACTIVATIONS[cfg.agent.activation],
     }
-    on_policy = cfg.agent.algo in ("ppo", "a2c")
+    on_policy = cfg.agent.spec.on_policy
     policy = SquashedPolicy if on_policy and cfg.agent.squashed else "MlpPolicy"
     model = ALGOS[cfg.agent.algo](
         policy, env, device="cpu", verbose=0, tensorboard_log=tensorboard_log, **args
@@ -395,7 +396,7 @@ def read_layout(path: Path) -> PolicyLayout | None:
             str(record["control"]),
             str(record["observation"]),
             record.get("n_drones"),
-            bool(record.get("squashed", algo in ("sac", "td3"))),
+            bool(record.get("squashed", algo in ALGORITHMS and ALGORITHMS[algo].squashes)),
         )
     except (zipfile.BadZipFile, OSError, KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} is truncated or corrupt ({exc})") from None
