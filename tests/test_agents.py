@@ -15,16 +15,14 @@ import torch
 
 from flockctl.config import ConfigError, load_config
 from flockctl.envs.vec import make_vec_env
-from flockctl.learn.agents import (
+from flockctl.learn.agents import build_model, controller, model_arguments
+from flockctl.learn.checkpoint import (
     LAYOUT_MEMBER,
     CheckpointError,
     LayoutMismatch,
     PolicyLayout,
-    build_model,
     checkpoints,
-    controller,
     load_weights,
-    model_arguments,
     read_layout,
     restore,
     save_checkpoint,

@@ -20,7 +20,7 @@ from conftest import CONF, LEARNED, SMOKE, TUNED, fixture_study, run_json, spawn
 
 from flockctl.config import ConfigError, load_config
 from flockctl.learn import training
-from flockctl.learn.agents import checkpoints
+from flockctl.learn.checkpoint import checkpoints
 from flockctl.measure.stats import two_way
 from flockctl.plots.study import study_figures
 from flockctl.study import engines, plan

@@ -22,7 +22,7 @@ from conftest import REPO, SMOKE, only_run, run_json, spawn, wait_for
 
 from flockctl.config import load_config
 from flockctl.learn import training
-from flockctl.learn.agents import checkpoints
+from flockctl.learn.checkpoint import checkpoints
 from flockctl.runs import status
 
 LONG = [
@@ -322,7 +322,7 @@ def test_bad_agent_params_fail_before_a_run_folder_exists(cli: object, runs: Pat
 def test_critic_warmup_holds_the_actor_and_trains_the_critic(tmp_path: Path) -> None:
     import torch
 
-    from flockctl.learn.agents import load_weights
+    from flockctl.learn.checkpoint import load_weights
 
     cfg = load_config(SMOKE, ["train.progress=false", "train.critic_warmup=1000000"])
     run = training.new_run(cfg, root=tmp_path)

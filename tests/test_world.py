@@ -390,7 +390,7 @@ def test_a_policy_with_obstacle_features_flies_an_open_world(
     tmp_path: Path, trained: dict[str, Path]
 ) -> None:
     from flockctl.learn import training
-    from flockctl.learn.agents import LayoutMismatch
+    from flockctl.learn.checkpoint import LayoutMismatch
     from flockctl.learn.policy import evaluate_run
 
     cfg = load_config(

@@ -30,7 +30,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from flockctl.config import Config
-from flockctl.learn.agents import controller, save_checkpoint, save_state
+from flockctl.learn.agents import controller
+from flockctl.learn.checkpoint import save_checkpoint, save_state
 from flockctl.learn.stopping import stops
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
@@ -178,7 +179,7 @@ class PeriodicEval(BaseCallback):
 
 
 class Checkpoints(BaseCallback):
-    """Atomic checkpoints (``agents.save_state``) every ``train.checkpoint_every`` timesteps."""
+    """Atomic checkpoints (``checkpoint.save_state``) every ``train.checkpoint_every`` timesteps."""
 
     def __init__(self, cfg: Config, folder: Path) -> None:
         super().__init__()

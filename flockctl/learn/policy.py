@@ -19,7 +19,8 @@ from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.feedback import feedback_reference, tuned_law
 from flockctl.config import Config
 from flockctl.envs.vec import make_vec_env
-from flockctl.learn.agents import build_model, controller, fit_observation, load_weights
+from flockctl.learn.agents import build_model, controller
+from flockctl.learn.checkpoint import fit_observation, load_weights
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (
     Run,

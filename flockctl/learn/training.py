@@ -41,16 +41,7 @@ from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.feedback import FeedbackLaw, feedback_reference, tuned_law
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
-from flockctl.learn.agents import (
-    build_model,
-    check_params,
-    controller,
-    load_weights,
-    model_arguments,
-    restore,
-    save_checkpoint,
-    save_state,
-)
+from flockctl.learn.agents import build_model, check_params, controller, model_arguments
 from flockctl.learn.callbacks import (
     Checkpoints,
     CriticWarmup,
@@ -62,6 +53,7 @@ from flockctl.learn.callbacks import (
     StopRequest,
     TorchThreads,
 )
+from flockctl.learn.checkpoint import load_weights, restore, save_checkpoint, save_state
 from flockctl.learn.stopping import Ended, Stop, eval_returns, stops
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
 from flockctl.runs import (

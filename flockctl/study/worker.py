@@ -127,7 +127,7 @@ def _record_orphan(run: Path) -> None:
 def _run(task: Task) -> None:
     from flockctl.baselines.tuner import tune_run
     from flockctl.learn import training
-    from flockctl.learn.agents import checkpoints
+    from flockctl.learn.checkpoint import checkpoints
     from flockctl.runs import Run
 
     if task.kind == "tune":
