@@ -34,6 +34,7 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -46,16 +47,34 @@ from flockctl.runs import Run, RunError, Status, read_json
 from flockctl.study.grid import SEED
 from flockctl.study.plan import STUDY_FILE, Study
 
-ONE_SEED = "one seed"
-"""The verdict of a cell of a single training seed."""
-SAME = "same law"
-"""The verdict where learned and tuned differ by rounding only (``stats.SAME_LAW``)."""
-NOT_CONVERGED = "tune not converged"
-"""The verdict of a cell whose constant tune did not converge (its ``search.json``): the
-lower yardstick may still rise, so no winner is named against it."""
-MORE_CONTACT = "more contact"
-"""The verdict of a cell whose learned schedule wins on return with collisions or incursions
-risen past ``CONTACT_MARGIN``."""
+
+class Verdict(StrEnum):
+    """Every verdict a report names, in one place (each reads as its text)."""
+
+    LEARNED = "learned"
+    """The learned schedule's paired difference over the tuned law lies above 0."""
+    TUNED = "tuned"
+    """… below 0."""
+    TIE = "tie"
+    """Its interval includes 0."""
+    ONE_SEED = "one seed"
+    """A cell of a single training seed: its interval holds no seed variance."""
+    SAME = "same law"
+    """Learned and tuned differ by rounding only (``stats.SAME_LAW``)."""
+    NOT_CONVERGED = "tune not converged"
+    """The constant tune did not converge (its ``search.json``): the lower yardstick may
+    still rise, so no winner is named against it."""
+    MORE_CONTACT = "more contact"
+    """The learned schedule wins on return with collisions or incursions risen past
+    ``CONTACT_MARGIN``."""
+    NO_HEADROOM = "no headroom"
+    """Between the yardsticks: the feedback law's gain over the constant is not shown."""
+    BEATS_FEEDBACK = "learner beats the feedback law"
+    """Between the yardsticks: learned − feedback lies above 0."""
+
+
+ONE_SEED, SAME = Verdict.ONE_SEED, Verdict.SAME
+NOT_CONVERGED, MORE_CONTACT = Verdict.NOT_CONVERGED, Verdict.MORE_CONTACT
 CONTACT_MARGIN = (0.1, 0.10)
 """A learned win is named only while its mean collisions and incursions per episode stay
 within the tuned law's + max(0.1, 10 % of it): a packed flock earns the flocking term."""
@@ -156,10 +175,10 @@ class CellReport:
         if same_law(d):
             return SAME
         if d is None or not d.excludes_zero or d.low is None:
-            return "tie"
+            return Verdict.TIE
         if d.low > 0 and self.contact_rose():
             return MORE_CONTACT
-        return "learned" if d.low > 0 else "tuned"
+        return Verdict.LEARNED if d.low > 0 else Verdict.TUNED
 
     def aim(self) -> str:
         """``yes`` if the cell meets the aim (``AIM_SHARE``, ``AIM_ARRIVAL``, no more contact),
@@ -213,12 +232,13 @@ def between_verdict(
     if headroom is None or winner in (ONE_SEED, NOT_CONVERGED, SAME):
         return winner
     if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
-        return MORE_CONTACT if rose else "learner beats the feedback law"
+        return MORE_CONTACT if rose else Verdict.BEATS_FEEDBACK
     h = headroom
     if not (h.excludes_zero and h.low is not None and h.low > 0) or share is None:
         # a learner that beats (or loses to) the constant law says so even where the
         # headroom's own interval cannot be told from 0 on these episodes
-        return f"{winner}; no headroom shown" if winner in ("learned", "tuned") else "no headroom"
+        shown = winner in (Verdict.LEARNED, Verdict.TUNED)
+        return f"{winner}; no headroom shown" if shown else Verdict.NO_HEADROOM
     return f"headroom: learner takes {share[0]:.0%}"
 
 
@@ -267,10 +287,10 @@ class GeneralisationRow:
         if same_law(d):
             return SAME
         if not d.excludes_zero or d.low is None:
-            return "tie"
+            return Verdict.TIE
         if d.low > 0 and self.contact_rose():
             return MORE_CONTACT
-        return "learned" if d.low > 0 else "tuned"
+        return Verdict.LEARNED if d.low > 0 else Verdict.TUNED
 
     @property
     def verdict(self) -> str:

@@ -22,6 +22,7 @@ from flockctl.study.gather import (
     ONE_SEED,
     SAME,
     Report,
+    Verdict,
 )
 from flockctl.study.plan import STUDY_FILE
 
@@ -50,7 +51,7 @@ def _verdict(winner: str) -> str:
             f"none: learned wins on return with more collisions or incursions (past the "
             f"tuned law's + max({floor:g}, {share:.0%}) per episode)"
         )
-    return "tie (interval includes 0)" if winner == "tie" else f"**{winner}**"
+    return "tie (interval includes 0)" if winner == Verdict.TIE else f"**{winner}**"
 
 
 def markdown(report: Report) -> str:
