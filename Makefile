@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup warm train audit study study-worlds study-swarm test test-slow lint format type bench bench-train \
+.PHONY: setup warm train audit study study-worlds study-swarm test test-fast test-slow lint format type bench bench-train \
 	bench-study bench-busy clean
 
 setup: $(STAMP)
@@ -66,6 +66,12 @@ TEST_WORKERS ?= 2
 test: $(STAMP)
 	@$(MAKE) --no-print-directory -j3 lint type warm
 	@$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
+
+# The tests without the end-to-end runs of the CLI (marked e2e) or the slow ones, and no lint:
+# what to run between edits.
+test-fast: $(STAMP)
+	@$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not slow and not e2e"; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi; exit $$rc
 
 test-slow: $(STAMP)
