@@ -187,12 +187,16 @@ def tune_feedback(
     on_round: Callable[[int, int, Candidate], None] | None = None,
     scorer: Scorer | None = None,
     stop: Callable[[], bool] | None = None,
+    sigma: float | None = None,
+    constant_scale: float = 1.0,
 ) -> TuneResult:
     """Search the state-feedback law (``flockctl.baselines.feedback``) with CMA-ES, started
     at constant ``gains`` with weights 0: the first candidate *is* that constant law, so the
     winner is never worse on the tuning seeds. Later runs (the budget left once one converged)
     start there again with a fresh seed. ``scorer`` maps (P, 5 + 5F) laws to returns
-    (default the simulator on the tuning seeds, candidates × seeds batched)."""
+    (default the simulator on the tuning seeds, candidates × seeds batched). ``sigma`` is the
+    first step (default ``FEEDBACK_SIGMA``), ``constant_scale`` the constant part's share of
+    it (``benchmarks/feedback_search.py`` tries both)."""
     start = FeedbackLaw.start(cfg, gains).vector
     b = cfg.baseline
     seeds = seeds_from(b.tune_seed_offset, b.tune_seeds)
@@ -200,7 +204,16 @@ def tune_feedback(
     def fly(laws: FloatArray) -> tuple[FloatArray, FloatArray]:
         return _scored(cfg, per_flock_law(cfg, np.repeat(laws, len(seeds), axis=0)), laws, seeds)
 
-    space = Space(start, N_GAINS, lambda x: x, lambda _rng: start, sigma=FEEDBACK_SIGMA)
+    scale = np.ones(len(start))
+    scale[:N_GAINS] = constant_scale
+    space = Space(
+        start,
+        N_GAINS,
+        lambda x: x,
+        lambda _rng: start,
+        sigma=FEEDBACK_SIGMA if sigma is None else sigma,
+        scale=None if constant_scale == 1.0 else scale,
+    )
     board = _Board(cfg, scorer or fly, stop)
     out = _cmaes(
         cfg,
