@@ -45,7 +45,7 @@ from flockctl.measure.evaluation import constant, evaluate, seeds_from
 from flockctl.sim import FlockSim, SimParams
 
 CASES = ((9, 1), (9, 64), (9, 1024), (200, 16), (1000, 1))
-TARGETS = {(9, 64): 1_000_000, (1000, 1): 1_250}  # env-steps/s on one core (issue #2)
+TARGETS = {(9, 64): 1_000_000, (1000, 1): 1_250}  # env-steps/s on one core: the targets
 SPEEDUP_TARGET = 1.7  # all threads over one on 2 cores, for batches and the evaluation
 EVAL_SEEDS = 64
 WORLD_CASE = (9, 64)

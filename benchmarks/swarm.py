@@ -51,7 +51,7 @@ K_F = 0.105915
 TOLERANCE = 1e-6
 SIZES = (9, 100, 1000, 10_000, 100_000)
 TARGETS = {1000: 10_000, 10_000: 800, 100_000: 50}
-"""env-steps/s on one core with the cut sum (issue 15)."""
+"""env-steps/s on one core with the cut sum: the target."""
 PER_DRONE_TARGET = 3.0
 """Most a drone-step may cost, relative to N = 9, up to N = 10⁵."""
 

@@ -32,7 +32,7 @@ from flockctl.measure.evaluation import constant, evaluate
 
 SIZES = (9, 100, 1000, 10_000)
 EPISODE_MB_TARGET = 100.0
-"""An episode of 10⁴ drones in at most this many MB (issue 15)."""
+"""An episode of 10⁴ drones in at most this many MB: the target."""
 
 
 def one(n: int, scenario: str, replay: bool, folder: Path) -> dict[str, float | int | str]:

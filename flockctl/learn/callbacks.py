@@ -1,4 +1,4 @@
-"""SB3 callbacks: the extensions of training (STYLE §5).
+"""SB3 callbacks: the extensions of training.
 
 - ``EpisodeLog``: one CSV row per finished training episode (one per flock, not per drone).
 - ``PeriodicEval``: every ``train.eval_every`` timesteps, one of the run's ``Evaluations``
