@@ -23,6 +23,7 @@ from conftest import REPO, SMOKE, only_run, run_json, spawn, wait_for
 from flockctl.config import load_config
 from flockctl.learn import training
 from flockctl.learn.checkpoint import checkpoints
+from flockctl.preflight import preflight
 from flockctl.runs import status
 
 LONG = [
@@ -340,4 +341,4 @@ def test_critic_warmup_holds_the_actor_and_trains_the_critic(tmp_path: Path) -> 
     assert any(not torch.equal(start[k], trained[k]) for k in critic)
     bad = load_config(SMOKE, ["agent=sac", "train.critic_warmup=10"])
     with pytest.raises(Exception, match="PPO and A2C only"):
-        training.preflight(bad)
+        preflight(bad, "train")

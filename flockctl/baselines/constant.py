@@ -1,5 +1,5 @@
-"""Constant gains (docs/model.md §6): the paper's "no agent" run, the run folders of the
-static controllers, and tuned gains read back from a tune run."""
+"""Constant gains (docs/model.md §6): the paper's "no agent" run, and tuned gains read back
+from a tune run (its folder made by ``flockctl.preflight.new_run``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from flockctl.baselines.task import UNSEEN_BY_CONSTANT_GAINS
-from flockctl.config import Config, ConfigError, ConfigSource, compose_saved
+from flockctl.config import Config, ConfigError, compose_saved
 from flockctl.config.schema import gains_problem
 from flockctl.measure.evaluation import (
     Controller,
@@ -19,42 +19,12 @@ from flockctl.measure.evaluation import (
 )
 from flockctl.runs import (
     RunError,
-    create_run,
     mcap_metadata,
     read_json,
     running,
     save_metrics,
 )
-from flockctl.sim import N_GAINS, budget, scene
-
-
-def new_run(
-    kind: str,
-    cfg: Config,
-    source: ConfigSource | None = None,
-    argv: Sequence[str] | None = None,
-    root: Path | None = None,
-    name: str | None = None,
-    pending: bool = False,
-) -> tuple[Path, list[str]]:
-    """A run folder for a ``constant-gains`` or ``tune`` run, made after ``preflight``;
-    returns it and any warning about the run's cost."""
-    warnings = preflight(cfg, kind)
-    run = create_run(kind, cfg, source, argv, root, name, pending)
-    return run, warnings
-
-
-def preflight(cfg: Config, kind: str) -> list[str]:
-    """Refuse a ``constant-gains`` or ``tune`` run that cannot be done (too large for this
-    machine's memory, a world that cannot be sampled); returns warnings about its cost."""
-    b = cfg.baseline
-    population = max(b.tune_population, b.feedback_population if b.law == "feedback" else 0)
-    batch = population * b.tune_seeds if kind == "tune" else cfg.eval.episodes
-    flocks = max(batch, cfg.eval.episodes)
-    warning = budget.check(cfg.env, flocks, "flocks", cut=budget.cut_sum(cfg))
-    scene.check(cfg.env, cfg.scenario)
-    large = budget.recording(cfg) if kind == "constant-gains" else None
-    return [w for w in (warning, large) if w]
+from flockctl.sim import N_GAINS
 
 
 def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:

@@ -63,8 +63,8 @@ def cached_tune(
     """The finished ``law`` tune of ``cfg``'s task, tuned now if the cache has none (under a
     lock, so two commands of one task tune it once); ``on_start(folder)`` is told before a
     tune starts. An unfinished one is set aside and tuned again."""
-    from flockctl.baselines.constant import new_run
     from flockctl.baselines.tuner import tune_run
+    from flockctl.preflight import new_run
 
     folder = cache_folder(cfg, law, root)
     if _finished(folder):

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from flockctl.baselines.constant import constant_run, new_run, tuned_gains
+from flockctl.baselines.constant import constant_run, tuned_gains
 from flockctl.baselines.tuner import TuneResult, tune_rounds_total, tune_run
 from flockctl.cli._common import (
     ConfArg,
@@ -29,6 +29,7 @@ from flockctl.cli._report import (
     summaries,
 )
 from flockctl.config import Config
+from flockctl.preflight import new_run
 
 app = typer.Typer(
     name="baseline",

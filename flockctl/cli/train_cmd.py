@@ -56,6 +56,7 @@ def command(
         --against runs/<stamp>_default_tune_s0
     """
     from flockctl.learn import training  # torch and SB3 load only for this command
+    from flockctl.preflight import preflight
 
     if resume is not None:
         conf_arg, items = split_args(conf, overrides)
@@ -66,7 +67,7 @@ def command(
         )
     else:
         cfg, source = load(conf, overrides)
-        for warning in training.preflight(cfg):
+        for warning in preflight(cfg, "train"):
             note(f"warning: {warning}")
         if against is not None and untuned:
             raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")

@@ -23,7 +23,6 @@ training, never the reported returns).
 from __future__ import annotations
 
 import csv
-import importlib.util
 import shutil
 from collections.abc import Callable, Sequence
 from contextlib import closing
@@ -41,7 +40,7 @@ from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.feedback import FeedbackLaw, feedback_reference, tuned_law
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.envs.vec import make_vec_env
-from flockctl.learn.agents import build_model, check_params, controller, model_arguments
+from flockctl.learn.agents import build_model, controller, model_arguments
 from flockctl.learn.callbacks import (
     Checkpoints,
     CriticWarmup,
@@ -56,12 +55,13 @@ from flockctl.learn.callbacks import (
 from flockctl.learn.checkpoint import load_weights, restore, save_checkpoint, save_state
 from flockctl.learn.stopping import Ended, Stop, eval_returns, stops
 from flockctl.measure.evaluation import EvalResult, Reference, eval_seeds, evaluate, reference
+from flockctl.preflight import new_run as new_any_run
+from flockctl.preflight import preflight
 from flockctl.runs import (
     Interrupted,
     Run,
     RunError,
     Status,
-    create_run,
     locked,
     mcap_metadata,
     read_json,
@@ -70,7 +70,6 @@ from flockctl.runs import (
     update_info,
     write_config,
 )
-from flockctl.sim import budget, scene
 
 CURVES = (
     ("logs/progress.csv", "time/total_timesteps"),
@@ -97,19 +96,6 @@ class TrainOutcome:
     """``baseline.gains`` on the same seeds, when the comparison is with a tune."""
 
 
-def preflight(cfg: Config) -> list[str]:
-    """Reject what would fail only once training starts, before any work; returns warnings."""
-    check_params(cfg)
-    if cfg.train.tensorboard and importlib.util.find_spec("tensorboard") is None:
-        raise ConfigError(
-            "train.tensorboard=true needs the tensorboard package (pip install -e '.[tensorboard]')"
-        )
-    batch = max(cfg.train.n_envs, cfg.eval.episodes, cfg.train.eval_episodes)
-    warning = budget.check(cfg.env, batch, "flocks", cut=budget.cut_sum(cfg))
-    scene.check(cfg.env, cfg.scenario)
-    return [warning] if warning else []
-
-
 def new_run(
     cfg: Config,
     source: ConfigSource | None = None,
@@ -118,9 +104,9 @@ def new_run(
     name: str | None = None,
     pending: bool = False,
 ) -> Path:
-    """The run folder of a training run of ``cfg``, made after ``preflight`` passed."""
-    preflight(cfg)
-    return create_run("train", cfg, source, argv, root, name, pending)
+    """The run folder of a training run of ``cfg``, made after ``flockctl.preflight``
+    passed (``flockctl.preflight.new_run`` of kind ``train``, for the Python API)."""
+    return new_any_run("train", cfg, source, argv, root, name, pending)[0]
 
 
 def _vec_env(cfg: Config) -> VecEnv:
@@ -212,7 +198,7 @@ def plan_resume(run: Path, overrides: Sequence[str] = ()) -> ResumePlan:
             "run's lock): stop it first"
         )
     cfg = handle.config(overrides)
-    preflight(cfg)
+    preflight(cfg, "train")
     done_at = info.timesteps
     if now == Status.DONE and cfg.train.total_timesteps <= done_at:
         raise RunError(

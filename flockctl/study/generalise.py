@@ -35,8 +35,8 @@ def generalisation_worlds(
     tune or fewer episodes where N is large, e.g. ``baseline.tune_budget=32``) applied,
     checked (composes, fits in memory, the world can be sampled) before anything is tuned
     or flown."""
-    from flockctl.baselines.constant import preflight
     from flockctl.learn.policy import load_policy
+    from flockctl.preflight import preflight
 
     worlds: dict[str, list[Config]] = {}
     if not ns:

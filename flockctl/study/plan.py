@@ -6,12 +6,12 @@
   engine, and ``cells`` (each with its ``tune`` run) and ``trials`` (``id``, ``overrides``,
   ``cell``, ``run`` relative to the study, ``status`` ∈ pending|running|done|failed|
   interrupted|stale, ``seconds``, ``error``), rewritten atomically as trials change state;
-- ``trials/NNN_<cell>_s<seed>/`` — ordinary training run folders (``training.new_run``);
+- ``trials/NNN_<cell>_s<seed>/`` — ordinary training run folders (``flockctl.preflight.new_run``);
 - ``tunes/cNN_<cell>/`` — one ``baseline tune`` run per cell: the best constant gains of the
   cell's world, tuned on ``baseline.tune_seed_offset + k`` (30000…), apart from the
   evaluation seeds (10000…) and the seeds that select checkpoints (40000…).
 
-Every trial's config is composed and checked (``training.preflight``) before the folder is
+Every trial's config is composed and checked (``flockctl.preflight``) before the folder is
 made, so a bad grid fails with one line and leaves nothing behind.
 """
 
@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from flockctl.baselines.constant import new_run as new_baseline_run
 from flockctl.config import ConfigError, ConfigSource, compose, display_path
 from flockctl.runs import (
     RunError,
@@ -182,8 +181,7 @@ def create(
     key given on both takes the command line's values). A grid of more than ``max_trials``
     trials is refused before anything is composed.
     """
-    from flockctl.learn.training import new_run as new_train_run  # torch: only to create
-    from flockctl.learn.training import preflight
+    from flockctl.preflight import new_run, preflight
 
     base_cfg, source = compose(conf, [o for o in overrides if not _is_sweep(o)])
     raw = [*base_cfg.sweep, *overrides]
@@ -200,7 +198,7 @@ def create(
         raise RunError("the sweep has no trials")
     configs = [compose(conf, p.overrides)[0] for p in points]
     for cfg in configs:
-        preflight(cfg)
+        preflight(cfg, "train")
         if cfg.agent.init_gains == "feedback" and cfg.baseline.law != "feedback":
             raise ConfigError(
                 "agent.init_gains=feedback starts each trial at its cell's feedback law: "
@@ -224,7 +222,7 @@ def create(
     for k, (key, p) in enumerate(cells.items()):
         cfg, src = compose(conf, [*p.overrides])
         name = cell_name(key)
-        tune_run, _ = new_baseline_run(
+        tune_run, _ = new_run(
             "tune", cfg, src, root=path / "tunes", name=f"c{k:02d}_{_slug(name)}", pending=True
         )
         study.cells.append(Cell(name, list(key), str(tune_run.relative_to(path))))
@@ -232,7 +230,7 @@ def create(
         name = cell_name(p.cell)
         folder = f"{i:03d}_{_slug(name)}_s{cfg.seed}"
         src = ConfigSource(source.config_dir, source.experiment, p.overrides)
-        run = new_train_run(cfg, src, root=path / "trials", name=folder, pending=True)
+        run, _ = new_run("train", cfg, src, root=path / "trials", name=folder, pending=True)
         study.trials.append(Trial(i, list(p.overrides), name, str(run.relative_to(path))))
     study.save()
     return study
