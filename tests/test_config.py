@@ -439,3 +439,10 @@ def test_a_run_saved_before_scenarios_had_models_of_their_own_loads(tmp_path: Pa
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError, match=r"did you mean 'scenario\.blocks'"):
         compose_saved(tmp_path / "config.yaml")
+
+
+def test_the_scenarios_are_the_unions_and_each_has_its_option_file() -> None:
+    from flockctl.config.schema import SCENARIOS
+
+    assert set(SCENARIOS) == {p.stem for p in (CONF / "scenario").glob("*.yaml")}
+    assert all(model.model_fields["name"].default == name for name, model in SCENARIOS.items())

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     BaseModel,
@@ -361,16 +361,6 @@ class CityScenario(_ScenarioBase):
     """Street width between blocks [m]."""
 
 
-SCENARIOS: dict[str, type[_ScenarioBase]] = {
-    "uniform": UniformScenario,
-    "crossing": CrossingScenario,
-    "corridor": CorridorScenario,
-    "nofly": NoflyScenario,
-    "city": CityScenario,
-}
-"""Scenarios by name: the options of `scenario.name`."""
-
-
 class _RewardBase(Strict):
     """What both reward presets share (docs/model.md §3); k_f, k_e, k_p are derived in
     `derived.py`."""
@@ -471,6 +461,12 @@ ScenarioConfig = Annotated[
 """How starts, destinations and obstacles are sampled (docs/model.md §2.6, §11.1): one model
 per scenario, chosen by `name`; a key of another scenario (`scenario=uniform
 scenario.blocks=[4,4]`) is an error, not a silent no-op."""
+
+SCENARIOS: dict[str, type[_ScenarioBase]] = {
+    model.model_fields["name"].default: model
+    for model in (get_args(option)[0] for option in get_args(get_args(ScenarioConfig)[0]))
+}
+"""Scenarios by name, read off ``ScenarioConfig``'s union: the options of `scenario.name`."""
 
 
 AgentParam = int | float | str | bool | None
