@@ -175,7 +175,11 @@ def test_default_tune_beats_baseline_gains_under_delivery() -> None:
 def test_a_tune_holds_in_its_world_whatever_the_control_structure() -> None:
     """``eval --against`` compares worlds: env (but control and observation, which constant
     gains do not see), scenario and reward."""
-    from flockctl.baselines.constant import world_difference
+    from flockctl.baselines.constant import world_difference as differ
+    from flockctl.baselines.constant import world_of
+
+    def world_difference(a: Any, b: Any) -> str | None:
+        return differ(world_of(a), world_of(b))
 
     base = load_config(None, [])
     assert world_difference(base, load_config(None, ["env.control=shared"])) is None

@@ -52,7 +52,7 @@ def tuned_gains(path: Path, cfg: Config) -> tuple[tuple[float, ...], str]:
             f"{file} does not say which world it was tuned in (no config.yaml beside it, no "
             "'world' in it): give its tune run's folder, or fly the gains as baseline.gains=[…]"
         )
-    if (where := _world_change(tuned_in, world_of(cfg))) is not None:
+    if (where := world_difference(tuned_in, world_of(cfg))) is not None:
         raise RunError(
             f"{file} was tuned in another world ({where}): tune this one "
             "(flockctl baseline tune with the same overrides) or drop --against"
@@ -70,13 +70,9 @@ def world_of(cfg: Config) -> dict[str, Any]:
     return {section: dumped[section] for section in ("env", "scenario", "reward")}
 
 
-def world_difference(tuned_in: Config, cfg: Config) -> str | None:
-    """The first setting of the world (``world_of``) where a tune's config and ``cfg``
-    differ, as ``key = tuned value there, value here``; None for the same world."""
-    return _world_change(world_of(tuned_in), world_of(cfg))
-
-
-def _world_change(there: dict[str, Any], here: dict[str, Any]) -> str | None:
+def world_difference(there: dict[str, Any], here: dict[str, Any]) -> str | None:
+    """The first setting where two worlds (``world_of``) differ, as ``key = value there,
+    value here``; None for the same world."""
     for section in ("env", "scenario", "reward"):
         found = _first_difference(there.get(section), here[section], section)
         if found is not None:

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from flockctl.baselines.constant import constant_run, tuned_gains
-from flockctl.baselines.tuner import TuneResult, tune_rounds_total, tune_run
+from flockctl.baselines.tuner import (
+    TuneResult,
+    feedback_rounds,
+    tune_rounds,
+    tune_rounds_total,
+    tune_run,
+)
 from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,
@@ -193,7 +198,7 @@ def search_plan(cfg: Config, adopted: bool) -> str:
     if b.law == "feedback":
         searches.append(("feedback law", b.feedback_budget, b.feedback_population))
     for what, budget, population in searches:
-        rounds = math.ceil(budget / population)
+        rounds = feedback_rounds(cfg) if what == "feedback law" else tune_rounds(cfg)
         short = (
             f" (a budget of {budget} is less than a round: one round)"
             if budget < population
@@ -217,7 +222,7 @@ def search_line(search: TuneResult, patience: int, what: str = "") -> str:
     elif search.converged:
         runs = search.restarts + 1
         apart = f", ending {search.spread:.3g} apart" if search.spread is not None else ""
-        how = f"converged ({runs} run{'s' if runs != 1 else ''}{apart})"
+        how = f"converged ({_plural(runs, 'run')}{apart})"
     else:
         how = "did not converge: raise --budget"
     span = f"its last {patience} rounds" if rounds > patience else f"its {_plural(rounds, 'round')}"

@@ -32,7 +32,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -167,18 +167,11 @@ class CellReport:
         """``learned`` or ``tuned`` where the difference's interval excludes 0, else ``tie``;
         ``one seed`` for a cell of one training seed, whose interval holds the episodes'
         spread but not the seeds', so it cannot name a winner."""
-        d = self.difference
         if len(self.runs) < 2:
             return ONE_SEED
         if self.tune_converged is False:
             return NOT_CONVERGED
-        if same_law(d):
-            return SAME
-        if d is None or not d.excludes_zero or d.low is None:
-            return Verdict.TIE
-        if d.low > 0 and self.contact_rose():
-            return MORE_CONTACT
-        return Verdict.LEARNED if d.low > 0 else Verdict.TUNED
+        return paired_winner(self.difference, self.contact_rose)
 
     def aim(self) -> str:
         """``yes`` if the cell meets the aim (``AIM_SHARE``, ``AIM_ARRIVAL``, no more contact),
@@ -208,6 +201,40 @@ class CellReport:
         )
 
 
+def above_zero(s: Summary | None) -> bool:
+    """Whether ``s``'s interval lies above 0."""
+    return s is not None and s.excludes_zero and s.low is not None and s.low > 0
+
+
+def paired_winner(d: Summary | None, rose: Callable[[], bool]) -> str:
+    """The winner a paired difference learned − tuned names: the same law, a tie, or
+    learned (``more contact`` where ``rose()``) or tuned."""
+    if same_law(d):
+        return SAME
+    if d is None or not d.excludes_zero or d.low is None:
+        return Verdict.TIE
+    if d.low > 0 and rose():
+        return MORE_CONTACT
+    return Verdict.LEARNED if d.low > 0 else Verdict.TUNED
+
+
+def yardsticks(
+    learned: np.ndarray, tuned: np.ndarray, feedback: np.ndarray
+) -> tuple[Summary, Summary, tuple[float, float, float] | None]:
+    """Between the two yardsticks, from returns paired per episode (``tuned`` and
+    ``feedback`` broadcast to the (training seeds × episodes) ``learned``): the headroom
+    feedback − constant, learned − feedback, and where the headroom lies above 0 the share
+    of it the learner takes."""
+    tuned, feedback = (
+        np.broadcast_to(tuned, learned.shape),
+        np.broadcast_to(feedback, learned.shape),
+    )
+    gap = feedback[0] - tuned[0]
+    headroom = Summary.of(list(gap))
+    share = share_two_way(learned - tuned, gap) if above_zero(headroom) else None
+    return headroom, Summary.of_matrix(learned - feedback), share
+
+
 def contact_rose(learned: Summary | None, tuned: Summary | None) -> bool:
     """Whether the learned side's mean contact count per episode rose past
     ``CONTACT_MARGIN`` over the tuned side's (False where either was not recorded)."""
@@ -231,10 +258,9 @@ def between_verdict(
     the constant law), or ``headroom: learner takes X %``."""
     if headroom is None or winner in (ONE_SEED, NOT_CONVERGED, SAME):
         return winner
-    if above is not None and above.excludes_zero and above.low is not None and above.low > 0:
+    if above_zero(above):
         return MORE_CONTACT if rose else Verdict.BEATS_FEEDBACK
-    h = headroom
-    if not (h.excludes_zero and h.low is not None and h.low > 0) or share is None:
+    if not above_zero(headroom) or share is None:
         # a learner that beats (or loses to) the constant law says so even where the
         # headroom's own interval cannot be told from 0 on these episodes
         shown = winner in (Verdict.LEARNED, Verdict.TUNED)
@@ -281,16 +307,9 @@ class GeneralisationRow:
     @property
     def winner(self) -> str:
         """As for ``CellReport.winner`` (the row's own tune at N, its own contact)."""
-        d = self.difference
         if self.tune_converged is False:
             return NOT_CONVERGED
-        if same_law(d):
-            return SAME
-        if not d.excludes_zero or d.low is None:
-            return Verdict.TIE
-        if d.low > 0 and self.contact_rose():
-            return MORE_CONTACT
-        return Verdict.LEARNED if d.low > 0 else Verdict.TUNED
+        return paired_winner(self.difference, self.contact_rose)
 
     @property
     def verdict(self) -> str:
@@ -468,11 +487,7 @@ def _between_yardsticks(rep: CellReport, learned: np.ndarray, tuned: np.ndarray)
         values = first[key]
         rep.feedback[key] = Summary.of(values) if np.isfinite(values).all() else Summary.of([])
     above = np.array([r.feedback["return"] for r in rep.runs if r.feedback], dtype=np.float64)
-    rep.headroom = Summary.of(list(above[0] - tuned[0]))
-    rep.above_feedback = Summary.of_matrix(learned - above)
-    h = rep.headroom
-    if h.excludes_zero and h.low is not None and h.low > 0:
-        rep.share = share_two_way(learned - tuned, above[0] - tuned[0])
+    rep.headroom, rep.above_feedback, rep.share = yardsticks(learned, tuned, above)
 
 
 def _reward_of(run: Path) -> str:

@@ -15,9 +15,9 @@ import numpy as np
 
 from flockctl.baselines.task import Law
 from flockctl.config import Config
-from flockctl.measure.stats import Summary, share_two_way
+from flockctl.measure.stats import Summary
 from flockctl.runs import Run
-from flockctl.study.gather import CellReport, GeneralisationRow, Report, search_of
+from flockctl.study.gather import CellReport, GeneralisationRow, Report, search_of, yardsticks
 
 
 def cached_tune(cfg: Config, cache: Path, law: Law = "constant") -> Path:
@@ -52,18 +52,15 @@ def generalisation_worlds(
             # every policy loads there (an --eval-set may change its layout): each at the
             # first N, the first at every N, before anything is tuned
             for run in cell.runs if k == 0 else cell.runs[:1]:
-                load_policy(_run_config(run.run, cfg_n.env.n_drones, overrides), _weights(run.run))
+                load_policy(*_flown(run.run, cfg_n.env.n_drones, overrides))
     return worlds
 
 
-def _run_config(run: Path, n: int, overrides: Sequence[str]) -> Config:
-    """A trial's own config at ``n`` drones with the report's ``overrides``."""
-    return Run.open(run).config([f"env.n_drones={n}", *overrides])
-
-
-def _weights(run: Path) -> Path:
-    """The checkpoint a trial's final evaluation flew."""
-    return run / f"{Run.open(run).config().train.final_checkpoint}.zip"
+def _flown(run: Path, n: int, overrides: Sequence[str]) -> tuple[Config, Path]:
+    """A trial's own config at ``n`` drones with the report's ``overrides``, and the
+    checkpoint its final evaluation flew."""
+    cfg = Run.open(run).config([f"env.n_drones={n}", *overrides])
+    return cfg, run / f"{cfg.train.final_checkpoint}.zip"
 
 
 def _warm_start(cfg: Config, gains: Sequence[float]) -> Config:
@@ -134,9 +131,7 @@ def generalise(
             tuned = [r["return"] for r in tuned_rows]
             learned, learned_rows = [], []
             for seed_run_ in cell.runs:
-                cfg, model = load_policy(
-                    _run_config(seed_run_.run, n, overrides), _weights(seed_run_.run)
-                )
+                cfg, model = load_policy(*_flown(seed_run_.run, n, overrides))
                 torch.manual_seed(cfg.eval.seed_offset)  # sampled actions: eval's draws
                 act = controller(model, cfg, cfg.eval.deterministic)
                 rows = evaluate(cfg, act, seeds).rows
@@ -173,11 +168,7 @@ def generalise(
                     [r["return"] for r in evaluate(cfg_n, law.controller(cfg_n), seeds).rows]
                 )
                 row.feedback = Summary.of(list(f))
-                row.headroom = Summary.of(list(f - t))
-                row.above_feedback = Summary.of_matrix(m - f[None, :])
-                h = row.headroom
-                if h.excludes_zero and h.low is not None and h.low > 0:
-                    row.share = share_two_way(m - t[None, :], f - t)
+                row.headroom, row.above_feedback, row.share = yardsticks(m, t, f)
             row.seconds = time.perf_counter() - start
             report.generalisation.append(row)
     return report

@@ -28,6 +28,7 @@ from flockctl.config import ConfigError, ConfigSource, compose, display_path
 from flockctl.runs import (
     RunError,
     Status,
+    create_run,
     make_folder,
     read_json,
     runs_root,
@@ -230,7 +231,8 @@ def create(
         name = cell_name(p.cell)
         folder = f"{i:03d}_{_slug(name)}_s{cfg.seed}"
         src = ConfigSource(source.config_dir, source.experiment, p.overrides)
-        run, _ = new_run("train", cfg, src, root=path / "trials", name=folder, pending=True)
+        # checked above (preflight): the folder only
+        run = create_run("train", cfg, src, root=path / "trials", name=folder, pending=True)
         study.trials.append(Trial(i, list(p.overrides), name, str(run.relative_to(path))))
     study.save()
     return study
