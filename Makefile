@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 # The simulator's kernels, compiled in two processes (a few seconds once they are cached;
 # the first time about a minute and a quarter, against two minutes in the first command).
 warm: $(STAMP)
-	@$(PY) -m flockctl.sim.warm
+	@$(PY) -m flockctl.warm
 
 # The main job: train the default experiment (shared PPO under the delivery reward).
 train: warm

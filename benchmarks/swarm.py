@@ -184,7 +184,7 @@ def stages(n: int, warm: int, steps: int) -> dict:
 
     The stages are the calls the split step over one flock's drones makes (kernels.py,
     ``step_batch``), made here one by one on one thread; reads the simulator's argument
-    groups, as ``flockctl.sim.warm`` does."""
+    groups, as ``flockctl.warm`` does."""
     sim = make_sim(n, TOLERANCE)
     rng = np.random.default_rng(1)
     lo, hi = sim.params.gain_low, sim.params.gain_high

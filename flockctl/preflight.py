@@ -14,9 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
+from flockctl import budget
 from flockctl.config import Config, ConfigError, ConfigSource
 from flockctl.runs import create_run
-from flockctl.sim import budget, scene
+from flockctl.sim import scene
 
 Kind = Literal["train", "tune", "constant-gains"]
 

@@ -323,6 +323,8 @@ class RunInfo:
     pid_start: int | None
     timesteps: int
     resumes: tuple[dict[str, Any], ...]
+    against: Path | None
+    """The tune a training run was compared with, if any."""
     raw: dict[str, Any] = field(repr=False)
 
     @classmethod
@@ -352,6 +354,7 @@ class RunInfo:
             pid_start=_field(data, "pid_start", int, source),
             timesteps=int(_field(data, "timesteps", int, source) or 0),
             resumes=tuple(resumes),
+            against=None if (tune := _field(data, "against", str, source)) is None else Path(tune),
             raw=data,
         )
 
@@ -409,11 +412,6 @@ class Run:
         return compose_saved(self.path / "config.yaml", overrides)[0]
 
 
-def status(run: Path) -> Status:
-    """``Run.open(run).status``: for a caller that needs nothing else."""
-    return Run.open(run).status
-
-
 def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> Path:
     """The newest run folder (by name, which starts with its time stamp) of the given kinds."""
     root = runs_root() if root is None else root
@@ -430,14 +428,14 @@ def latest_run(root: Path | None = None, kinds: Sequence[str] | None = None) -> 
     raise RunError(f"no run{wanted} under {root}/")
 
 
-def mcap_metadata(run: Path, cfg: Config) -> dict[str, str]:
+def mcap_metadata(run: Run, cfg: Config) -> dict[str, str]:
     """MCAP metadata of the run's episodes: resolved config, run description, versions."""
-    raw = Run.open(run).info.raw
+    raw = run.info.raw
     return {
         "config": to_yaml(cfg),
         "experiment": cfg.experiment,
-        "kind": str(raw["kind"]),
-        "run": run.name,
+        "kind": run.info.kind,
+        "run": run.path.name,
         "versions": json.dumps(raw.get("versions", {}), sort_keys=True),
         "git_commit": str(raw.get("git_commit", "")),
     }
@@ -543,15 +541,16 @@ def _take(folder: Path, path: Path, what: str, end: float) -> int:
 
 
 @contextmanager
-def running(run: Path, **start: Any) -> Iterator[Path]:
+def running(run: Path, **start: Any) -> Iterator[Run]:
     """The one place a run's status changes: ``running`` (with this process) when the block
     starts, then ``done``, ``interrupted`` (Ctrl-C, SIGTERM: ``Interrupted`` or
     ``KeyboardInterrupt``) or ``failed`` with the error. ``start`` adds keys to ``run.json``.
+    The block gets the run as it is then (``Run``, its ``run.json`` read once).
 
     The run's lock (``locked``) is held throughout: a second process refused it writes
     nothing."""
     with locked(run), _status_block(run, **start):
-        yield run
+        yield Run.open(run)
 
 
 @contextmanager
@@ -572,17 +571,17 @@ def _status_block(run: Path, **start: Any) -> Iterator[Path]:
 
 
 def save_metrics(
-    run: Path, label: str, result: EvalResult, folder: Path | None = None, **extra: Any
+    run: Run, label: str, result: EvalResult, folder: Path | None = None, **extra: Any
 ) -> Path:
     """Write ``metrics.json`` (in ``folder``, default the run folder): per-episode rows,
     aggregates (mean, IQM, 95 % CI), the episode files."""
-    folder = run if folder is None else folder
+    folder = run.path if folder is None else folder
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "metrics.json"
     write_json(
         path,
         {
-            "kind": Run.open(run).info.kind,
+            "kind": run.info.kind,
             "label": label,
             "ci": CI_METHOD,
             "episodes": result.rows,

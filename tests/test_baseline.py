@@ -195,8 +195,8 @@ def test_a_tune_holds_in_its_world_whatever_the_control_structure() -> None:
 def test_a_large_recording_is_warned_about_before_any_work() -> None:
     """An evaluation that would write hundreds of MB of MCAP says so first, with the setting
     that records less (``budget.recording``); a small one, or one that records nothing, not."""
+    from flockctl import budget
     from flockctl.preflight import preflight
-    from flockctl.sim import budget
 
     swarm = ["env.n_drones=10000", "env.width=3333", "env.height=3333"]
     big = load_config(None, [*swarm, "eval.record_layout=full"])

@@ -372,14 +372,14 @@ def test_a_tuple_of_arrays_is_written_through_in_a_parallel_kernel(unpacked: boo
 
 
 def test_the_kernels_compile_ahead_in_two_processes() -> None:
-    """``python -m flockctl.sim.warm`` leaves the fused step in the cache (here it was
+    """``python -m flockctl.warm`` leaves the fused step in the cache (here it was
     already: the run is two processes loading it), and refuses a part it does not know."""
-    from flockctl.sim import warm
+    from flockctl import warm
     from flockctl.sim.core import compiled
 
     assert warm.warm(quiet=True) == [0, 0]
     assert compiled()
-    with pytest.raises(SystemExit, match=r"usage: python -m flockctl\.sim\.warm"):
+    with pytest.raises(SystemExit, match=r"usage: python -m flockctl\.warm"):
         warm.main(["bogus"])
 
 

@@ -14,12 +14,12 @@ from conftest import run_json
 from flockctl.config import Config, load_config
 from flockctl.runs import (
     Interrupted,
+    Run,
     RunError,
     create_run,
     inside,
     make_folder,
     running,
-    status,
 )
 
 
@@ -49,16 +49,16 @@ def test_a_run_records_its_process_and_ends_with_a_status(tmp_path: Path) -> Non
     run = create_run("constant-gains", cfg, root=tmp_path)
     info = run_json(run)
     assert info["pid"] == os.getpid() and info["host"] and info["status"] == "running"
-    assert status(run) == "running"  # this process is alive
+    assert Run.open(run).status == "running"  # this process is alive
     with running(run):
         pass
-    assert status(run) == "done" and "ended" in run_json(run)
+    assert Run.open(run).status == "done" and "ended" in run_json(run)
     with pytest.raises(Interrupted), running(run):
         raise Interrupted("stop")
-    assert status(run) == "interrupted"
+    assert Run.open(run).status == "interrupted"
     with pytest.raises(ZeroDivisionError), running(run):
         _ = 1 / 0
-    assert status(run) == "failed" and "ZeroDivisionError" in run_json(run)["error"]
+    assert Run.open(run).status == "failed" and "ZeroDivisionError" in run_json(run)["error"]
 
 
 def test_a_run_whose_process_died_is_stale(tmp_path: Path) -> None:
@@ -71,7 +71,7 @@ def test_a_run_whose_process_died_is_stale(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     run = Path(out.stdout.strip())
     assert run_json(run)["status"] == "running"  # it never said otherwise
-    assert status(run) == "stale"
+    assert Run.open(run).status == "stale"
     assert cfg.experiment == "default"
 
 
@@ -83,9 +83,9 @@ def test_liveness_is_the_lock_on_every_host(tmp_path: Path) -> None:
     run = create_run("train", load_config(None), root=tmp_path)
     info = run_json(run)
     (run / "run.json").write_text(json.dumps({**info, "host": "elsewhere"}))
-    assert status(run) == "stale"  # what a dead Ray worker node leaves
+    assert Run.open(run).status == "stale"  # what a dead Ray worker node leaves
     (run / "run.json").write_text(json.dumps({**info, "pid_start": None}))
-    assert status(run) == "stale"  # our own live pid, but not provably the run's process
+    assert Run.open(run).status == "stale"  # our own live pid, but not provably the run's process
     hold = textwrap.dedent("""
         import sys, time
         from pathlib import Path
@@ -100,11 +100,11 @@ def test_liveness_is_the_lock_on_every_host(tmp_path: Path) -> None:
     try:
         assert holder.stdout is not None and holder.stdout.readline() == "held\n"
         (run / "run.json").write_text(json.dumps({**info, "host": "elsewhere"}))
-        assert status(run) == "running"  # held: alive, wherever it runs
+        assert Run.open(run).status == "running"  # held: alive, wherever it runs
     finally:
         holder.kill()
         holder.wait()
-    assert status(run) == "stale"  # the kernel dropped a killed holder's lock
+    assert Run.open(run).status == "stale"  # the kernel dropped a killed holder's lock
 
 
 def test_a_reused_pid_is_not_mistaken_for_the_run(tmp_path: Path) -> None:
@@ -112,4 +112,4 @@ def test_a_reused_pid_is_not_mistaken_for_the_run(tmp_path: Path) -> None:
     info = run_json(run)
     info["pid_start"] = (info["pid_start"] or 0) + 12345  # our pid, another start time
     (run / "run.json").write_text(json.dumps(info))
-    assert status(run) == "stale"
+    assert Run.open(run).status == "stale"

@@ -24,7 +24,7 @@ from flockctl.config import load_config
 from flockctl.learn import training
 from flockctl.learn.checkpoint import checkpoints
 from flockctl.preflight import preflight
-from flockctl.runs import status
+from flockctl.runs import Run
 
 LONG = [
     SMOKE,
@@ -238,7 +238,7 @@ def test_sigkill_leaves_a_stale_run_that_resumes_with_whole_curves(tmp_path: Pat
     wait_for(lambda: len(checkpoints(run / "checkpoints")) >= 3, proc)
     proc.kill()
     proc.wait()
-    assert run_json(run)["status"] == "running" and status(run) == "stale"
+    assert run_json(run)["status"] == "running" and Run.open(run).status == "stale"
     (run / "checkpoints" / "ckpt_999999999999.zip").write_bytes(b"PK\x03\x04 half written")
     (run / "checkpoints" / "ckpt_999999999998.tmp.zip").write_bytes(b"PK")  # an unfinished save
     good = [s for s, _ in checkpoints(run / "checkpoints") if s != 999999999999]

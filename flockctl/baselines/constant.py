@@ -18,6 +18,7 @@ from flockctl.measure.evaluation import (
     evaluate,
 )
 from flockctl.runs import (
+    Run,
     RunError,
     mcap_metadata,
     read_json,
@@ -93,13 +94,13 @@ def _first_difference(x: object, y: object, path: str) -> str | None:
 def evaluate_gains(
     cfg: Config,
     gains: Sequence[float],
-    run: Path,
+    run: Run,
     on_episode: Callable[[int], None] | None,
     fly: Controller | None = None,
 ) -> EvalResult:
     """``gains`` (or the law ``fly``) on the evaluation seeds, episodes recorded in ``run`` if
     the config asks."""
-    record = run / "episodes" if cfg.eval.record_mcap else None
+    record = run.path / "episodes" if cfg.eval.record_mcap else None
     return evaluate(
         cfg,
         constant(gains) if fly is None else fly,
@@ -115,10 +116,10 @@ def constant_run(
     cfg: Config, run: Path, on_episode: Callable[[int], None] | None = None
 ) -> EvalResult:
     """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
-    with running(run):
-        result = evaluate_gains(cfg, cfg.baseline.gains, run, on_episode)
+    with running(run) as handle:
+        result = evaluate_gains(cfg, cfg.baseline.gains, handle, on_episode)
         save_metrics(
-            run,
+            handle,
             f"{cfg.experiment}/constant {list(cfg.baseline.gains)}",
             result,
             gains=list(cfg.baseline.gains),

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from flockctl.config import Config, to_yaml
-from flockctl.runs import RunError, Status, locked, runs_root, stamp, status
+from flockctl.runs import Run, RunError, Status, locked, runs_root, stamp
 
 CACHE = "tunes"
 """Where the cached tunes live under the runs root."""
@@ -90,4 +90,4 @@ def cached_tune(
 
 
 def _finished(folder: Path) -> bool:
-    return (folder / "best_gains.json").is_file() and status(folder) == Status.DONE
+    return (folder / "best_gains.json").is_file() and Run.open(folder).status == Status.DONE

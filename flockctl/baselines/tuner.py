@@ -504,7 +504,7 @@ def tune_run(
     winner on the evaluation seeds beside ``baseline.gains`` (constant) or the tuned constant
     (feedback); files in ``run`` (``save_tune``, ``save_feedback``)."""
     total = tune_rounds_total(cfg, start is not None)
-    with running(run), StopRequest() as signal_, signal_.soft():
+    with running(run) as handle, StopRequest() as signal_, signal_.soft():
 
         def halt(stage: str) -> None:  # a signal arrived: what is saved stays, then exit 130
             if signal_.requested:
@@ -522,11 +522,11 @@ def tune_run(
         else:
             search = _adopt(cfg, start, run)
         if cfg.baseline.law == "constant":
-            won = evaluate_gains(cfg, search.best.gains, run, on_episode)
+            won = evaluate_gains(cfg, search.best.gains, handle, on_episode)
             ref = reference(cfg, won, cfg.baseline.gains)
             halt("while evaluating the winner")
             save_metrics(
-                run,
+                handle,
                 f"{cfg.experiment}/tuned",
                 won,
                 gains=list(search.best.gains),
@@ -549,12 +549,12 @@ def tune_run(
             {"gains": list(gains), "source": origin, "mean_return": search.best.mean_return},
         )
         halt(f"after {len(fb.history)} rounds of the feedback law (feedback_leaderboard.csv)")
-        won = evaluate_gains(cfg, gains, run, on_episode, law.controller(cfg))
+        won = evaluate_gains(cfg, gains, handle, on_episode, law.controller(cfg))
         ref = reference(cfg, won, gains, f"tuned constant ({origin})")
         base = reference(cfg, won, cfg.baseline.gains)
         halt("while evaluating the feedback law")
         save_metrics(
-            run,
+            handle,
             f"{cfg.experiment}/feedback",
             won,
             gains=list(gains),

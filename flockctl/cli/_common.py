@@ -60,9 +60,9 @@ def load(
 
 def announce_compilation() -> None:
     """When the simulator's kernels are not in numba's cache (the first run after an install
-    or an update), say so on stderr and compile them in two processes (``sim.warm``)."""
+    or an update), say so on stderr and compile them in two processes (``flockctl.warm``)."""
     from flockctl.sim.core import compiled
-    from flockctl.sim.warm import warm
+    from flockctl.warm import warm
 
     if not compiled():
         typer.echo(

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from flockctl.cli._report import note
-from flockctl.runs import latest_run, status
+from flockctl.runs import Run, latest_run
 
 NAME = "plot"
 
@@ -34,7 +34,7 @@ def command(
     folders = list(runs) if runs else [latest_run()]
     written = plot_runs(folders, warn=lambda msg: note(f"warning: {msg}"))
     for folder in (f for f in folders if (f / "run.json").is_file()):
-        if (now := status(folder)).unfinished:
+        if (now := Run.open(folder).status).unfinished:
             note(f"note: {folder} is {now}: its figures show it as it stands")
     for path in written:
         typer.echo(str(path))

@@ -7,10 +7,11 @@ from dataclasses import asdict
 import typer
 from rich.table import Table
 
+from flockctl import budget
 from flockctl.baselines.audit import audit as run_audit
 from flockctl.cli._common import ConfArg, JsonFlag, OverridesArg, announce_compilation, load
 from flockctl.cli._report import emit_json, note, show
-from flockctl.sim import budget, scene
+from flockctl.sim import scene
 
 app = typer.Typer(
     name="reward",

@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from flockctl import budget
 from flockctl.baselines.constant import tuned_gains
 from flockctl.baselines.feedback import feedback_reference, tuned_law
 from flockctl.config import Config
@@ -32,7 +33,6 @@ from flockctl.runs import (
     save_metrics,
     stamp,
 )
-from flockctl.sim import budget
 
 
 @dataclass(frozen=True)
@@ -58,13 +58,11 @@ class RunEvaluation:
     """``baseline.gains`` on the same seeds, when the comparison is with a tune."""
 
 
-def default_against(run: Path, cfg: Config, on_tune: Callable[[Path], None] | None = None) -> Path:
+def default_against(run: Run, cfg: Config, on_tune: Callable[[Path], None] | None = None) -> Path:
     """What ``eval`` compares a run with when not told: the tune it was trained against (its
     ``run.json``), while that still fits the world ``cfg`` flies, else the cached tune of the
     task (``task_tune``; ``on_tune`` is told before one is made)."""
-    from flockctl.learn.training import recorded_against
-
-    recorded = recorded_against(run)
+    recorded = run.info.against
     if recorded is not None and recorded.exists():
         try:
             tuned_gains(recorded, cfg)
@@ -135,7 +133,7 @@ def evaluate_run(
     if against is not None:
         tuned_law(against, cfg)  # its layout and numbers checked before any work
     if against is None and tuned:  # every check passed: the tune may take a while
-        against = default_against(run, cfg, on_tune)
+        against = default_against(handle, cfg, on_tune)
     if given is None and against is not None:
         given = tuned_gains(against, cfg)
     gains, source = given or (cfg.baseline.gains, "baseline.gains")
@@ -153,7 +151,7 @@ def evaluate_run(
         eval_seeds(cfg),
         record_dir=record,
         record=cfg.eval.record_episodes,
-        metadata=mcap_metadata(run, cfg),
+        metadata=mcap_metadata(handle, cfg),
         on_episode_end=on_episode,
     )
     ref = reference(cfg, result, gains, source)
@@ -162,7 +160,7 @@ def evaluate_run(
     torch.manual_seed(cfg.eval.seed_offset)
     other = evaluate(cfg, controller(model, cfg, not mean_action), eval_seeds(cfg))
     save_metrics(
-        run,
+        handle,
         f"{cfg.experiment}/{cfg.agent.algo} {path.name}",
         result,
         folder=folder,

@@ -64,7 +64,6 @@ from flockctl.runs import (
     Status,
     locked,
     mcap_metadata,
-    read_json,
     running,
     save_metrics,
     update_info,
@@ -170,12 +169,6 @@ def _reference_gains(cfg: Config, against: Path | None) -> tuple[tuple[float, ..
     return tuned_gains(against, cfg)
 
 
-def recorded_against(run: Path) -> Path | None:
-    """The tune a training run was compared with (``run.json``'s ``against``), if any."""
-    value = read_json(run / "run.json").get("against")
-    return Path(value) if isinstance(value, str) else None
-
-
 @dataclass(frozen=True)
 class ResumePlan:
     """A resume that passed every check: the run (its ``run.json`` as read for the checks),
@@ -229,7 +222,7 @@ def resume(
     Run.open(run)  # a folder that is a run, before its lock is taken
     with locked(run):  # taken before the checks: a second resume writes nothing
         plan = plan_resume(run, overrides)
-        against = against if against is not None else recorded_against(run)
+        against = against if against is not None else plan.run.info.against
         gains = _reference_gains(plan.cfg, against)
         if on_ready is not None:
             on_ready(plan)
@@ -360,7 +353,8 @@ def _learn(
     beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
     logger = _logger(cfg, run)
     model.set_logger(logger)
-    meta = mcap_metadata(run, cfg)
+    handle = Run.open(run)
+    meta = mcap_metadata(handle, cfg)
     history = eval_returns(run) if resumed_from is not None else ()
     evaluations = Evaluations(cfg, run, meta, history)
     with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
@@ -420,7 +414,7 @@ def _learn(
         ended: Ended = "cap" if evaluations.plateau_at is None else "plateau"
         ending = Stop.of(cfg.train, evaluations.returns, model.num_timesteps, ended)
         save_metrics(
-            run,
+            handle,
             f"{cfg.experiment}/{cfg.agent.algo} {chosen}",
             final,
             checkpoint=chosen,

@@ -12,6 +12,7 @@ together); ``pair_stats`` finds the closest pair and the new collisions.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -66,97 +67,113 @@ def _step_metrics(
     out[S_COHESION] = radius
 
 
+# The argument groups of ``accumulate``, as the simulator's kernels take theirs
+# (flockctl/sim/kernels.py, "the argument groups"): tuples of arrays read by constant index,
+# never unpacked.
+#
+#   step   (pos, vel, landed, new_landed, t,     the simulator's state after the step and
+#           reward, terms, penalty, u, gains,    what the step reported (FlockSim's arrays,
+#           flockmates, avoidance)               read only)
+#   box    (lo, hi)                              the gain box, (5,) each
+#   sums   (ret, terms, steps, land_step, path,  the episode's sums, (B, …), added to
+#           effort, metrics, air_steps,
+#           flock_steps)
+#   gains  (sum, squares, at_limit, count)       the applied gains' moments, (B, 5) and (B,)
+#   world  (incursions, ever_inside, clearance)  obstacles: (B,), (B, N) bool, (B,)
+#
+# ``prev`` (B, N, 2) (the positions before the step, overwritten with those after) and
+# ``last`` (B, 3) (the step metrics) travel alone.
+A_POS, A_VEL, A_LANDED, A_NEW, A_T, A_REWARD, A_TERMS, A_PENALTY = range(8)
+A_U, A_GAINS, A_MATES, A_AVO = range(8, 12)
+B_LO, B_HI = range(2)
+U_RET, U_TERMS, U_STEPS, U_LAND, U_PATH, U_EFFORT, U_METRICS, U_AIR, U_FLOCK = range(9)
+G_SUM, G_SQ, G_LIMIT, G_COUNT = range(4)
+X_INCURSIONS, X_INSIDE, X_CLEARANCE = range(3)
+
+
+@nb.njit(inline="always", cache=True)
+def _drones(
+    b: int, step: Any, box: Any, dt: float, sums: Any, gains: Any, world: Any, prev: np.ndarray
+) -> None:
+    """Flock b's per-drone sums of the step: terms, effort, path, landing step, gains and
+    obstacle incursions (the terms and effort as flock means)."""
+    pos, u, terms = step[A_POS], step[A_U], step[A_TERMS]
+    n = pos.shape[1]
+    f = e = a = c = uu = 0.0
+    for i in range(n):
+        f += terms[b, i, K.TERM_FLOCK]
+        c += terms[b, i, K.TERM_COLLISION]
+        e += terms[b, i, K.TERM_ENDPOINT]
+        a += terms[b, i, K.TERM_ARRIVAL]
+        uu += u[b, i, 0] * u[b, i, 0] + u[b, i, 1] * u[b, i, 1]
+        dx = pos[b, i, 0] - prev[b, i, 0]
+        dy = pos[b, i, 1] - prev[b, i, 1]
+        sums[U_PATH][b, i] += math.sqrt(dx * dx + dy * dy)
+        prev[b, i, 0] = pos[b, i, 0]
+        prev[b, i, 1] = pos[b, i, 1]
+        if step[A_NEW][b, i]:
+            sums[U_LAND][b, i] = step[A_T][b]
+        if step[A_LANDED][b, i] and not step[A_NEW][b, i]:
+            continue  # on the ground during the whole step: no gains applied
+        avo = step[A_AVO]
+        world[X_CLEARANCE][b] = min(world[X_CLEARANCE][b], avo[b, i, 2])
+        if avo[b, i, 3] > 0.0:
+            world[X_INCURSIONS][b] += 1
+            world[X_INSIDE][b, i] = True
+        gains[G_COUNT][b] += 1.0
+        applied = step[A_GAINS]
+        for k in range(applied.shape[2]):
+            g = applied[b, i, k]
+            gains[G_SUM][b, k] += g
+            gains[G_SQ][b, k] += g * g
+            if _close_to(g, box[B_LO][k]) or _close_to(g, box[B_HI][k]):
+                gains[G_LIMIT][b, k] += 1.0
+    t_sums = sums[U_TERMS]
+    t_sums[b, T_FLOCK] += f / n
+    t_sums[b, T_ENDPOINT] += e / n
+    t_sums[b, T_ARRIVAL] += a / n
+    t_sums[b, T_COLLISION] += c / n
+    sums[U_EFFORT][b] += uu * dt / n
+
+
 @nb.njit(parallel=True, cache=True)
 def accumulate(
     live: np.ndarray,
-    pos: np.ndarray,
-    vel: np.ndarray,
-    landed: np.ndarray,
-    new_landed: np.ndarray,
-    t: np.ndarray,
-    reward: np.ndarray,
-    terms: np.ndarray,
-    penalty: np.ndarray,
-    u: np.ndarray,
-    gains: np.ndarray,
-    counts: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
+    step: Any,
+    box: Any,
     dt: float,
-    prev_pos: np.ndarray,
-    ret: np.ndarray,
-    term_sums: np.ndarray,
-    steps: np.ndarray,
-    land_step: np.ndarray,
-    path: np.ndarray,
-    effort: np.ndarray,
-    sums: np.ndarray,
-    n_air_steps: np.ndarray,
-    n_flock_steps: np.ndarray,
-    gain_sum: np.ndarray,
-    gain_sq: np.ndarray,
-    gain_limit: np.ndarray,
-    gain_count: np.ndarray,
+    sums: Any,
+    gains: Any,
+    world: Any,
+    prev: np.ndarray,
     last: np.ndarray,
-    avo: np.ndarray,
-    incursions: np.ndarray,
-    ever_inside: np.ndarray,
-    clearance: np.ndarray,
 ) -> None:
-    """Add the step just taken of every flock in ``live`` (B,) to its episode's sums; the
-    step metrics of every flock go to ``last`` (B, 3); ``prev_pos`` becomes the positions.
-    ``avo`` (B, N, 4) is the new state's obstacle field (``flockctl.sim.world``): a drone
-    airborne during the step and inside an obstacle after it is an incursion."""
+    """Add the step just taken of every flock in ``live`` (B,) to its episode's sums (the
+    groups above); the step metrics of every flock go to ``last`` (B, 3); ``prev`` becomes
+    the positions. The obstacles' field in ``step`` is the new state's
+    (``flockctl.sim.world``): a drone airborne during the step and inside an obstacle after
+    it is an incursion."""
+    pos = step[A_POS]
     b_n, n = pos.shape[0], pos.shape[1]
     for b in nb.prange(b_n):
-        _step_metrics(pos[b], vel[b], landed[b], counts[b], last[b])
+        _step_metrics(pos[b], step[A_VEL][b], step[A_LANDED][b], step[A_MATES][b], last[b])
         if not live[b]:
             for i in range(n):
-                prev_pos[b, i, 0] = pos[b, i, 0]
-                prev_pos[b, i, 1] = pos[b, i, 1]
+                prev[b, i, 0] = pos[b, i, 0]
+                prev[b, i, 1] = pos[b, i, 1]
             continue
-        ret[b] += reward[b]
-        f = e = a = c = uu = 0.0
-        for i in range(n):
-            f += terms[b, i, K.TERM_FLOCK]
-            c += terms[b, i, K.TERM_COLLISION]
-            e += terms[b, i, K.TERM_ENDPOINT]
-            a += terms[b, i, K.TERM_ARRIVAL]
-            uu += u[b, i, 0] * u[b, i, 0] + u[b, i, 1] * u[b, i, 1]
-            dx = pos[b, i, 0] - prev_pos[b, i, 0]
-            dy = pos[b, i, 1] - prev_pos[b, i, 1]
-            path[b, i] += math.sqrt(dx * dx + dy * dy)
-            prev_pos[b, i, 0] = pos[b, i, 0]
-            prev_pos[b, i, 1] = pos[b, i, 1]
-            if new_landed[b, i]:
-                land_step[b, i] = t[b]
-            if landed[b, i] and not new_landed[b, i]:
-                continue  # on the ground during the whole step: no gains applied
-            clearance[b] = min(clearance[b], avo[b, i, 2])
-            if avo[b, i, 3] > 0.0:
-                incursions[b] += 1
-                ever_inside[b, i] = True
-            gain_count[b] += 1.0
-            for k in range(gains.shape[2]):
-                g = gains[b, i, k]
-                gain_sum[b, k] += g
-                gain_sq[b, k] += g * g
-                if _close_to(g, lo[k]) or _close_to(g, hi[k]):
-                    gain_limit[b, k] += 1.0
-        term_sums[b, T_FLOCK] += f / n
-        term_sums[b, T_ENDPOINT] += e / n
-        term_sums[b, T_ARRIVAL] += a / n
-        term_sums[b, T_PENALTY] += penalty[b]
-        term_sums[b, T_COLLISION] += c / n
-        effort[b] += uu * dt / n
-        steps[b] = t[b]
-        sums[b, S_FLOCKMATES] += last[b, S_FLOCKMATES]
-        sums[b, S_COHESION] += last[b, S_COHESION]
+        sums[U_RET][b] += step[A_REWARD][b]
+        _drones(b, step, box, dt, sums, gains, world, prev)
+        sums[U_TERMS][b, T_PENALTY] += step[A_PENALTY][b]
+        sums[U_STEPS][b] = step[A_T][b]
+        metrics = sums[U_METRICS]
+        metrics[b, S_FLOCKMATES] += last[b, S_FLOCKMATES]
+        metrics[b, S_COHESION] += last[b, S_COHESION]
         phi = last[b, S_POLARISATION]
         if not math.isnan(phi):
-            sums[b, S_POLARISATION] += phi
-            n_flock_steps[b] += 1.0
-        n_air_steps[b] += 1.0
+            metrics[b, S_POLARISATION] += phi
+            sums[U_FLOCK][b] += 1.0
+        sums[U_AIR][b] += 1.0
 
 
 PAIR_STATS_MIN_PAIRS = 8192

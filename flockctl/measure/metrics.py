@@ -135,12 +135,26 @@ class EpisodeMetrics:
         self.ever_inside = np.zeros((b, n), dtype=np.bool_)
         self.clearance = np.full(b, np.inf)
         self.last_step: dict[str, FloatArray] = {}
+        # The kernel's argument groups (measure/kernels.py, "the argument groups"), built
+        # once: every array in them is written in place, never replaced.
+        self._state = (
+            sim.positions, sim.velocities, sim.landed, sim.new_landed, sim.t, sim.reward,
+            sim.terms, sim.penalty, sim.u, sim.gains,
+        )  # fmt: skip
+        self._steps: dict[int, tuple[Any, ...]] = {}  # the step group of each parity's fields
+        self._box = (sim.params.gain_low, sim.params.gain_high)
+        self._sums = (
+            self.ret, self.term_sums, self.steps, self.land_step, self.path, self.effort,
+            self.sums, self.n_air_steps, self.n_flock_steps,
+        )  # fmt: skip
+        self._gains = (self.gain_sum, self.gain_sq, self.gain_limit, self.gain_count)
+        self._world = (self.incursions, self.ever_inside, self.clearance)
 
     def start(self) -> None:
         """Record the reset state (start positions, step-0 metrics)."""
         s = self.sim
         self.start_pos = s.positions.copy()
-        self._prev_pos = s.positions.copy()
+        self._prev_pos[...] = s.positions
         live = np.ones(s.batch, dtype=np.bool_)
         for b in range(s.batch):  # step 0: the step metrics only, no sums
             M._step_metrics(
@@ -191,44 +205,21 @@ class EpisodeMetrics:
             self._accumulate(live)
         self._pairs(live)
 
+    def _step_group(self) -> tuple[Any, ...]:
+        """The simulator's arrays of the kernel's ``step`` group: the flockmate counts and
+        obstacles' field are those of the current state, one of two pairs the simulator
+        alternates between (each group is built once, and holds its arrays)."""
+        mates = self.sim.flockmates
+        group = self._steps.get(id(mates))
+        if group is None:
+            group = self._steps[id(mates)] = (*self._state, mates, self.sim.avoidance)
+        return group
+
     def _accumulate(self, live: BoolArray) -> None:
-        s = self.sim
         M.accumulate(
-            live,
-            s.positions,
-            s.velocities,
-            s.landed,
-            s.new_landed,
-            s.t,
-            s.reward,
-            s.terms,
-            s.penalty,
-            s.u,
-            s.gains,
-            s.flockmates,
-            s.params.gain_low,
-            s.params.gain_high,
-            self.cfg.env.dt,
-            self._prev_pos,
-            self.ret,
-            self.term_sums,
-            self.steps,
-            self.land_step,
-            self.path,
-            self.effort,
-            self.sums,
-            self.n_air_steps,
-            self.n_flock_steps,
-            self.gain_sum,
-            self.gain_sq,
-            self.gain_limit,
-            self.gain_count,
-            self._last,
-            s.avoidance,
-            self.incursions,
-            self.ever_inside,
-            self.clearance,
-        )
+            live, self._step_group(), self._box, self.cfg.env.dt, self._sums, self._gains,
+            self._world, self._prev_pos, self._last,
+        )  # fmt: skip
 
     def rows(self, seeds: Sequence[int]) -> list[dict[str, Any]]:
         """Per-episode metric rows (JSON-ready), in the order of ``seeds``."""

@@ -8,6 +8,7 @@ no GUI backend, safe in tests, CI and worker processes. ``savefig`` renders them
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -39,10 +40,18 @@ def new_figure(width: float, height: float, square: bool = False) -> Figure:
 
 
 def save(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
-    """Write ``fig`` to ``path`` (format from the suffix), creating the folder; returns it."""
+    """Write ``fig`` to ``path`` (format from the suffix), creating the folder; returns it.
+    Drawn into a file beside it and renamed once whole, as an animation is
+    (``animate.render_animation``): an interrupt leaves the figures finished before it,
+    never half of one, and a link at ``path`` is replaced, not followed."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
+    partial = out.with_name(f".{out.stem}.partial{out.suffix}")
+    try:
+        fig.savefig(partial, dpi=dpi, format=out.suffix.removeprefix(".") or None)
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
     return out
 
 

@@ -26,7 +26,7 @@ def learning_curves(report: Report) -> Figure:
     axes = np.atleast_1d(fig.subplots(-(-n // 3), min(n, 3), squeeze=False)).ravel()
     for ax, cell in zip(axes, report.cells, strict=False):
         for r in cell.runs:
-            t, y = curves(r.run)
+            t, y = curves(r.run.path)
             ax.plot(t, y, lw=0.7, alpha=0.35, color="C0")
         t, iqm, lo, hi = curve_band(cell.runs)
         if t.size:

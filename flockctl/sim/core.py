@@ -75,7 +75,7 @@ def set_threads(n: int | None = None) -> int:
 
 def compiled() -> bool:
     """Whether the fused step's machine code is in numba's cache on disk. When it is not (a
-    fresh install, or the kernels changed), the first step compiles them (``sim.warm``)."""
+    fresh install, or the kernels changed), the first step compiles them (``flockctl.warm``)."""
     dispatcher: Any = K.step_batch
     try:
         return bool(dispatcher._cache._cache_file._load_index())
@@ -187,7 +187,7 @@ class FlockSim:
         reports = (self.gains, self.u, self.new_landed, self.terms, self.penalty, self.reward)
         out = (*reports, self.terminated, self.truncated, self._status, self.obs)
         now, nxt = self._fields
-        self._groups = (state, now, nxt, work, world, out)  # parity 0 (sim.warm reads them)
+        self._groups = (state, now, nxt, work, world, out)  # parity 0 (flockctl.warm reads them)
         self._step_args = (
             (*state, *now, *nxt, *work, *world, *out),
             (*state, *nxt, *now, *work, *world, *out),

@@ -6,7 +6,7 @@ slot constants of ``params``: an edit there leaves the cache of ``kernels.py`` l
 and the old machine code is loaded without a word. So, before any kernel is decorated
 (``flockctl.sim`` runs this first), the files numba compiles from are hashed together; when the
 hash differs from the one stored beside their cache, the cached kernels of those files are
-deleted (numba compiles them again on first use, ``sim.warm``) and the new hash is stored.
+deleted (numba compiles them again on first use, ``flockctl.warm``) and the new hash is stored.
 
 A process that cannot write the cache directory changes nothing: numba then keeps its cache
 elsewhere or not at all.

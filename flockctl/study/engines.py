@@ -315,11 +315,11 @@ def run(
 
 def _mark_running(study: Study, items: Any) -> None:
     """Show as ``running`` the submitted items whose run folders a worker has claimed."""
-    from flockctl.runs import status
+    from flockctl.runs import Run
 
     for item in items:
         folder = item.tune if isinstance(item, Cell) else item.run
-        now = status(study.path / folder)
+        now = Run.open(study.path / folder).status
         if now == Status.RUNNING:
             item.status = Status.RUNNING
 

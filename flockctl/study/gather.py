@@ -88,9 +88,9 @@ EPISODE_METRICS = ("return", "arrival_fraction", "steps", "collisions", "incursi
 
 @dataclass(frozen=True)
 class SeedRun:
-    """One training seed of a cell: its folder and its final evaluation, paired."""
+    """One training seed of a cell: its run and its final evaluation, paired."""
 
-    run: Path
+    run: Run
     seed: int
     learned: dict[str, list[float]]
     """Per-episode values of ``EPISODE_METRICS``, in evaluation-seed order."""
@@ -334,11 +334,11 @@ def _values(rows: Sequence[dict[str, Any]], key: str) -> list[float]:
     return [float("nan") if r.get(key) is None else float(r[key]) for r in rows]
 
 
-def seed_run(run: Path) -> SeedRun:
+def seed_run(run: Run) -> SeedRun:
     """A finished training run's final evaluation and its reference, paired by seed."""
-    metrics_file = run / "metrics.json"
+    metrics_file = run.path / "metrics.json"
     if not metrics_file.is_file():
-        raise RunError(f"{run} has no metrics.json (not finished?)")
+        raise RunError(f"{run.path} has no metrics.json (not finished?)")
     m = read_json(metrics_file)
     try:
         ref = m.get("reference") or {}
@@ -347,7 +347,7 @@ def seed_run(run: Path) -> SeedRun:
             raise RunError(f"{metrics_file} holds no paired reference episodes")
         return SeedRun(
             run=run,
-            seed=Run.open(run).info.seed,
+            seed=run.info.seed,
             learned={k: _values(learned, k) for k in EPISODE_METRICS},
             tuned={k: _values(tuned, k) for k in EPISODE_METRICS},
             episodes=[int(r["seed"]) for r in learned],
@@ -388,10 +388,9 @@ def _feedback_values(
     return {k: _values(rows, k) for k in EPISODE_METRICS}
 
 
-def _cell_of_run(run: Path) -> tuple[str, str]:
+def _cell_of_run(handle: Run) -> tuple[str, str]:
     """(key, label) of a run given on its own: runs whose resolved configs differ only by the
     seed share a key; the label is the experiment and the overrides but the seed."""
-    handle = Run.open(run)
     cfg = handle.config().model_dump(mode="json")
     cfg.pop(SEED, None)
     key = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:8]
@@ -405,12 +404,12 @@ def _study_label(study: Study, experiments: Sequence[str]) -> str:
     return study.experiment if experiments.count(study.experiment) == 1 else study.path.name
 
 
-def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
+def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Run]], list[str]]:
     """Runs by cell, from studies (done trials) and training run folders; and what was left
     out, one line each."""
-    cells: dict[str, list[Path]] = {}
+    cells: dict[str, list[Run]] = {}
     skipped: list[str] = []
-    loose: dict[str, tuple[str, list[Path]]] = {}
+    loose: dict[str, tuple[str, list[Run]]] = {}
     sources = list({src.resolve(): src for src in sources}.values())  # each source once
     studies = {src: Study.load(src) for src in sources if (src / STUDY_FILE).is_file()}
     in_studies = {(s.path / t.run).resolve() for s in studies.values() for t in s.trials}
@@ -424,7 +423,7 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
             for t in study.trials:
                 if t.status == Status.DONE:
                     name = f"{prefix}: {t.cell}" if prefix and t.cell != "all" else prefix or t.cell
-                    cells.setdefault(name, []).append(study.path / t.run)
+                    cells.setdefault(name, []).append(Run.open(study.path / t.run))
                 else:
                     skipped.append(f"{study.path / t.run}: {t.status}")
         else:
@@ -434,18 +433,18 @@ def gather(sources: Sequence[Path]) -> tuple[dict[str, list[Path]], list[str]]:
             if (now := loose_run.status) != Status.DONE:
                 skipped.append(f"{src}: {now}")
                 continue
-            key, label = _cell_of_run(src)
-            loose.setdefault(key, (label, []))[1].append(src)
+            key, label = _cell_of_run(loose_run)
+            loose.setdefault(key, (label, []))[1].append(loose_run)
     labels = [label for label, _ in loose.values()]
     for key, (label, runs) in loose.items():
         name = f"{label} [{key}]" if labels.count(label) > 1 else label
         cells.setdefault(name, []).extend(runs)
     seen: set[Path] = set()  # a run given loose and inside a study given too counts once
-    unique: dict[str, list[Path]] = {}
+    unique: dict[str, list[Run]] = {}
     for name, runs in cells.items():
         for run in runs:
-            if run.resolve() not in seen:
-                seen.add(run.resolve())
+            if run.path.resolve() not in seen:
+                seen.add(run.path.resolve())
                 unique.setdefault(name, []).append(run)
     return unique, skipped
 
@@ -490,10 +489,10 @@ def _between_yardsticks(rep: CellReport, learned: np.ndarray, tuned: np.ndarray)
     rep.headroom, rep.above_feedback, rep.share = yardsticks(learned, tuned, above)
 
 
-def _reward_of(run: Path) -> str:
+def _reward_of(run: Run) -> str:
     """``CellReport.reward`` of a run's saved config ("" if it has none)."""
     try:
-        cfg = Run.open(run).config()
+        cfg = run.config()
     except (RunError, ConfigError):  # a folder made by hand, or its config edited since
         return ""
     r = cfg.reward
@@ -521,7 +520,7 @@ def curves(run: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def curve_band(runs: Sequence[SeedRun]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(timesteps, IQM, low, high) across seeds at the evaluation times they share."""
-    series = [curves(r.run) for r in runs]
+    series = [curves(r.run.path) for r in runs]
     common = sorted(set.intersection(*(set(t.tolist()) for t, _ in series))) if series else []
     t = np.array(common)
     vals = np.array(

@@ -42,7 +42,7 @@ def generalisation_worlds(
     if not ns:
         return worlds
     for cell in report.cells:
-        first = Run.open(cell.runs[0].run)
+        first = cell.runs[0].run
         if first.config().env.control != "shared":
             report.skipped.append(f"cell {cell.name}: central control, not flown at other N")
             continue
@@ -56,11 +56,11 @@ def generalisation_worlds(
     return worlds
 
 
-def _flown(run: Path, n: int, overrides: Sequence[str]) -> tuple[Config, Path]:
+def _flown(run: Run, n: int, overrides: Sequence[str]) -> tuple[Config, Path]:
     """A trial's own config at ``n`` drones with the report's ``overrides``, and the
     checkpoint its final evaluation flew."""
-    cfg = Run.open(run).config([f"env.n_drones={n}", *overrides])
-    return cfg, run / f"{cfg.train.final_checkpoint}.zip"
+    cfg = run.config([f"env.n_drones={n}", *overrides])
+    return cfg, run.path / f"{cfg.train.final_checkpoint}.zip"
 
 
 def _warm_start(cfg: Config, gains: Sequence[float]) -> Config:

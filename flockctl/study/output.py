@@ -311,7 +311,7 @@ def as_json(report: Report) -> dict[str, Any]:
         "ci": CI_METHOD,
         "sources": [str(s) for s in report.sources],
         "cells": rows(report),
-        "runs": {c.name: [str(r.run) for r in c.runs] for c in report.cells},
+        "runs": {c.name: [str(r.run.path) for r in c.runs] for c in report.cells},
         "generalisation": [
             {**asdict(g), "winner": g.winner, "verdict": g.verdict} for g in report.generalisation
         ],

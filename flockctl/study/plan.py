@@ -26,6 +26,7 @@ from pathlib import Path
 
 from flockctl.config import ConfigError, ConfigSource, compose, display_path
 from flockctl.runs import (
+    Run,
     RunError,
     Status,
     create_run,
@@ -33,7 +34,6 @@ from flockctl.runs import (
     read_json,
     runs_root,
     stamp,
-    status,
     write_json,
 )
 from flockctl.study.grid import Point, axes, cell_name, expand, size
@@ -148,7 +148,8 @@ class Study:
         leaves its run ``stale``; one that finished after the sweep died, ``done``)."""
         items: list[Cell | Trial] = [*self.cells, *self.trials]
         for item in items:
-            item.status = status(self.path / (item.tune if isinstance(item, Cell) else item.run))
+            folder = self.path / (item.tune if isinstance(item, Cell) else item.run)
+            item.status = Run.open(folder).status
 
 
 def _within(study: Path, folder: object, source: str) -> Path:

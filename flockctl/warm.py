@@ -11,7 +11,7 @@ and ``step_batch``'s own compile. No kernel is compiled by both processes (numba
 index of a kernel is read, changed and written back, so two writers could lose an entry). A
 kernel already in the cache is only loaded.
 
-    python -m flockctl.sim.warm          # `make train` and `make test` run it first
+    python -m flockctl.warm          # `make train` and `make test` run it first
 
 and every command that steps the simulator runs it when the cache is cold
 (``cli._common.announce_compilation``).
@@ -97,7 +97,7 @@ def warm(quiet: bool = False) -> list[int]:
     """Compile every kernel, the two halves in two processes, then ``step_batch`` here;
     returns the halves' exit codes."""
     t0 = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-m", "flockctl.sim.warm", part]) for part in PARTS]
+    procs = [subprocess.Popen([sys.executable, "-m", "flockctl.warm", part]) for part in PARTS]
     codes = [p.wait() for p in procs]
     if any(codes):  # what did not compile here compiles on first use, as without this
         print(f"warning: compiling the kernels ahead failed (exit {codes})", file=sys.stderr)
@@ -115,7 +115,7 @@ def main(argv: list[str]) -> None:
     elif len(argv) == 1 and argv[0] in WORK:
         WORK[argv[0]]()
     else:
-        raise SystemExit(f"usage: python -m flockctl.sim.warm [{'|'.join(PARTS)}]")
+        raise SystemExit(f"usage: python -m flockctl.warm [{'|'.join(PARTS)}]")
 
 
 if __name__ == "__main__":
