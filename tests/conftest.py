@@ -183,7 +183,7 @@ def rng() -> Iterator[np.random.Generator]:
     yield np.random.default_rng(0)
 
 
-# A finished study with known numbers (tests/test_study.py checks the report by hand).
+# A finished study with known numbers (tests/test_report.py checks the report by hand).
 LEARNED = [[-90.0, -100.0, -80.0], [-95.0, -99.0, -85.0], [-70.0, -120.0, -88.0]]
 TUNED = [-92.0, -101.0, -90.0]
 

@@ -256,10 +256,11 @@ def test_a_full_disk_is_one_line_and_the_run_does_not_stay_running(tmp_path: Pat
     assert lines[-1].startswith("error: cannot write") and "File too large" in lines[-1]
     assert "Traceback" not in proc.stderr
     (run,) = [p for p in tmp_path.iterdir() if p.is_dir()]
-    from flockctl.runs import status
+    from flockctl.runs import Run
 
-    assert status(run) in ("failed", "stale")
-    assert run_json(run)["status"] != "running" or status(run) == "stale"
+    now = Run.open(run).status
+    assert now in ("failed", "stale")
+    assert run_json(run)["status"] != "running" or now == "stale"
 
 
 def _resume_refused(cli: Any, run: Path, fragment: str) -> None:
@@ -401,3 +402,53 @@ def test_ctrl_c_in_a_replay_exits_130_and_leaves_no_half_animation(tmp_path: Pat
     assert code == 130 and "Traceback" not in out, out[-2000:]
     assert out.strip().endswith("interrupted")
     assert not gif.exists() and not list(gif.parent.glob("*partial*"))
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_a_reward_audit_exits_130_without_a_traceback(tmp_path: Path) -> None:
+    proc = spawn(["reward", "audit", SMOKE, "audit.episodes=100000"], tmp_path)
+    started = time.monotonic()
+    code, out = _interrupt_when(proc, lambda: time.monotonic() - started > 6.0)
+    assert code == 130 and "Traceback" not in out, out[-2000:]
+    assert out.strip().endswith("interrupted")
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_a_report_with_eval_n_keeps_the_tune_so_far(
+    trained: dict[str, Path], tmp_path: Path
+) -> None:
+    """The N matrix's tune stops after its round, says where its search is, and the report
+    writes no half report."""
+    never = ["baseline.tune_budget=100000", "baseline.tune_patience=100000"]
+    never += ["baseline.tune_confirm=100000"]  # no early end
+    out_dir = tmp_path / "report"
+    args = ["report", str(trained["shared"]), "--eval-n", "3", "--out", str(out_dir)]
+    proc = spawn([*args, *(f"--eval-set={o}" for o in never)], tmp_path)
+
+    def tuning() -> bool:  # its tune running, a few rounds in
+        if not [t for t in out_dir.glob("tunes/*/run.json") if run_json(t.parent)["status"]]:
+            return False
+        time.sleep(5.0)
+        return True
+
+    code, out = _interrupt_when(proc, tuning)
+    assert code == 130 and "Traceback" not in out, out[-2000:]
+    assert "interrupted after" in out and "the search so far is in" in out, out
+    (board,) = out_dir.glob("tunes/*/leaderboard.csv")
+    assert len(board.read_text().splitlines()) > 1 and (board.parent / "search.json").is_file()
+    assert not (out_dir / "report.md").exists()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_a_plot_of_a_study_leaves_no_half_figure(tmp_path: Path) -> None:
+    folder = fixture_study(tmp_path / "studies")
+    curve = "\n".join(f"{100 * (k + 1)},{-150 + k / 1000}" for k in range(20_000))
+    for trial in (folder / "trials").iterdir():  # 20,000 evaluations: a band that takes a while
+        (trial / "evals.csv").write_text(f"timesteps,return\n{curve}\n")
+    proc = spawn(["plot", str(folder)], tmp_path)
+    started = time.monotonic()
+    code, out = _interrupt_when(proc, lambda: time.monotonic() - started > 5.0)
+    assert code == 130 and "Traceback" not in out, out[-2000:]
+    assert out.strip().endswith("interrupted")
+    left = list((folder / "plots").glob("*")) if (folder / "plots").is_dir() else []
+    assert not [p for p in left if "partial" in p.name]
