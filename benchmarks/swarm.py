@@ -10,7 +10,8 @@ them: on a grid of r_p cells above 256 drones, where the column "cut, sweep" tim
 sum with the sweep and prune of smaller flocks instead. The per-drone column is the cost of
 a drone-step relative to N = 9's. ``--million`` also builds one swarm-world flock of 10⁶ drones
 (``env=swarm``), resets and steps it, and prints its peak memory; ``--worlds`` times the swarm
-world itself at each N, uniform and nofly (its circles drawn per tile, docs/model.md §2.8);
+world itself at each N, uniform, nofly (its circles drawn per tile) and city (its blocks laid
+out in every tile; docs/model.md §2.8), and each obstacle world's step time over uniform's;
 ``--stages`` takes the cut step apart at each N past 256 (a swarm's step): how long its stages
 take (the split step's own calls, one thread) and how many pairs the cut sum and the
 flockmate search visit.
@@ -291,7 +292,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--million", action="store_true", help="Also build and step N = 10^6.")
     ap.add_argument(
-        "--worlds", action="store_true", help="Also the swarm world, uniform and nofly, per N."
+        "--worlds",
+        action="store_true",
+        help="Also the swarm world, uniform, nofly and city, per N.",
     )
     ap.add_argument(
         "--stages", action="store_true", help="Only the cut step's stages and pairs, per N."
@@ -326,7 +329,8 @@ def main() -> None:
         for n in sizes:
             uniform = world_rate(n, "uniform", args.repeats, args.seconds)
             nofly = world_rate(n, "nofly", args.repeats, args.seconds)
-            worlds.append({"n": n, "uniform": uniform, "nofly": nofly})
+            city = world_rate(n, "city", args.repeats, args.seconds)
+            worlds.append({"n": n, "uniform": uniform, "nofly": nofly, "city": city})
     if args.json:
         print(json.dumps({"rows": rows, "worlds": worlds}, indent=2))
         return
@@ -348,10 +352,13 @@ def main() -> None:
         print(f"per-drone cost: at most {worst:.2f}x N = 9's (target <= {PER_DRONE_TARGET}x {ok})")
     if worlds:
         print("the swarm world (env=swarm), one thread: env-steps/s")
-        print(f"{'N':>8} {'uniform':>11} {'nofly':>11} {'nofly/uniform':>14}")
+        head = f"{'N':>8} {'uniform':>11} {'nofly':>11} {'city':>11}"
+        print(f"{head} {'nofly cost':>11} {'city cost':>10}  (a step's time over uniform's)")
         for w in worlds:
-            ratio = w["uniform"] / w["nofly"]
-            print(f"{w['n']:>8,} {w['uniform']:>11,.1f} {w['nofly']:>11,.1f} {ratio:>13.2f}x")
+            u, nf, c = w["uniform"], w["nofly"], w["city"]
+            print(
+                f"{w['n']:>8,} {u:>11,.1f} {nf:>11,.1f} {c:>11,.1f} {u / nf:>10.2f}x {u / c:>9.2f}x"
+            )
 
 
 if __name__ == "__main__":

@@ -168,7 +168,10 @@ def test_tiled_count_scale_and_bound() -> None:
     ("overrides", "message"),
     [
         (["env.density=900", "env.width=50"], "width = 50 and density = 900 both set"),
-        (["env=swarm", "scenario=city", "env.n_drones=100"], "scenario city fills the whole map"),
+        (
+            ["env=swarm", "scenario=city", "env.n_drones=100", "env.obstacle_range=150"],
+            "feel blocks past the tiles",
+        ),
         (
             ["env=swarm", "scenario=nofly", "env.n_drones=100", "scenario.radius=[5,99]"],
             "exceeds a tile's side 111.111 m",

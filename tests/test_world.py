@@ -236,15 +236,81 @@ def test_the_tiled_field_is_every_circles() -> None:
     np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
 
 
+def test_the_tiled_field_is_every_blocks() -> None:
+    """The city laid out in every tile of a 10 × 10-tile map: ``avoidance_tiled`` against
+    ``avoidance`` over every block, beams on, for drones all over and off the map, in the
+    streets and inside blocks."""
+    from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
+
+    cfg = load_config(None, ["env=swarm", "scenario=city", "env.n_drones=900"])
+    (tiles, _), (side, _) = cfg.env.tiles, cfg.env.tile_size
+    obst = city_blocks(cfg.env, cfg.scenario)
+    assert obst.shape == (9 * tiles * tiles, 5) and (obst[:, 0] == BOX).all()
+    rng = np.random.default_rng(9)
+    r_o, reach, n = 15.0, 50.0, 3000
+    pos = rng.uniform(-150, side * tiles + 150, (n, 2))
+    pos[:50] = obst[::18][:50, 1:3] + 1.0  # some inside a block
+    dest = rng.uniform(0, side * tiles, (n, 2))
+    landed = rng.random(n) < 0.1
+    every, tiled = np.zeros((n, N_AVO)), np.zeros((n, N_AVO))
+    avoidance(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, every, True)
+    buf = np.zeros(tiled_ints(len(obst), tiles * tiles), dtype=np.int64)
+    avoidance_tiled(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, tiled, True,
+                    side, side, tiles, tiles, buf, reach)  # fmt: skip
+    np.testing.assert_allclose(tiled[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(tiled[:, AVO_INSIDE], every[:, AVO_INSIDE])
+    assert every[:, AVO_INSIDE].sum() >= 50 and np.abs(every[:, :2]).max() > 0
+    within = every[:, AVO_NEAR] < reach
+    np.testing.assert_array_equal(tiled[within, AVO_NEAR], every[within, AVO_NEAR])
+    beam = np.minimum(every[:, AVO_BEAM:] / reach, 1.0)
+    np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
+    assert (beam < 1.0).mean() > 0.3  # the beams see the blocks of the next tiles too
+
+
+def test_a_tiled_city_lays_out_its_blocks_in_every_tile() -> None:
+    """Every tile holds the blocks of a tile-sized city, moved to it; every start and
+    destination keeps its clearance from every block; at N = 9 (one tile) the scene is the
+    untiled city's."""
+    from flockctl.sim.world import distances
+
+    cfg = load_config(None, ["env=swarm", "scenario=city", "env.n_drones=900"])
+    e = cfg.env
+    (nx, _), (w, h) = e.tiles, e.tile_size
+    one = city_blocks(e.model_copy(update={"width": w, "height": h, "tile": None}), cfg.scenario)
+    pos, _, dest, obst = make_scene(np.random.default_rng(3), e, cfg.scenario, e.diagonal)
+    tile = (obst[:, 2] // h).astype(int) * nx + (obst[:, 1] // w).astype(int)
+    assert (np.bincount(tile) == 9).all() and len(tile) == 9 * nx * nx
+    local = obst.copy()
+    local[:, [1, 3]] -= ((tile % nx) * w)[:, None]
+    local[:, [2, 4]] -= ((tile // nx) * h)[:, None]
+    np.testing.assert_allclose(local, np.tile(one, (nx * nx, 1)), atol=1e-9)
+    assert (distances(np.vstack([pos, dest]), obst) >= cfg.scenario.clearance).all()
+    swarm = load_config(None, ["env=swarm", "scenario=city"])
+    plain = load_config(None, ["scenario=city"])
+    for a, b in zip(
+        make_scene(np.random.default_rng(4), swarm.env, swarm.scenario, swarm.env.diagonal),
+        make_scene(np.random.default_rng(4), plain.env, plain.scenario, plain.env.diagonal),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize(
-    ("n", "batch", "extra"),
-    [(900, 1, []), (100, 3, ["reward.flock_tolerance=0", "env.neighbours=sweep"])],
+    ("scenario", "n", "batch", "extra"),
+    [
+        ("nofly", 900, 1, []),
+        ("nofly", 100, 3, ["reward.flock_tolerance=0", "env.neighbours=sweep"]),
+        ("city", 900, 1, ["env.obs.beams=true"]),
+    ],
 )
-def test_a_tiled_nofly_sim_feels_every_circle(n: int, batch: int, extra: list[str]) -> None:
-    """A swarm among its per-tile circles, split over its drones (900, the cut sum's grid
-    buffer reused) and a batch of small tiled flocks with no grid of their own (100 drones,
-    all pairs): after a reset and 30 steps each flock's field is that of every circle."""
-    cfg = load_config(None, ["env=swarm", "scenario=nofly", f"env.n_drones={n}", *extra])
+def test_a_tiled_sim_feels_every_obstacle(
+    scenario: str, n: int, batch: int, extra: list[str]
+) -> None:
+    """A swarm among its per-tile circles or blocks, split over its drones (900, the cut
+    sum's grid buffer reused) and a batch of small tiled flocks with no grid of their own
+    (100 drones, all pairs): after a reset and 30 steps each flock's field is that of every
+    obstacle."""
+    cfg = load_config(None, ["env=swarm", f"scenario={scenario}", f"env.n_drones={n}", *extra])
     params = SimParams.from_config(cfg)
     sim = FlockSim(params, batch=batch)
     sim.reset([np.random.default_rng(2 + b) for b in range(batch)])
@@ -252,9 +318,10 @@ def test_a_tiled_nofly_sim_feels_every_circle(n: int, batch: int, extra: list[st
     for _ in range(30):
         sim.step(gains)
     nx, ny = cfg.env.tiles
+    per_tile = 4 if scenario == "nofly" else 9
     for b in range(batch):
         m = int(sim.n_obstacles[b])
-        assert m == 4 * nx * ny
+        assert m == per_tile * nx * ny
         every = np.zeros((n, N_AVO))
         e = cfg.env
         avoidance(sim.positions[b], sim.destinations[b], sim.landed[b], sim.obstacles[b], m,
@@ -265,16 +332,17 @@ def test_a_tiled_nofly_sim_feels_every_circle(n: int, batch: int, extra: list[st
     assert np.abs(every[:, :2]).max() > 0
 
 
-def test_a_tiled_nofly_env_passes_the_checkers() -> None:
-    """Gymnasium's and SB3's checkers on a 100-drone swarm among per-tile circles."""
-    overrides = ["env=swarm", "scenario=nofly", "env.n_drones=100", "env.t_max=20"]
+@pytest.mark.parametrize(("scenario", "per_tile"), [("nofly", 4), ("city", 9)])
+def test_a_tiled_world_env_passes_the_checkers(scenario: str, per_tile: int) -> None:
+    """Gymnasium's and SB3's checkers on a 100-drone swarm among per-tile obstacles."""
+    overrides = ["env=swarm", f"scenario={scenario}", "env.n_drones=100", "env.t_max=20"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check_env(FlockEnv(overrides=overrides), skip_render_check=True)
         sb3_check_env(LearnerView(FlockEnv(overrides=overrides)), warn=True)
     env = FlockEnv(overrides=overrides)
     env.reset(seed=0)
-    assert env.unwrapped.sim.n_obstacles[0] == 4 * 9  # 3 × 3 tiles
+    assert env.unwrapped.sim.n_obstacles[0] == per_tile * 9  # 3 × 3 tiles
 
 
 def test_city_blocks_and_streets() -> None:

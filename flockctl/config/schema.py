@@ -737,32 +737,32 @@ class Config(Strict):
 
     @model_validator(mode="after")
     def _scenario_tiles(self) -> Config:
-        """On a tiled map: no city (its blocks span the map), no fixed obstacles (they are
-        in map coordinates), and no-fly circles small enough that the tiles around a drone
-        hold every circle within its reach (docs/model.md §2.8)."""
+        """On a tiled map: no fixed obstacles (they are in map coordinates), and no-fly
+        circles small enough, and an obstacles' reach short enough, that the tiles around a
+        drone hold every obstacle within its reach (docs/model.md §2.8); the city's blocks
+        are drawn in each tile."""
         if self.env.tiles == (1, 1):
             return self
         sc = self.scenario
-        if isinstance(sc, CityScenario):
+        reach, side = self.env.obstacle_reach, min(self.env.tile_size)
+        if isinstance(sc, CityScenario) and reach > side:
             raise ValueError(
-                "scenario city fills the whole map with its blocks and is not tiled: with "
-                "env.tile use uniform, crossing, corridor or nofly"
+                f"the obstacles' reach {reach:g} m (env.obstacle_range, or env.obs.beam_range "
+                f"with the beams) exceeds a tile's side {side:g} m: a drone would feel blocks "
+                "past the tiles around it; use a shorter range or larger tiles (env.tile)"
             )
         if sc.circles or sc.boxes:
             raise ValueError(
                 "scenario.circles and scenario.boxes are placed in map coordinates, not per "
                 "tile: on a tiled map (env.tile) leave them empty"
             )
-        if isinstance(sc, NoflyScenario) and sc.count:
-            reach = self.env.obstacle_reach
-            side = min(self.env.tile_size)
-            if sc.radius[1] + reach > side:
-                raise ValueError(
-                    f"scenario.radius up to {sc.radius[1]:g} m plus the obstacles' reach "
-                    f"{reach:g} m (env.obstacle_range, or env.obs.beam_range with the beams) "
-                    f"exceeds a tile's side {side:g} m: a drone would feel circles past the "
-                    "tiles around it; use smaller circles or larger tiles (env.tile)"
-                )
+        if isinstance(sc, NoflyScenario) and sc.count and sc.radius[1] + reach > side:
+            raise ValueError(
+                f"scenario.radius up to {sc.radius[1]:g} m plus the obstacles' reach "
+                f"{reach:g} m (env.obstacle_range, or env.obs.beam_range with the beams) "
+                f"exceeds a tile's side {side:g} m: a drone would feel circles past the "
+                "tiles around it; use smaller circles or larger tiles (env.tile)"
+            )
         return self
 
 

@@ -27,7 +27,7 @@ from flockctl.config.schema import (
     UniformScenario,
 )
 from flockctl.errors import UserError
-from flockctl.sim.world import BOX, CIRCLE, N_OBST_COLS, distances
+from flockctl.sim.world import BOX, CIRCLE, N_OBST_COLS, distances, distances_tiled
 from flockctl.types import BoolArray, FloatArray, IntArray
 
 MAX_ROUNDS = 1000  # redraw rounds before a scene is declared infeasible
@@ -66,20 +66,33 @@ def _conflicts(pts: np.ndarray, min_sep: float) -> np.ndarray:
 
 
 def city_blocks(env: EnvConfig, scenario: CityScenario) -> FloatArray:
-    """(nx·ny, 5) the city's equal blocks, filling the map inside ``env.margin`` with streets
-    ``scenario.street`` wide between them."""
+    """(nx·ny·T, 5) the city's equal blocks, filling each of the map's T tiles (the map when
+    untiled) inside ``env.margin`` with streets ``scenario.street`` wide between them: tile
+    by tile in row order, each tile's blocks in row order, so an untiled map has the blocks
+    it always had. A block lies inside its tile, the tile of its lower-left corner, where
+    the tiled obstacle field looks for it (docs/model.md §2.8)."""
     nx, ny = scenario.blocks
     m, st = env.margin, scenario.street
-    bw = (env.width - 2 * m - (nx - 1) * st) / nx
-    bh = (env.height - 2 * m - (ny - 1) * st) / ny
+    w, h = env.tile_size
+    bw = (w - 2 * m - (nx - 1) * st) / nx
+    bh = (h - 2 * m - (ny - 1) * st) / ny
     if bw <= 0 or bh <= 0:
+        where = "each tile" if env.tiles != (1, 1) else "the map"
         raise SceneError(
             f"scenario.blocks={list(scenario.blocks)} with scenario.street={st:g} m do not fit "
-            f"the map inside env.margin ({env.width:g} × {env.height:g} m, margin {m:g} m)"
+            f"{where} inside env.margin ({w:g} × {h:g} m, margin {m:g} m)"
         )
     rows = [[BOX, m + k * (bw + st), m + j * (bh + st), m + k * (bw + st) + bw,
              m + j * (bh + st) + bh] for j in range(ny) for k in range(nx)]  # fmt: skip
-    return np.array(rows, dtype=np.float64).reshape(-1, N_OBST_COLS)
+    one = np.array(rows, dtype=np.float64).reshape(-1, N_OBST_COLS)
+    tx, ty = env.tiles
+    if tx * ty == 1:
+        return one
+    t = np.arange(tx * ty)
+    shift = np.zeros((tx * ty, 1, N_OBST_COLS))
+    shift[:, 0, 1] = shift[:, 0, 3] = (t % tx) * w  # x0, x1
+    shift[:, 0, 2] = shift[:, 0, 4] = (t // tx) * h  # y0, y1
+    return (one[None] + shift).reshape(-1, N_OBST_COLS)
 
 
 def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
@@ -106,7 +119,7 @@ def max_obstacles(scenario: ScenarioConfig, env: EnvConfig) -> int:
         case NoflyScenario():
             return fixed + scenario.count * nx * ny
         case CityScenario():
-            return fixed + scenario.blocks[0] * scenario.blocks[1]
+            return fixed + scenario.blocks[0] * scenario.blocks[1] * nx * ny
         case UniformScenario() | CrossingScenario() | CorridorScenario():
             return fixed
         case _:
@@ -175,19 +188,22 @@ def _place(
     min_trip: float = 0.0,
     obstacles: FloatArray | None = None,
     clearance: float = 0.0,
+    env: EnvConfig | None = None,
 ) -> FloatArray:
     """Points in ``box`` pairwise ≥ ``min_sep`` apart, ≥ ``min_trip`` from ``anchor`` and ≥
-    ``clearance`` from every obstacle."""
+    ``clearance`` from every obstacle (on ``env``'s tiles, those of the tiles around a
+    point: ``distances_tiled``). A point's clearance is measured once per draw of it."""
     n = box.shape[0]
     pts = np.empty((n, 2))
     bad = np.ones(n, dtype=np.bool_)
+    near = np.zeros(n, dtype=np.bool_)  # closer than the clearance to an obstacle, as drawn
     for _ in range(MAX_ROUNDS):
         _draw(rng, box, bad, pts)
-        bad = _conflicts(pts, min_sep)
+        if obstacles is not None and len(obstacles):
+            near[bad] = _distances(pts[bad], obstacles, env) < clearance
+        bad = _conflicts(pts, min_sep) | near
         if anchor is not None:
             bad |= np.hypot(*(pts - anchor).T) < min_trip
-        if obstacles is not None and len(obstacles):
-            bad |= distances(pts, obstacles) < clearance
         if not bad.any():
             return pts
     raise SceneError(
@@ -196,6 +212,14 @@ def _place(
         f"{clearance:g} m): lower env.n_drones, env.min_separation, env.min_trip or "
         "scenario.clearance, or enlarge the map"
     )
+
+
+def _distances(points: FloatArray, obstacles: FloatArray, env: EnvConfig | None) -> FloatArray:
+    """Each point's distance to the nearest obstacle, on ``env``'s tiles when it has them."""
+    if env is None or env.tiles == (1, 1):
+        return distances(points, obstacles)
+    (tx, ty), (w, h) = env.tiles, env.tile_size
+    return distances_tiled(points, obstacles, w, h, tx, ty)
 
 
 def nofly_circles(
@@ -363,12 +387,12 @@ def _drones(
         pos = posed_pos
         if pos is None:
             pos = _place(rng, start_box, env.min_separation, "starts", obstacles=obstacles,
-                         clearance=scenario.clearance)  # fmt: skip
+                         clearance=scenario.clearance, env=env)  # fmt: skip
         if posed_dest is not None:
             return pos, np.zeros((n, 2)) if vel is None else vel, posed_dest
         try:
             dest = _place(rng, dest_box, env.min_separation, "destinations", pos,
-                          env.min_trip * h, obstacles, scenario.clearance)  # fmt: skip
+                          env.min_trip * h, obstacles, scenario.clearance, env)  # fmt: skip
         except SceneError:
             if attempt == SCENE_ATTEMPTS - 1 or posed_pos is not None:
                 raise

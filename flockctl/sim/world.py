@@ -198,6 +198,49 @@ def tiled_ints(n_obstacles: int, tiles: int) -> int:
     return 2 * n_obstacles + tiles + 1
 
 
+@nb.njit(inline="always", fastmath=FAST, cache=True)
+def _farther(ob: np.ndarray, px: float, py: float, reach: float) -> bool:
+    """Whether obstacle ``ob`` is at least ``reach`` from (px, py): a circle by its centre's
+    distance, a box by the distance to its rectangle (0 inside)."""
+    if ob[KIND] == CIRCLE:
+        ox, oy, far = px - ob[CX], py - ob[CY], ob[CR] + reach
+        return ox * ox + oy * oy >= far * far
+    dx = max(ob[X0] - px, 0.0, px - ob[X1])
+    dy = max(ob[Y0] - py, 0.0, py - ob[Y1])
+    return dx * dx + dy * dy >= reach * reach
+
+
+@nb.njit(inline="always", cache=True)
+def _sort_by_tile(
+    obst: np.ndarray,
+    n_obst: int,
+    tile_w: float,
+    tile_h: float,
+    tiles_x: int,
+    tiles_y: int,
+    buf: np.ndarray,
+) -> float:
+    """The first ``n_obst`` obstacles by the tile of their anchor (column 1, 2: a circle's
+    centre, a box's lower-left corner) into ``buf`` (keys, order, starts: ``tiled_ints``);
+    returns how far the farthest reaches out of its anchor's tile [m] (a circle's bounding
+    square, a box's corners), negative when every obstacle keeps that far inside its tile
+    (the city's blocks: −``env.margin``; −inf without obstacles)."""
+    keys = buf[:n_obst]
+    spill = -np.inf
+    for k in range(n_obst):
+        ob = obst[k]
+        cx, cy = cell_of(ob[CX] / tile_w, ob[CY] / tile_h, tiles_x, tiles_y)
+        keys[k] = cy * tiles_x + cx
+        if ob[KIND] == CIRCLE:
+            x0, y0, x1, y1 = ob[CX] - ob[CR], ob[CY] - ob[CR], ob[CX] + ob[CR], ob[CY] + ob[CR]
+        else:
+            x0, y0, x1, y1 = ob[X0], ob[Y0], ob[X1], ob[Y1]
+        spill = max(spill, cx * tile_w - x0, x1 - (cx + 1) * tile_w)
+        spill = max(spill, cy * tile_h - y0, y1 - (cy + 1) * tile_h)
+    sort_by_key(keys, tiles_x * tiles_y, buf[n_obst : 2 * n_obst], buf[2 * n_obst :])
+    return spill
+
+
 @nb.njit(fastmath=FAST, cache=True)
 def avoidance_tiled(
     pos: np.ndarray,
@@ -217,40 +260,43 @@ def avoidance_tiled(
     buf: np.ndarray,
     reach: float,
 ) -> None:
-    """``avoidance`` on a tiled map (docs/model.md §2.8): the circles are sorted by the tile
-    of their centre, and each drone visits those of the 3 × 3 block of tiles around its own,
-    in tile order, so the cost is O(N) for a fixed number of circles per tile.
+    """``avoidance`` on a tiled map (docs/model.md §2.8): the obstacles are sorted by the
+    tile of their anchor (a circle's centre, a box's lower-left corner), and each drone
+    visits those of the tiles around its own that an obstacle within ``reach`` can be
+    anchored in, in tile order: its own, and of the 3 × 3 block the neighbours whose edge
+    with it lies closer than ``reach`` plus the farthest any obstacle reaches out of its
+    tile (``_sort_by_tile``). The cost is O(N) for a fixed number of obstacles per tile,
+    and a drone in the middle of its tile visits that tile alone.
 
     Exact where it matters: a circle centred two tiles away is at least a tile's side minus
-    its radius from the drone, past ``reach`` (r_o, or the beams' range when larger; the
-    config holds radius + reach within a tile's side), so the field, the inside flag and the
-    beams' readings within their range are those of every circle. A circle of the block
-    farther than ``reach`` is skipped on its centre's distance alone (it adds nothing there),
-    so the nearest distance is every circle's when it is within ``reach`` and inf otherwise,
-    and a beam past its range reads inf (both read 1 in the observation). ``buf``
-    (``tiled_ints(n_obst, tiles)``) is scratch; the circles' field is summed in another order
-    than ``avoidance`` sums it (equal to float rounding)."""
-    keys = buf[:n_obst]
+    its radius from the drone, and a box inside a tile two tiles away (the city's blocks lie
+    inside their tiles) at least a tile's side, past ``reach`` (r_o, or the beams' range
+    when larger; the config holds radius + reach within a tile's side), so the field, the
+    inside flag and the beams' readings within their range are those of every obstacle. An
+    obstacle of the block farther than ``reach`` is skipped (it adds nothing there): a
+    circle on its centre's distance, a box on the distance to its rectangle. So the nearest
+    distance is every obstacle's when it is within ``reach`` and inf otherwise, and a beam
+    past its range reads inf (both read 1 in the observation). ``buf``
+    (``tiled_ints(n_obst, tiles)``) is scratch; the field is summed in another order than
+    ``avoidance`` sums it (equal to float rounding)."""
     order = buf[n_obst : 2 * n_obst]
     starts = buf[2 * n_obst :]
-    for k in range(n_obst):  # the circles by the tile of their centre
-        cx, cy = cell_of(obst[k, CX] / tile_w, obst[k, CY] / tile_h, tiles_x, tiles_y)
-        keys[k] = cy * tiles_x + cx
-    sort_by_key(keys, tiles_x * tiles_y, order, starts)
+    near = reach + _sort_by_tile(obst, n_obst, tile_w, tile_h, tiles_x, tiles_y, buf)
     inv_r = 1.0 / r_o
     for i in range(pos.shape[0]):
         px, py = pos[i, 0], pos[i, 1]
         gx, gy = dest[i, 0] - px, dest[i, 1] - py
         f = NO_FIELD
         cx, cy = cell_of(px / tile_w, py / tile_h, tiles_x, tiles_y)
-        for row in range(max(cy - 1, 0), min(cy + 2, tiles_y)):
-            first, last = row_run(starts, tiles_x, cx, row)
+        x_lo = max(cx - 1, 0) if px - cx * tile_w < near else cx
+        x_hi = min(cx + 1, tiles_x - 1) if (cx + 1) * tile_w - px < near else cx
+        y_lo = max(cy - 1, 0) if py - cy * tile_h < near else cy
+        y_hi = min(cy + 1, tiles_y - 1) if (cy + 1) * tile_h - py < near else cy
+        for row in range(y_lo, y_hi + 1):
+            first, last = starts[row * tiles_x + x_lo], starts[row * tiles_x + x_hi + 1]
             for a in range(first, last):
                 ob = obst[order[a]]
-                ox = px - ob[CX]
-                oy = py - ob[CY]
-                far = ob[CR] + reach
-                if ob[KIND] == CIRCLE and ox * ox + oy * oy >= far * far:
+                if _farther(ob, px, py, reach):
                     continue  # at least reach away: no field, not inside, past the beams
                 f = _feel(ob, px, py, gx, gy, not landed[i], r_o, inv_r, circulation, d_min,
                           with_beams, f)  # fmt: skip
@@ -264,6 +310,30 @@ def gust_step(gust: np.ndarray, xi: np.ndarray, dt: float, tau: float, sigma: fl
     kick = sigma * math.sqrt(2.0 * dt / tau)
     gust[0] = gust[0] * keep + kick * xi[0]
     gust[1] = gust[1] * keep + kick * xi[1]
+
+
+@nb.njit(cache=True)
+def distances_tiled(
+    points: np.ndarray, obst: np.ndarray, tile_w: float, tile_h: float, tiles_x: int, tiles_y: int
+) -> np.ndarray:
+    """``distances`` on a tiled map, from the obstacles of the 3 × 3 tiles around each
+    point's (anchored as in ``avoidance_tiled``), inf where there is none: exact below a
+    tile's side less the largest circle's radius (a box lies inside its tile), which is all
+    a scene's clearance asks. O(K) for a fixed number of obstacles per tile."""
+    m = obst.shape[0]
+    buf = np.zeros(2 * m + tiles_x * tiles_y + 1, dtype=np.int64)  # tiled_ints(m, tiles)
+    _sort_by_tile(obst, m, tile_w, tile_h, tiles_x, tiles_y, buf)
+    order, starts = buf[m : 2 * m], buf[2 * m :]
+    out = np.full(points.shape[0], np.inf)
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        cx, cy = cell_of(px / tile_w, py / tile_h, tiles_x, tiles_y)
+        for row in range(max(cy - 1, 0), min(cy + 2, tiles_y)):
+            first, last = row_run(starts, tiles_x, cx, row)
+            for a in range(first, last):
+                d, _, _ = nearest(obst[order[a]], px, py)
+                out[i] = min(out[i], d)
+    return out
 
 
 @nb.njit(cache=True)
