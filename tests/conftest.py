@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -145,6 +146,27 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """
     root = tmp_path_factory.mktemp("trained")
     return {c: _train_once(root, f"env.control={c}") for c in ("central", "shared")}
+
+
+HOLD = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from flockctl.runs import locked
+    with locked(Path(sys.argv[1]), sys.argv[2]):
+        print("held", flush=True)
+        time.sleep(120)
+""")
+"""``python -c HOLD FOLDER WHAT``: a second process that holds FOLDER's lock (``runs.locked``),
+says ``held`` and sleeps."""
+
+
+def hold(folder: Path, what: str) -> subprocess.Popen[str]:
+    """A process holding ``folder``'s lock, once it said so; kill it when done."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(folder), what], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout is not None and proc.stdout.readline() == "held\n"
+    return proc
 
 
 def spawn(args: list[str], root: Path, **kw: Any) -> subprocess.Popen[str]:

@@ -15,7 +15,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import pytest
 from conftest import (
     CONF,
+    HOLD,
     REPO,
     SMOKE,
     fixture_study,
@@ -170,15 +170,6 @@ def test_a_one_seed_cell_names_no_winner(tmp_path: Path) -> None:
 
 
 # --- two processes at once -------------------------------------------------------------------
-
-HOLD = textwrap.dedent("""
-    import sys, time
-    from pathlib import Path
-    from flockctl.runs import locked
-    with locked(Path(sys.argv[1]), sys.argv[2]):
-        print("held", flush=True)
-        time.sleep(120)
-""")
 
 
 @pytest.mark.parametrize("what", ["study", "run", "report"])

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import LEARNED, TUNED, fixture_study
+from conftest import LEARNED, TUNED, fixture_study, hold
 
 from flockctl.measure.stats import two_way
 from flockctl.plots.study import study_figures
@@ -171,3 +171,27 @@ def test_report_of_run_folders_groups_them_by_cell(
     # which reward, and which flocking normaliser, each cell trained under
     assert {c["reward"] for c in data["cells"]} == {"delivery, r_f over others, N = 9"}
     assert "r_f over others" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_a_study_still_running_reports_its_finished_trials_and_names_the_rest(
+    cli: Any, tmp_path: Path
+) -> None:
+    """The sweep holds the study's lock and a trial's: ``report`` reads what is finished,
+    reports it over the seeds that are, and says which trial is missing and why."""
+    folder = fixture_study(tmp_path)
+    last = folder / "trials" / "002_all_s2"
+    (last / "metrics.json").unlink()
+    info = json.loads((last / "run.json").read_text())
+    (last / "run.json").write_text(json.dumps({**info, "status": "running"}))
+    holders = [hold(folder, "study"), hold(last, "run")]
+    try:
+        res = cli("report", str(folder), "--out", str(tmp_path / "r"))
+    finally:
+        for proc in holders:
+            proc.kill()
+            proc.wait()
+    assert res.code == 0, res.output
+    assert f"left out: {last}: running" in res.err
+    assert f"{last}: running" in (tmp_path / "r" / "report.md").read_text()
+    (cell,) = json.loads((tmp_path / "r" / "results.json").read_text())["cells"]
+    assert cell["seeds"] == 2

@@ -243,3 +243,91 @@ def test_a_sweep_compiles_in_its_workers(
     assert res.code == 0, res.output
     study = plan.Study.load(Path(res.out.splitlines()[0].removeprefix("study folder: ")))
     assert [t.status for t in study.trials] == ["done"] and any((tmp_path / "cache").iterdir())
+
+
+class _Recording(engines.LocalEngine):
+    """The local engine, noting the order tasks reach it."""
+
+    def __init__(self, jobs: int) -> None:
+        super().__init__(jobs)
+        self.order: list[Path] = []
+
+    def submit(self, task: Any) -> Any:
+        self.order.append(task.run)
+        return super().submit(task)
+
+
+def test_trials_are_submitted_costliest_first(runs: Path) -> None:
+    """The drone-steps of their budgets order the trials that are ready (the longest-
+    processing-time rule; central control here, so timesteps × drones); equal costs keep
+    the grid's order."""
+    from flockctl.study.worker import Task, execute
+
+    grid = ["seed=range(2)", "train.total_timesteps=256,512", "env.n_drones=3,9"]
+    study = plan.create(STUDY_SMOKE, grid, root=runs)
+    for cell in study.cells:  # every tune done first: all trials are ready at once
+        assert execute(Task("tune", study.path / cell.tune)).status == "done"
+    engine = _Recording(2)
+    study = engines.run(study, engine)
+    assert [t.status for t in study.trials] == ["done"] * 8
+    trials = [p for p in engine.order if p.parent.name == "trials"]
+    costs = [engines.cost(study, next(t for t in study.trials if t.run == f"trials/{p.name}"))
+             for p in trials]  # fmt: skip
+    assert costs == sorted(costs, reverse=True) and costs[0] == 512 * 9 and costs[-1] == 256 * 3
+
+
+def _raylet_of(pid: int) -> int:
+    """The parent of process ``pid``: for a Ray worker, its node's raylet."""
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.e2e
+@pytest.mark.slow  # two to three minutes: a three-node Ray cluster, two trials, one retried
+def test_a_study_on_a_cluster_survives_losing_a_node(runs: Path) -> None:
+    """A real Ray cluster on this machine: a head with no CPU for tasks and two worker nodes
+    of one CPU each. The two trials run one per node; one node is removed once both have a
+    checkpoint. The study still finishes: the lost trial is retried on the other node,
+    resumed from its checkpoint (not from step 0), study.json notes it, and the trial that
+    ran through gives the numbers of the same trial trained by the local engine."""
+    from ray.cluster_utils import Cluster
+
+    overrides = ["train.total_timesteps=60000", "train.checkpoint_every=4096", "train.until=budget"]
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
+    cluster.wait_for_nodes()
+    raylets = {n.all_processes["raylet"][0].process.pid: n for n in nodes}
+    study = plan.create(STUDY_SMOKE, overrides, root=runs / "cluster")
+    folders = [study.path / t.run for t in study.trials]
+    placed: dict[Path, int] = {}
+
+    def remove_a_node() -> None:  # once both trials have a checkpoint, from another thread
+        wait_for(lambda: all(checkpoints(f / "checkpoints") for f in folders), timeout=600)
+        for f in folders:
+            placed[f] = _raylet_of(run_json(f)["pid"])
+        cluster.remove_node(raylets[placed[folders[0]]], allow_graceful=False)
+
+    import threading
+
+    remover = threading.Thread(target=remove_a_node)
+    try:
+        remover.start()
+        study = engines.run(study, engines.RayEngine(address=cluster.address))
+        remover.join()
+    finally:
+        import ray
+
+        ray.shutdown()
+        cluster.shutdown()
+    assert set(placed.values()) == set(raylets)  # one trial on each worker node
+    assert [t.status for t in study.trials] == ["done", "done"]
+    lost, kept = study.trials
+    saved = json.loads((study.path / "study.json").read_text())["trials"]
+    assert saved[0]["notes"] == lost.notes and saved[1]["notes"] == kept.notes == []
+    assert any("resumed from its checkpoint at" in n for n in lost.notes), lost.notes
+    (resume,) = run_json(folders[0])["resumes"]
+    assert resume["from"] >= 4096  # from its checkpoint: nothing trained twice from scratch
+    local = plan.create(STUDY_SMOKE, overrides, root=runs / "local")
+    local = engines.run(local, engines.LocalEngine(2))
+    here, there = (json.loads((s.path / s.trials[1].run / "metrics.json").read_text())
+                   for s in (local, study))  # fmt: skip
+    assert here["episodes"] == there["episodes"]

@@ -10,7 +10,14 @@ live display. Engines:
 - ``RayEngine(jobs, address)``: Ray core tasks of one CPU each, on the cluster at
   ``address`` (``auto``, ``ray://host:port``) or on a Ray started for the study (``jobs``
   CPUs) when no address is given. Every node must see the study folder at the same path
-  (a shared filesystem), since tasks read and write their run folders.
+  (a shared filesystem), since tasks read and write their run folders. A task whose node
+  (or worker process) dies is retried by Ray on another node, up to ``RAY_RETRIES`` times:
+  the new attempt finds the run ``stale`` (its lock died with its holder) and resumes it
+  from its newest checkpoint, and the study records that in the item's ``notes``.
+
+Trials are submitted costliest first (``cost``: the drone-steps of their budget, the
+longest-processing-time rule), so on k workers the long trials do not start last and leave
+the others idle; an engine runs them in the order given as workers free up.
 
 Ctrl-C (SIGINT or SIGTERM to the sweep) starts no new task and is passed on to every
 running one — each trial saves a checkpoint and ends ``interrupted`` within seconds — and
@@ -44,6 +51,9 @@ INTERRUPT_GRACE = 300.0
 """Seconds to wait for running tasks to checkpoint after Ctrl-C [s]."""
 KILL_GRACE = 10.0
 """Seconds to wait for the outcomes of killed tasks after a second Ctrl-C [s]."""
+RAY_RETRIES = 3
+"""Times Ray runs a task again after its node or worker died (a task's own errors are
+outcomes, never retried)."""
 CONNECT_TIMEOUT = 10.0
 """Seconds a Ray cluster's address has to answer before the sweep gives up [s]."""
 _ADDRESS = re.compile(r"^(ray://)?(?P<host>[A-Za-z0-9_.\-]+|\[[0-9A-Fa-f:]+\]):(?P<port>\d{1,5})$")
@@ -148,7 +158,7 @@ class RayEngine:
                 )
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise EngineError(f"cannot reach the Ray cluster at {address}: {exc}") from None
-        self._remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+        self._remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(execute)
         self._refs: list[Any] = []
 
     def submit(self, task: Task) -> Future[Outcome]:
@@ -225,6 +235,7 @@ def run(
     study.refresh()
     pending: dict[Future[Outcome], Cell | Trial] = {}
     submitted: set[str] = set()
+    by_cost = sorted(study.trials, key=lambda t: -cost(study, t))  # stable: grid order else
 
     def chosen(name: str) -> bool:
         return study.focus is None or name in study.focus
@@ -235,7 +246,7 @@ def run(
                 submitted.add(cell.tune)
                 cell.status = Status.PENDING
                 pending[engine.submit(Task("tune", study.path / cell.tune))] = cell
-        for trial in study.trials:
+        for trial in by_cost:
             cell = study.cell(trial.cell)
             if not chosen(cell.name):
                 continue
@@ -254,9 +265,11 @@ def run(
             item = pending.pop(fut)
             try:
                 out = fut.result()
-            except Exception as exc:  # the worker itself died (not the task)
+            except Exception as exc:  # the worker itself died (not the task), retries spent
                 out = Outcome(Status.FAILED, None, f"worker lost: {exc}")
             item.status, item.seconds, item.error = out.status, out.seconds, out.error
+            if out.note:
+                item.notes.append(out.note)
 
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     stopping = False
@@ -311,6 +324,21 @@ def run(
             f"flockctl sweep --resume {study.path}{again}"
         )
     return study
+
+
+def cost(study: Study, trial: Trial) -> float:
+    """What a trial costs, for the order of submission: the drone-steps of its budget (a
+    timestep is one drone's step under shared control, a step of all N drones under central
+    control, which costs about N times as much; 0 if its config is unreadable)."""
+    import yaml
+
+    try:
+        cfg = yaml.safe_load((study.path / trial.run / "config.yaml").read_text())
+        steps = float(cfg["train"]["total_timesteps"])
+        env = cfg["env"]
+        return steps if env["control"] == "shared" else steps * float(env["n_drones"])
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+        return 0.0
 
 
 def _mark_running(study: Study, items: Any) -> None:

@@ -59,6 +59,9 @@ class Trial:
     status: Status = Status.PENDING
     seconds: float | None = None
     error: str | None = None
+    notes: list[str] = field(default_factory=list)
+    """What happened to it on the way, in order: a worker lost and the trial resumed from
+    its checkpoint elsewhere, say."""
 
 
 @dataclass
@@ -72,6 +75,8 @@ class Cell:
     status: Status = Status.PENDING
     seconds: float | None = None
     error: str | None = None
+    notes: list[str] = field(default_factory=list)
+    """As a trial's: a tune whose worker was lost is searched again from its start."""
 
 
 @dataclass

@@ -43,6 +43,9 @@ class Outcome:
     status: Status
     seconds: float | None = None
     error: str | None = None
+    note: str | None = None
+    """What this attempt found and did, for the study's record (a lost worker's run taken
+    over)."""
 
 
 _PR_SET_PDEATHSIG = 1
@@ -87,13 +90,15 @@ def execute(task: Task) -> Outcome:
     for s in old:  # SIGINT/SIGTERM end a tune too (training installs its own for a checkpoint)
         signal.signal(s, _raise_interrupt)
     t0 = time.monotonic()
+    note = None
     try:
+        note = _taken_over(task)
         _run(task)
-        return Outcome(Status.DONE, time.monotonic() - t0)
+        return Outcome(Status.DONE, time.monotonic() - t0, note=note)
     except (Interrupted, KeyboardInterrupt):
         if _stop is not None:  # a terminal's Ctrl-C may reach this worker before the sweep
             _stop.set()
-        return Outcome(Status.INTERRUPTED, time.monotonic() - t0)
+        return Outcome(Status.INTERRUPTED, time.monotonic() - t0, note=note)
     except RunInUse as exc:  # another process works on it: running there, not failed here
         return Outcome(Status.RUNNING, time.monotonic() - t0, str(exc))
     except UserError as exc:
@@ -122,6 +127,28 @@ def _record_orphan(run: Path) -> None:
         study = Study.load(run.parent.parent)
         study.refresh()
         study.save()
+
+
+def _taken_over(task: Task) -> str | None:
+    """What to record when ``task``'s run was left ``running`` by a worker that is gone (a
+    lost Ray node, a killed process: ``stale``, its lock free), before this attempt takes
+    it over; None for a run that was not."""
+    from flockctl.learn.checkpoint import checkpoints
+    from flockctl.runs import Run, RunError
+
+    try:
+        run = Run.open(task.run)
+        if run.status != Status.STALE:
+            return None
+    except RunError:
+        return None
+    lost = f"its worker (process {run.info.pid} on {run.info.host}) was lost"
+    if task.kind == "tune":
+        return f"{lost}; searched again from the start"
+    saved = checkpoints(task.run / "checkpoints")
+    if not saved:
+        return f"{lost} before its first checkpoint; trained again from step 0"
+    return f"{lost}; resumed from its checkpoint at {saved[-1][0]:,} timesteps"
 
 
 def _run(task: Task) -> None:
