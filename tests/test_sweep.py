@@ -35,7 +35,7 @@ def test_a_study_is_written_before_any_trial_and_a_bad_grid_leaves_nothing(runs:
     assert [t["status"] for t in data["trials"]] == ["pending"] * 4
     assert {c["name"] for c in data["cells"]} == {"scenario=uniform", "scenario=crossing"}
     for t in data["trials"]:
-        assert set(t) == {"id", "overrides", "cell", "run", "status", "seconds", "error"}
+        assert set(t) == {"id", "overrides", "cell", "run", "status", "seconds", "error", "notes"}
         assert run_json(study.path / t["run"])["kind"] == "train"
     with pytest.raises(ConfigError, match=r"env\.n_drones"):
         plan.create(STUDY_SMOKE, ["env.n_drones=3,-1"], root=runs / "bad")
@@ -263,17 +263,18 @@ def test_trials_are_submitted_costliest_first(runs: Path) -> None:
     the grid's order."""
     from flockctl.study.worker import Task, execute
 
-    grid = ["seed=range(2)", "train.total_timesteps=256,512", "env.n_drones=3,9"]
+    grid = ["seed=range(2)", "env.n_drones=3,9", "baseline.tune_budget=16"]
     study = plan.create(STUDY_SMOKE, grid, root=runs)
     for cell in study.cells:  # every tune done first: all trials are ready at once
         assert execute(Task("tune", study.path / cell.tune)).status == "done"
     engine = _Recording(2)
     study = engines.run(study, engine)
-    assert [t.status for t in study.trials] == ["done"] * 8
+    assert [t.status for t in study.trials] == ["done"] * 4
     trials = [p for p in engine.order if p.parent.name == "trials"]
     costs = [engines.cost(study, next(t for t in study.trials if t.run == f"trials/{p.name}"))
              for p in trials]  # fmt: skip
-    assert costs == sorted(costs, reverse=True) and costs[0] == 512 * 9 and costs[-1] == 256 * 3
+    assert costs == [256 * 9, 256 * 9, 256 * 3, 256 * 3]
+    assert trials[0].name.endswith("_s0")  # equal costs: the grid's order
 
 
 def _raylet_of(pid: int) -> int:
