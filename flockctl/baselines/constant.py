@@ -13,6 +13,7 @@ from flockctl.config.schema import gains_problem
 from flockctl.measure.evaluation import (
     Controller,
     EvalResult,
+    Observer,
     constant,
     eval_seeds,
     evaluate,
@@ -97,9 +98,10 @@ def evaluate_gains(
     run: Run,
     on_episode: Callable[[int], None] | None,
     fly: Controller | None = None,
+    observer: Observer | None = None,
 ) -> EvalResult:
     """``gains`` (or the law ``fly``) on the evaluation seeds, episodes recorded in ``run`` if
-    the config asks."""
+    the config asks, ``observer`` told of every step (the live view)."""
     record = run.path / "episodes" if cfg.eval.record_mcap else None
     return evaluate(
         cfg,
@@ -109,15 +111,20 @@ def evaluate_gains(
         record=cfg.eval.record_episodes,
         metadata=mcap_metadata(run, cfg),
         on_episode_end=on_episode,
+        observer=observer,
     )
 
 
 def constant_run(
-    cfg: Config, run: Path, on_episode: Callable[[int], None] | None = None
+    cfg: Config,
+    run: Path,
+    on_episode: Callable[[int], None] | None = None,
+    observer: Observer | None = None,
 ) -> EvalResult:
-    """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``."""
+    """``baseline.gains`` on the evaluation seeds, measured and recorded in ``run``;
+    ``observer`` is told of every step (the live view)."""
     with running(run) as handle:
-        result = evaluate_gains(cfg, cfg.baseline.gains, handle, on_episode)
+        result = evaluate_gains(cfg, cfg.baseline.gains, handle, on_episode, observer=observer)
         save_metrics(
             handle,
             f"{cfg.experiment}/constant {list(cfg.baseline.gains)}",

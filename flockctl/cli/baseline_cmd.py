@@ -19,9 +19,14 @@ from flockctl.cli._common import (
     ConfArg,
     EpisodesOpt,
     JsonFlag,
+    LiveFlockOpt,
+    LiveOpt,
+    LiveRateOpt,
+    LiveWaitFlag,
     OverridesArg,
     announce_compilation,
     episodes_override,
+    live_view,
     load,
 )
 from flockctl.cli._report import (
@@ -54,23 +59,32 @@ def constant_gains(
         typer.Option("--gains", help="K_a,K_s,K_al,K_c,K_d (sets baseline.gains)."),
     ] = None,
     as_json: JsonFlag = False,
+    live: LiveOpt = None,
+    live_rate: LiveRateOpt = None,
+    live_flock: LiveFlockOpt = None,
+    live_wait: LiveWaitFlag = False,
 ) -> None:
     """Fly one gain vector for every drone and step (paper §5.1) and measure it.
 
     Writes a run folder (config, run.json, metrics.json, episodes/*.mcap) and prints the
     metrics with 95 % bootstrap intervals over the evaluation seeds. Gains outside
-    env.action.low/high are refused, not clipped.
+    env.action.low/high are refused, not clipped. --live PORT shows one episode as it is
+    flown, in Foxglove.
 
     Example: flockctl baseline constant-gains reward=paper --episodes 10 --gains 5,20,1,0.1,0.25
     """
     extra = episodes_override(episodes) + ([f"baseline.gains=[{gains}]"] if gains else [])
-    cfg, source = load(conf, [*(overrides or []), *extra])
-    run, warnings = new_run("constant-gains", cfg, source)
-    for w in warnings:
-        note(f"warning: {w}")
-    announce_compilation()
-    with progress_bar("episodes", cfg.eval.episodes, quiet=as_json) as advance:
-        result = constant_run(cfg, run, advance)
+    with live_view(live, live_rate, live_flock, live_wait) as view:
+        cfg, source = load(conf, [*(overrides or []), *extra])
+        if view is not None:
+            view.check({"eval.episodes": cfg.eval.episodes})
+        run, warnings = new_run("constant-gains", cfg, source)
+        observer = view.watch(cfg) if view is not None else None
+        for w in warnings:
+            note(f"warning: {w}")
+        announce_compilation()
+        with progress_bar("episodes", cfg.eval.episodes, quiet=as_json) as advance:
+            result = constant_run(cfg, run, advance, observer)
     if as_json:
         emit_json(
             {

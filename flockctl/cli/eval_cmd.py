@@ -10,9 +10,14 @@ import typer
 from flockctl.cli._common import (
     EpisodesOpt,
     JsonFlag,
+    LiveFlockOpt,
+    LiveOpt,
+    LiveRateOpt,
+    LiveWaitFlag,
     OverridesArg,
     announce_compilation,
     episodes_override,
+    live_view,
     split_args,
 )
 from flockctl.cli._report import (
@@ -59,6 +64,10 @@ def command(
         typer.Option("--untuned", help="Compare with baseline.gains only: no tune."),
     ] = False,
     as_json: JsonFlag = False,
+    live: LiveOpt = None,
+    live_rate: LiveRateOpt = None,
+    live_flock: LiveFlockOpt = None,
+    live_wait: LiveWaitFlag = False,
 ) -> None:
     """Evaluate a trained policy on the evaluation seeds, beside the tuned constant law of
     its task on the same seeds (the tune it trained against, else the task's tune, made once
@@ -68,7 +77,8 @@ def command(
 
     Writes evals/<stamp>/metrics.json and episodes/*.mcap into the run folder. Overrides
     apply to the run's config, group swaps too: a shared policy runs at any N
-    (env.n_drones=25) and in another scenario (scenario=corridor).
+    (env.n_drones=25) and in another scenario (scenario=corridor). --live PORT shows one
+    episode of the policy as it is flown, in Foxglove.
 
     Example: flockctl eval runs/20261212-080000_default_train_s0 --deterministic env.n_drones=25
     """
@@ -84,11 +94,14 @@ def command(
 
     if against is not None and untuned:
         raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")
-    with progress_bar("episodes", quiet=as_json) as bar:
+    with (
+        live_view(live, live_rate, live_flock, live_wait) as view,
+        progress_bar("episodes", quiet=as_json) as bar,
+    ):
         ev = evaluate_run(
             run, items, checkpoint, deterministic, on_start=started, on_episode=bar,
             against=against, on_warning=lambda w: note(f"warning: {w}"),
-            tuned=not untuned, on_tune=_tuning,
+            tuned=not untuned, on_tune=_tuning, live=view,
         )  # fmt: skip
     if ev.status.unfinished:
         note(f"note: {ev.run} is {ev.status}; evaluated {ev.checkpoint.name} as it stands")

@@ -7,7 +7,18 @@ from typing import Annotated
 
 import typer
 
-from flockctl.cli._common import ConfArg, OverridesArg, announce_compilation, load, split_args
+from flockctl.cli._common import (
+    ConfArg,
+    LiveFlockOpt,
+    LiveOpt,
+    LiveRateOpt,
+    LiveWaitFlag,
+    OverridesArg,
+    announce_compilation,
+    live_view,
+    load,
+    split_args,
+)
 from flockctl.cli._report import (
     console,
     headroom_line,
@@ -41,6 +52,16 @@ def command(
         bool,
         typer.Option("--untuned", help="Compare with (and start from) baseline.gains: no tune."),
     ] = False,
+    live: LiveOpt = None,
+    live_rate: LiveRateOpt = None,
+    live_flock: LiveFlockOpt = None,
+    live_wait: LiveWaitFlag = False,
+    live_rollouts: Annotated[
+        bool,
+        typer.Option(
+            "--live-rollouts", help="With --live: show a flock of the rollouts too, as it learns."
+        ),
+    ] = False,
 ) -> None:
     """Train an SB3 agent that sets every drone's five gains each step.
 
@@ -50,6 +71,8 @@ def command(
     (overrides then apply to the run's own config, e.g. a larger train.total_timesteps).
     The yardstick is the task's tuned law: --against TUNE, else the task's tune, made once
     (a few minutes) and cached under runs/tunes/ for every later run of the task.
+    --live PORT shows the periodic and final evaluations in Foxglove as they are flown
+    (--live-rollouts: the training rollouts too).
 
     Example: flockctl train conf/shared.yaml train.total_timesteps=2000000
     Example: flockctl train conf/shared.yaml scenario=nofly agent.init_gains=feedback \
@@ -58,30 +81,39 @@ def command(
     from flockctl.learn import training  # torch and SB3 load only for this command
     from flockctl.preflight import preflight
 
-    if resume is not None:
-        conf_arg, items = split_args(conf, overrides)
-        if conf_arg is not None:
-            raise ConfigError(f"--resume continues with the run's own config; drop CONF ({conf})")
-        outcome = training.resume(
-            resume, items, on_ready=lambda p: _started(p.run.path, p.steps), against=against
-        )
-    else:
-        cfg, source = load(conf, overrides)
-        for warning in preflight(cfg, "train"):
-            note(f"warning: {warning}")
-        if against is not None and untuned:
-            raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")
-        if untuned:
-            training.start_law(cfg, None)  # agent.init_gains=feedback needs a tune
-        if against is None and not untuned:
-            from flockctl.learn.policy import task_tune
+    flags = {"--live-rollouts": live_rollouts}
+    with live_view(live, live_rate, live_flock, live_wait, flags) as view:
+        if resume is not None:
+            conf_arg, items = split_args(conf, overrides)
+            if conf_arg is not None:
+                raise ConfigError(
+                    f"--resume continues with the run's own config; drop CONF ({conf})"
+                )
+            outcome = training.resume(
+                resume, items, on_ready=lambda p: _started(p.run.path, p.steps),
+                against=against, live=view, rollouts=live_rollouts,
+            )  # fmt: skip
+        else:
+            cfg, source = load(conf, overrides)
+            for warning in preflight(cfg, "train"):
+                note(f"warning: {warning}")
+            if view is not None:  # before the tune: a flock outside a batch is refused first
+                view.check(training.live_batches(cfg, live_rollouts))
+            if against is not None and untuned:
+                raise typer.BadParameter("--untuned compares with baseline.gains: drop --against")
+            if untuned:
+                training.start_law(cfg, None)  # agent.init_gains=feedback needs a tune
+            if against is None and not untuned:
+                from flockctl.learn.policy import task_tune
 
-            against = task_tune(cfg, lambda f: note(f"tuning this task's yardstick once: {f}"))
-        if against is not None:
-            training.check_against(cfg, against)
-        run = training.new_run(cfg, source)
-        _started(run, None)
-        outcome = training.start(cfg, run, against)
+                against = task_tune(cfg, lambda f: note(f"tuning this task's yardstick once: {f}"))
+            if against is not None:
+                training.check_against(cfg, against)
+            if view is not None:
+                view.ready(cfg)  # said where to connect, after every check
+            run = training.new_run(cfg, source)
+            _started(run, None)
+            outcome = training.start(cfg, run, against, view, live_rollouts)
     console.print(f"done: {outcome.stop.describe()}")
     chosen, ref = f"{outcome.config.train.final_checkpoint}.zip", outcome.reference
     tuned = outcome.baseline is not None

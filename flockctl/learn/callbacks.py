@@ -9,6 +9,7 @@
 - ``TorchThreads``: holds torch at ``agent.torch_threads`` against numba's OpenMP layer.
 - ``StopOnSignal``: ends training cleanly at the next step once a ``StopRequest`` caught
   SIGINT or SIGTERM.
+- ``LiveRollouts``: one flock of the rollouts in the live view (``flockctl.io.live``).
 - ``ProgressBar``: timesteps, speed, ETA and the latest eval return and arrival fraction, on
   stderr (stdout stays for results, and a closed pipe there cannot end the run).
 """
@@ -20,7 +21,7 @@ import shutil
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,14 +29,20 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from flockctl.config import Config
+from flockctl.envs.vec import FlockVecEnv
 from flockctl.learn.agents import controller
 from flockctl.learn.checkpoint import save_checkpoint, save_state
 from flockctl.learn.stopping import stops
 from flockctl.measure.evaluation import EvalResult, evaluate, seeds_from
 from flockctl.runs import read_json, write_json
 from flockctl.signals import StopRequest
+from flockctl.sim import FlockSim
+
+if TYPE_CHECKING:
+    from flockctl.io.live import LiveFlock, LiveView
 
 EVAL_FIELDS = (
     "timesteps",
@@ -93,11 +100,18 @@ class Evaluations:
     """
 
     def __init__(
-        self, cfg: Config, run: Path, metadata: dict[str, str], history: Sequence[float] = ()
+        self,
+        cfg: Config,
+        run: Path,
+        metadata: dict[str, str],
+        history: Sequence[float] = (),
+        live: LiveView | None = None,
     ) -> None:
         self.cfg = cfg
         self.run = run
         self.metadata = metadata
+        self.live = live
+        """Where each evaluation's episodes are shown as they are flown, if anywhere."""
         self.seeds = seeds_from(cfg.train.eval_seed_offset, cfg.train.eval_episodes)
         self.returns: list[float] = list(history)
         """Mean return of every periodic evaluation, oldest first."""
@@ -128,6 +142,7 @@ class Evaluations:
             record_dir=latest,
             record=self.cfg.train.eval_record_episodes,
             metadata=self.metadata,
+            observer=self.live.watch(self.cfg) if self.live is not None else None,
         )
         ret = res.aggregates["return"]
         self.latest = {k: res.mean(k) for k in ("return", "arrival_fraction")}
@@ -263,6 +278,42 @@ class StopOnSignal(BaseCallback):
 
     def _on_step(self) -> bool:
         return not self.request.requested
+
+
+def simulator(env: VecEnv) -> FlockSim:
+    """The batched simulator under ``env`` and its wrappers (``VecNormalize``)."""
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    if not isinstance(env, FlockVecEnv):
+        raise TypeError(f"{type(env).__name__} is not a flockctl VecEnv")
+    return env.sim
+
+
+def _unmeasured(b: int) -> dict[str, float]:
+    """The step metrics of a rollout's flock: none (training does not measure its steps)."""
+    return {}
+
+
+class LiveRollouts(BaseCallback):
+    """Shows one flock of the training rollouts in ``view`` after every step (a flock that
+    ends restarts in place: the view starts a new episode)."""
+
+    def __init__(self, view: LiveView, cfg: Config) -> None:
+        super().__init__()
+        self.view, self.cfg = view, cfg
+        self._watch: LiveFlock | None = None
+        self._sim: FlockSim | None = None
+        self._live = np.ones(0, dtype=np.bool_)
+
+    def _on_training_start(self) -> None:
+        self._sim = simulator(self.training_env)
+        self._watch = self.view.watch(self.cfg)
+        self._live = np.ones(self._sim.batch, dtype=np.bool_)  # a rollout's flocks never stop
+
+    def _on_step(self) -> bool:
+        if self._watch is not None and self._sim is not None:
+            self._watch(self._sim, self._live, _unmeasured)
+        return True
 
 
 class ProgressBar(BaseCallback):

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -33,6 +34,9 @@ from flockctl.runs import (
     save_metrics,
     stamp,
 )
+
+if TYPE_CHECKING:
+    from flockctl.io.live import LiveView
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,7 @@ def evaluate_run(
     on_warning: Callable[[str], None] | None = None,
     tuned: bool = False,
     on_tune: Callable[[Path], None] | None = None,
+    live: LiveView | None = None,
 ) -> RunEvaluation:
     """Evaluate a training run's policy (default the newest training run) beside
     ``baseline.gains`` — or a tune run's best gains, ``against`` (its folder or
@@ -120,7 +125,8 @@ def evaluate_run(
 
     ``on_start(episodes)`` is called once every check passed, ``on_episode(k)`` with the
     number of finished episodes, ``on_warning(text)`` before any work with what it will cost
-    (a large recording, ``budget.recording``).
+    (a large recording, ``budget.recording``). ``live`` shows the policy's episodes as they
+    are flown (not the yardsticks'), its flock checked against ``eval.episodes`` first.
     """
     run = latest_run(kinds=("train",)) if run is None else run
     handle = Run.open(run, kind="train")
@@ -132,6 +138,8 @@ def evaluate_run(
     cfg, model = load_policy(cfg, path)
     if against is not None:
         tuned_law(against, cfg)  # its layout and numbers checked before any work
+    if live is not None:
+        live.check({"eval.episodes": cfg.eval.episodes})
     if against is None and tuned:  # every check passed: the tune may take a while
         against = default_against(handle, cfg, on_tune)
     if given is None and against is not None:
@@ -140,6 +148,7 @@ def evaluate_run(
     large = budget.recording(cfg)
     if large and on_warning is not None:
         on_warning(large)
+    observer = live.watch(cfg) if live is not None else None
     folder = make_folder(run / "evals", stamp())
     if on_start is not None:
         on_start(cfg.eval.episodes)
@@ -153,6 +162,7 @@ def evaluate_run(
         record=cfg.eval.record_episodes,
         metadata=mcap_metadata(handle, cfg),
         on_episode_end=on_episode,
+        observer=observer,
     )
     ref = reference(cfg, result, gains, source)
     above = feedback_reference(cfg, result, against)

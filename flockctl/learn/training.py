@@ -29,7 +29,7 @@ from contextlib import closing
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -46,6 +46,7 @@ from flockctl.learn.callbacks import (
     CriticWarmup,
     EpisodeLog,
     Evaluations,
+    LiveRollouts,
     PeriodicEval,
     ProgressBar,
     StopOnSignal,
@@ -69,6 +70,9 @@ from flockctl.runs import (
     update_info,
     write_config,
 )
+
+if TYPE_CHECKING:
+    from flockctl.io.live import LiveView
 
 CURVES = (
     ("logs/progress.csv", "time/total_timesteps"),
@@ -120,14 +124,22 @@ def _model(cfg: Config, run: Path, reference: tuple[float, ...] | None = None) -
     return build_model(cfg, _vec_env(cfg), tensorboard_log=tb, reference=reference)
 
 
-def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
+def start(
+    cfg: Config,
+    run: Path,
+    against: Path | None = None,
+    live: LiveView | None = None,
+    rollouts: bool = False,
+) -> TrainOutcome:
     """Train ``cfg.agent`` from scratch in ``run`` (made by ``new_run``); the final
     evaluation is compared with ``baseline.gains``, or with a tune run's best gains
     (``against``, its folder or ``best_gains.json``), on the same seeds, and with the tune's
     feedback law when it has one. Under ``agent.init_gains=feedback`` the policy is first
-    fitted to that law (``flockctl.learn.imitation``)."""
+    fitted to that law (``flockctl.learn.imitation``). ``live`` shows the periodic and final
+    evaluations as they are flown, and with ``rollouts`` a flock of the rollouts too."""
     gains = _reference_gains(cfg, against)
     law = start_law(cfg, against)
+    _ready(live, cfg, rollouts)
     with running(
         run,
         agent_arguments=model_arguments(cfg, _slots(cfg)),
@@ -138,7 +150,22 @@ def start(cfg: Config, run: Path, against: Path | None = None) -> TrainOutcome:
             from flockctl.learn.imitation import fit_start
 
             update_info(run, start_fit={"law": law[1], **fit_start(model, cfg, law[0]).as_dict()})
-        return _learn(cfg, run, model, None, gains, against)
+        return _learn(cfg, run, model, None, gains, against, (live, rollouts))
+
+
+def live_batches(cfg: Config, rollouts: bool) -> dict[str, int]:
+    """The batches a training run's live view takes its flock from, by the setting that
+    sizes each: the periodic and the final evaluations, and the rollouts if shown."""
+    batches = {"train.eval_episodes": cfg.train.eval_episodes, "eval.episodes": cfg.eval.episodes}
+    return batches | ({"train.n_envs": cfg.train.n_envs} if rollouts else {})
+
+
+def _ready(live: LiveView | None, cfg: Config, rollouts: bool) -> None:
+    """The live view checked against the run's batches and its channels advertised, before
+    the run starts."""
+    if live is not None:
+        live.check(live_batches(cfg, rollouts))
+        live.ready(cfg)
 
 
 def start_law(cfg: Config, against: Path | None) -> tuple[FeedbackLaw, str] | None:
@@ -215,15 +242,18 @@ def resume(
     overrides: Sequence[str] = (),
     on_ready: Callable[[ResumePlan], None] | None = None,
     against: Path | None = None,
+    live: LiveView | None = None,
+    rollouts: bool = False,
 ) -> TrainOutcome:
     """Continue ``run`` from its newest loadable checkpoint, ``overrides`` applied to its
     config; ``on_ready(plan)`` runs once every check passed, before anything is written;
-    ``against`` as for ``start``."""
+    ``against``, ``live`` and ``rollouts`` as for ``start``."""
     Run.open(run)  # a folder that is a run, before its lock is taken
     with locked(run):  # taken before the checks: a second resume writes nothing
         plan = plan_resume(run, overrides)
         against = against if against is not None else plan.run.info.against
         gains = _reference_gains(plan.cfg, against)
+        _ready(live, plan.cfg, rollouts)
         if on_ready is not None:
             on_ready(plan)
         write_config(run, plan.cfg)
@@ -239,7 +269,7 @@ def resume(
         with running(
             run, resumes=resumes, agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))
         ):
-            return _learn(plan.cfg, run, plan.model, plan.steps, gains, against)
+            return _learn(plan.cfg, run, plan.model, plan.steps, gains, against, (live, rollouts))
 
 
 def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = None) -> TrainOutcome:
@@ -348,21 +378,27 @@ def _learn(
     resumed_from: int | None,
     against: tuple[tuple[float, ...], str],
     tune: Path | None = None,
+    live: tuple[LiveView | None, bool] = (None, False),
 ) -> TrainOutcome:
     """The learning loop with its callbacks, then ``final.zip`` and the final evaluation
-    beside the constant gains ``against`` (gains, where they came from) on the same seeds."""
+    beside the constant gains ``against`` (gains, where they came from) on the same seeds;
+    ``live``: the live view, if any, and whether it shows the rollouts."""
     logger = _logger(cfg, run)
     model.set_logger(logger)
     handle = Run.open(run)
     meta = mcap_metadata(handle, cfg)
     history = eval_returns(run) if resumed_from is not None else ()
-    evaluations = Evaluations(cfg, run, meta, history)
+    view, rollouts = live
+    if view is not None:
+        view.wait_for_viewer()  # before the learning loop, where a signal is only recorded
+    evaluations = Evaluations(cfg, run, meta, history, view)
     with closing(logger), StopRequest() as stop:  # closing: the curve files, however it ends
         cbs: list[BaseCallback] = [
             EpisodeLog(run / "episodes.csv"),
             PeriodicEval(evaluations),
             Checkpoints(cfg, run / "checkpoints"),
             StopOnSignal(stop),
+            *([LiveRollouts(view, cfg)] if view is not None and rollouts else []),
             TorchThreads(cfg.agent.torch_threads),  # last: after the evaluations' simulator
         ]
         if cfg.train.critic_warmup > 0:
@@ -404,6 +440,7 @@ def _learn(
             record_dir=record,
             record=cfg.eval.record_episodes,
             metadata=meta,
+            observer=view.watch(cfg) if view is not None else None,
         )
         ref = reference(cfg, final, against[0], against[1])
         above = feedback_reference(cfg, final, tune)

@@ -16,7 +16,7 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any
 
@@ -29,10 +29,15 @@ from flockctl.measure.stats import Summary
 from flockctl.signals import between_steps
 from flockctl.sim import N_GAINS, FlockSim, SimParams
 from flockctl.trace import StepFrame
-from flockctl.types import FloatArray
+from flockctl.types import BoolArray, FloatArray
 
 Controller = Callable[[FlockSim], FloatArray]
 """State of B flocks → gains ``(B, N, 5)`` in gain units."""
+
+Observer = Callable[[FlockSim, BoolArray, Callable[[int], dict[str, float]]], None]
+"""Watches an evaluation, told after the reset and after every step: the simulator, which
+flocks ran that step as live episodes (``(B,)``; an ended flock is stepped on), and flock b's
+latest step metrics (``metrics(b)``). The live view (``flockctl.io.live``) is one."""
 
 
 def seeds_from(offset: int, count: int) -> list[int]:
@@ -128,13 +133,15 @@ def evaluate(
     record: int | None = None,
     metadata: Mapping[str, str] | None = None,
     on_episode_end: Callable[[int], None] | None = None,
+    observer: Observer | None = None,
 ) -> EvalResult:
     """Run one episode per seed, all batched, and measure them (docs/model.md §7).
 
     With ``record_dir``, the episodes of the first ``record`` seeds (default all) are written
     to ``record_dir/seed_NNNNNN.mcap`` (docs/model.md §8) with ``metadata`` plus the seed;
     files are finished even if an error interrupts the run.
-    ``on_episode_end(k)`` is called with the number of finished episodes (progress bars).
+    ``on_episode_end(k)`` is called with the number of finished episodes (progress bars);
+    ``observer`` after the reset and every step (``Observer``; none: nothing is called).
     """
     sim = FlockSim(SimParams.from_config(cfg), batch=len(seeds))
     sim.reset([np.random.default_rng(s) for s in seeds])
@@ -165,6 +172,9 @@ def evaluate(
         for b, w in enumerate(writers):
             w.write(StepFrame.from_sim(sim, b, _step_metrics(acc, b)))
         live = np.ones(len(seeds), dtype=np.bool_)
+        metrics = partial(_step_metrics, acc)
+        if observer is not None:
+            observer(sim, live, metrics)
         done = 0
         check = stack.enter_context(between_steps())  # Ctrl-C acts between steps
         while live.any():
@@ -178,6 +188,8 @@ def evaluate(
                     w.write(StepFrame.from_sim(sim, int(k), _step_metrics(acc, int(k))))
                 else:
                     w.write_motion(t, t * cfg.env.dt, sim.positions[k], sim.landed[k])
+            if observer is not None:
+                observer(sim, live, metrics)
             for k in np.flatnonzero(ended):
                 if k < len(writers):
                     writers[k].close()
