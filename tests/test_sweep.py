@@ -78,7 +78,7 @@ def test_a_study_on_ray_gives_the_numbers_of_a_run_trained_here(cli: Any, runs: 
 @pytest.mark.e2e
 @pytest.mark.slow  # a minute: a sweep on each engine
 def test_local_and_ray_give_the_same_numbers(cli: Any, runs: Path) -> None:
-    """The issue's done-means: two done trials on each engine, identical metrics."""
+    """Two done trials on each engine, identical metrics."""
     finals = {}
     for engine in ("local", "ray"):
         res = cli("sweep", SMOKE, "seed=range(2)", "--jobs", "2", "--engine", engine)

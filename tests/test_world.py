@@ -236,18 +236,22 @@ def test_the_tiled_field_is_every_circles() -> None:
     np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
 
 
-def test_the_tiled_field_is_every_blocks() -> None:
-    """The city laid out in every tile of a 10 × 10-tile map: ``avoidance_tiled`` against
-    ``avoidance`` over every block, beams on, for drones all over and off the map, in the
-    streets and inside blocks."""
+@pytest.mark.parametrize(("drones", "margin", "reach"), [(900, 5.0, 50.0), (5000, 0.0, 90.0)])
+def test_the_tiled_field_is_every_blocks(drones: int, margin: float, reach: float) -> None:
+    """The city laid out in every tile: ``avoidance_tiled`` against ``avoidance`` over every
+    block, beams on, for drones all over and off the map, in the streets and inside blocks;
+    also with blocks on the tiles' edges (no margin, where x0 / tile side may round below
+    its tile) and beams reaching most of a tile."""
     from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
 
-    cfg = load_config(None, ["env=swarm", "scenario=city", "env.n_drones=900"])
+    cfg = load_config(
+        None, ["env=swarm", "scenario=city", f"env.n_drones={drones}", f"env.margin={margin}"]
+    )
     (tiles, _), (side, _) = cfg.env.tiles, cfg.env.tile_size
     obst = city_blocks(cfg.env, cfg.scenario)
     assert obst.shape == (9 * tiles * tiles, 5) and (obst[:, 0] == BOX).all()
     rng = np.random.default_rng(9)
-    r_o, reach, n = 15.0, 50.0, 3000
+    r_o, n = 15.0, 3000
     pos = rng.uniform(-150, side * tiles + 150, (n, 2))
     pos[:50] = obst[::18][:50, 1:3] + 1.0  # some inside a block
     dest = rng.uniform(0, side * tiles, (n, 2))

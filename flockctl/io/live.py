@@ -214,6 +214,9 @@ class LiveView:
         except RuntimeError as exc:
             self._quiet()
             raise LiveError(_bind_problem(address, host, port, exc)) from None
+        except BaseException:
+            self._quiet()
+            raise
         self.host, self.port = host, self._server.port
         self.channels: dict[str, Channel] = {}
         self._drawing: Channel | None = None
@@ -281,11 +284,16 @@ class LiveView:
         )
 
     def close(self) -> None:
-        """Unadvertise the channels and stop the server (clients are disconnected)."""
-        for channel in self.channels.values():
-            channel.close()
-        self._server.stop()
-        self._quiet()
+        """Unadvertise the channels and stop the server (clients are disconnected), the
+        server stopped and the SDK's log given back whatever a channel's close raises."""
+        try:
+            for channel in self.channels.values():
+                channel.close()
+        finally:
+            try:
+                self._server.stop()
+            finally:
+                self._quiet()
 
     def _quiet(self) -> None:
         """Give foxglove-sdk's log back to ``logging`` as it was."""

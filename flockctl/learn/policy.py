@@ -149,6 +149,8 @@ def evaluate_run(
     if large and on_warning is not None:
         on_warning(large)
     observer = live.watch(cfg) if live is not None else None
+    if live is not None:
+        live.wait_for_viewer()  # before the folder: a Ctrl-C while waiting leaves nothing
     folder = make_folder(run / "evals", stamp())
     if on_start is not None:
         on_start(cfg.eval.episodes)

@@ -196,7 +196,7 @@ O_TEAM, O_TERMINATED, O_TRUNCATED, O_STATUS, O_OBS = range(5, 10)
 @nb.njit(inline="always", fastmath=FAST, cache=True)
 def _world(prm: np.ndarray, b: int, state: Any, fields: Any, work: Any, world: Any) -> None:
     """The obstacles' avoidance field of flock b's state, when it has obstacles: on a tiled
-    map from the circles of the tiles around each drone, sorted in the flock's grid buffer
+    map from the obstacles of the tiles around each drone, sorted in the flock's grid buffer
     (free again once the flocking sums are written)."""
     n_obst = world[W_N]
     tiles_x, tiles_y = int(prm[P.TILES_X]), int(prm[P.TILES_Y])

@@ -69,8 +69,8 @@ def city_blocks(env: EnvConfig, scenario: CityScenario) -> FloatArray:
     """(nx·ny·T, 5) the city's equal blocks, filling each of the map's T tiles (the map when
     untiled) inside ``env.margin`` with streets ``scenario.street`` wide between them: tile
     by tile in row order, each tile's blocks in row order, so an untiled map has the blocks
-    it always had. A block lies inside its tile, the tile of its lower-left corner, where
-    the tiled obstacle field looks for it (docs/model.md §2.8)."""
+    it always had. A block lies inside its tile, where the tiled obstacle field looks for
+    it by its centre (docs/model.md §2.8)."""
     nx, ny = scenario.blocks
     m, st = env.margin, scenario.street
     w, h = env.tile_size

@@ -220,8 +220,9 @@ def _sort_by_tile(
     tiles_y: int,
     buf: np.ndarray,
 ) -> float:
-    """The first ``n_obst`` obstacles by the tile of their anchor (column 1, 2: a circle's
-    centre, a box's lower-left corner) into ``buf`` (keys, order, starts: ``tiled_ints``);
+    """The first ``n_obst`` obstacles by the tile of their anchor, their centre (a box's
+    midpoint, which lies inside its tile however its edges round), into ``buf`` (keys,
+    order, starts: ``tiled_ints``);
     returns how far the farthest reaches out of its anchor's tile [m] (a circle's bounding
     square, a box's corners), negative when every obstacle keeps that far inside its tile
     (the city's blocks: −``env.margin``; −inf without obstacles)."""
@@ -229,12 +230,12 @@ def _sort_by_tile(
     spill = -np.inf
     for k in range(n_obst):
         ob = obst[k]
-        cx, cy = cell_of(ob[CX] / tile_w, ob[CY] / tile_h, tiles_x, tiles_y)
-        keys[k] = cy * tiles_x + cx
         if ob[KIND] == CIRCLE:
             x0, y0, x1, y1 = ob[CX] - ob[CR], ob[CY] - ob[CR], ob[CX] + ob[CR], ob[CY] + ob[CR]
         else:
             x0, y0, x1, y1 = ob[X0], ob[Y0], ob[X1], ob[Y1]
+        cx, cy = cell_of(0.5 * (x0 + x1) / tile_w, 0.5 * (y0 + y1) / tile_h, tiles_x, tiles_y)
+        keys[k] = cy * tiles_x + cx
         spill = max(spill, cx * tile_w - x0, x1 - (cx + 1) * tile_w)
         spill = max(spill, cy * tile_h - y0, y1 - (cy + 1) * tile_h)
     sort_by_key(keys, tiles_x * tiles_y, buf[n_obst : 2 * n_obst], buf[2 * n_obst :])
@@ -261,7 +262,7 @@ def avoidance_tiled(
     reach: float,
 ) -> None:
     """``avoidance`` on a tiled map (docs/model.md §2.8): the obstacles are sorted by the
-    tile of their anchor (a circle's centre, a box's lower-left corner), and each drone
+    tile of their centre, and each drone
     visits those of the tiles around its own that an obstacle within ``reach`` can be
     anchored in, in tile order: its own, and of the 3 × 3 block the neighbours whose edge
     with it lies closer than ``reach`` plus the farthest any obstacle reaches out of its

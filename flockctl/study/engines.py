@@ -15,9 +15,10 @@ live display. Engines:
   the new attempt finds the run ``stale`` (its lock died with its holder) and resumes it
   from its newest checkpoint, and the study records that in the item's ``notes``.
 
-Trials are submitted costliest first (``cost``: the drone-steps of their budget, the
-longest-processing-time rule), so on k workers the long trials do not start last and leave
-the others idle; an engine runs them in the order given as workers free up.
+Costliest first (``cost``: the drone-steps of a trial's budget, the longest-processing-time
+rule): the tunes in the order of their cells' total cost, and among the trials whose tune
+is done the costliest, so on k workers the long trials do not start last and leave the
+others idle; an engine runs them in the order given as workers free up.
 
 Ctrl-C (SIGINT or SIGTERM to the sweep) starts no new task and is passed on to every
 running one — each trial saves a checkpoint and ends ``interrupted`` within seconds — and
@@ -45,7 +46,7 @@ from typing import Any, Protocol
 from flockctl.errors import UserError
 from flockctl.runs import Interrupted, Status
 from flockctl.study.plan import Cell, Study, Trial
-from flockctl.study.worker import Outcome, Task, execute, init_local_worker
+from flockctl.study.worker import Outcome, Task, execute, execute_retried, init_local_worker
 
 INTERRUPT_GRACE = 300.0
 """Seconds to wait for running tasks to checkpoint after Ctrl-C [s]."""
@@ -158,7 +159,7 @@ class RayEngine:
                 )
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise EngineError(f"cannot reach the Ray cluster at {address}: {exc}") from None
-        self._remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(execute)
+        self._remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(execute_retried)
         self._refs: list[Any] = []
 
     def submit(self, task: Task) -> Future[Outcome]:
@@ -235,13 +236,18 @@ def run(
     study.refresh()
     pending: dict[Future[Outcome], Cell | Trial] = {}
     submitted: set[str] = set()
-    by_cost = sorted(study.trials, key=lambda t: -cost(study, t))  # stable: grid order else
+    costs = {t.run: cost(study, t) for t in study.trials}
+    by_cost = sorted(study.trials, key=lambda t: -costs[t.run])  # stable: grid order else
+    cell_cost = {
+        c.name: sum(costs[t.run] for t in study.trials if t.cell == c.name) for c in study.cells
+    }
+    cells = sorted(study.cells, key=lambda c: -cell_cost[c.name])
 
     def chosen(name: str) -> bool:
         return study.focus is None or name in study.focus
 
     def submit_ready() -> None:
-        for cell in study.cells:
+        for cell in cells:
             if chosen(cell.name) and cell.status != Status.DONE and cell.tune not in submitted:
                 submitted.add(cell.tune)
                 cell.status = Status.PENDING

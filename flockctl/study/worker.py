@@ -76,33 +76,58 @@ def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-def execute(task: Task) -> Outcome:
-    """Run ``task`` here; never raises: the outcome says how it ended."""
+TAKE_OVER_WAIT = 120.0
+"""How long a Ray task waits for the lock of a run it takes over [s]: on a shared filesystem
+a lost node's lock may outlive it by a lease (NFSv4: about 90 s)."""
+_POLL = 5.0
+
+
+def execute_retried(task: Task) -> Outcome:
+    """``execute`` as a Ray task runs it, possibly again after its node died: a run another
+    host still seems to hold is waited for, up to ``TAKE_OVER_WAIT``."""
+    return execute(task, wait=TAKE_OVER_WAIT)
+
+
+def execute(task: Task, wait: float = 0.0) -> Outcome:
+    """Run ``task`` here; never raises: the outcome says how it ended. A run that is already
+    done (an earlier attempt finished it, and its outcome was lost with its node) is done;
+    one whose lock another process holds is tried again for ``wait`` seconds."""
     if _stop is not None and _stop.is_set():  # taken from the queue after a Ctrl-C
         return Outcome(Status.PENDING)
     import numba
 
     from flockctl.errors import UserError
-    from flockctl.runs import Interrupted, RunInUse
+    from flockctl.runs import Interrupted, Run, RunError, RunInUse
+
+    with contextlib.suppress(RunError):
+        if Run.open(task.run).status == Status.DONE:
+            return Outcome(Status.DONE, 0.0, note="finished by an earlier attempt")
 
     numba.set_num_threads(1)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in old:  # SIGINT/SIGTERM end a tune too (training installs its own for a checkpoint)
         signal.signal(s, _raise_interrupt)
     t0 = time.monotonic()
-    note = None
+    lost = None
     try:
-        note = _taken_over(task)
-        _run(task)
-        return Outcome(Status.DONE, time.monotonic() - t0, note=note)
+        while True:
+            lost = _lost_worker(task)  # again after a wait: the lock may have been a lost host's
+            try:
+                resumed = _run(task)
+                break
+            except RunInUse:
+                if time.monotonic() - t0 + _POLL > wait:
+                    raise
+                time.sleep(_POLL)
+        return Outcome(Status.DONE, time.monotonic() - t0, note=_note(task, lost, resumed))
     except (Interrupted, KeyboardInterrupt):
         if _stop is not None:  # a terminal's Ctrl-C may reach this worker before the sweep
             _stop.set()
-        return Outcome(Status.INTERRUPTED, time.monotonic() - t0, note=note)
+        return Outcome(Status.INTERRUPTED, time.monotonic() - t0, note=lost)
     except RunInUse as exc:  # another process works on it: running there, not failed here
         return Outcome(Status.RUNNING, time.monotonic() - t0, str(exc))
     except UserError as exc:
-        return Outcome(Status.FAILED, time.monotonic() - t0, str(exc))
+        return Outcome(Status.FAILED, time.monotonic() - t0, str(exc), note=lost)
     except Exception as exc:  # a bug in a trial must not take the sweep down
         last = traceback.extract_tb(exc.__traceback__)[-1]
         where = f" ({Path(last.filename).name}:{last.lineno})"
@@ -129,29 +154,35 @@ def _record_orphan(run: Path) -> None:
         study.save()
 
 
-def _taken_over(task: Task) -> str | None:
-    """What to record when ``task``'s run was left ``running`` by a worker that is gone (a
-    lost Ray node, a killed process: ``stale``, its lock free), before this attempt takes
-    it over; None for a run that was not."""
-    from flockctl.learn.checkpoint import checkpoints
+def _lost_worker(task: Task) -> str | None:
+    """ "its worker (…) was lost" when ``task``'s run was left ``running`` by a worker that is
+    gone (a lost Ray node, a killed process: ``stale``), before this attempt takes it over;
+    None for a run that was not."""
     from flockctl.runs import Run, RunError
 
     try:
         run = Run.open(task.run)
-        if run.status != Status.STALE:
-            return None
     except RunError:
         return None
-    lost = f"its worker (process {run.info.pid} on {run.info.host}) was lost"
+    if run.status != Status.STALE:
+        return None
+    return f"its worker (process {run.info.pid} on {run.info.host}) was lost"
+
+
+def _note(task: Task, lost: str | None, resumed: int | None) -> str | None:
+    """The study's record of a taken-over run: what was lost and where this attempt began
+    (``resumed``: the checkpoint's timesteps, None from step 0)."""
+    if lost is None:
+        return None
     if task.kind == "tune":
         return f"{lost}; searched again from the start"
-    saved = checkpoints(task.run / "checkpoints")
-    if not saved:
+    if resumed is None:
         return f"{lost} before its first checkpoint; trained again from step 0"
-    return f"{lost}; resumed from its checkpoint at {saved[-1][0]:,} timesteps"
+    return f"{lost}; resumed from its checkpoint at {resumed:,} timesteps"
 
 
-def _run(task: Task) -> None:
+def _run(task: Task) -> int | None:
+    """Run ``task``; the timesteps a training run resumed from (None: a tune, or from 0)."""
     from flockctl.baselines.tuner import tune_run
     from flockctl.learn import training
     from flockctl.learn.checkpoint import checkpoints
@@ -159,7 +190,8 @@ def _run(task: Task) -> None:
 
     if task.kind == "tune":
         tune_run(Run.open(task.run).config(), task.run)
-    elif checkpoints(task.run / "checkpoints"):
-        training.resume(task.run, task.overrides, against=task.against)
-    else:  # never got to a checkpoint: start again from 0
-        training.restart(task.run, task.overrides, against=task.against)
+        return None
+    if checkpoints(task.run / "checkpoints"):
+        return training.resume(task.run, task.overrides, against=task.against).resumed_from
+    training.restart(task.run, task.overrides, against=task.against)  # never checkpointed
+    return None
