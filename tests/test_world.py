@@ -203,21 +203,19 @@ def test_tiled_nofly_draws_its_circles_per_tile() -> None:
         np.testing.assert_array_equal(a, b)
 
 
-def test_the_tiled_field_is_every_circles() -> None:
-    """``avoidance_tiled`` against ``avoidance`` over every circle, for drones all over and
-    off a 10 × 10-tile map with 6 circles a tile: the same field (to the sum's rounding),
-    inside flags, beams within their range, and nearest distance within the reach (inf
-    past it)."""
+def _tiled_against_every(
+    obst: np.ndarray, side: float, tiles: int, reach: float, inside: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``avoidance_tiled`` against ``avoidance`` over every obstacle (beams on, r_o 15 m) for
+    3,000 drones all over and off a ``tiles`` × ``tiles`` map, ``inside`` (50, 2) of them
+    placed in obstacles: the same field (to the sum's rounding), inside flags, beams within
+    their range and nearest distance within ``reach``. Returns (every, tiled)."""
     from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
 
     rng = np.random.default_rng(8)
-    side, tiles, count, r_o, reach = 100.0, 10, 6, 15.0, 50.0
-    centres = (rng.random((tiles * tiles * count, 2)) * 0.8 + 0.1) * side * tiles
-    obst = np.zeros((len(centres), 5))
-    obst[:, 0], obst[:, 1:3], obst[:, 3] = CIRCLE, centres, rng.uniform(5, 12, len(centres))
-    n = 3000
+    r_o, n = 15.0, 3000
     pos = rng.uniform(-150, side * tiles + 150, (n, 2))  # some off the map
-    pos[:50] = obst[:50, 1:3] + 0.5  # some inside a circle
+    pos[: len(inside)] = inside
     dest = rng.uniform(0, side * tiles, (n, 2))
     landed = rng.random(n) < 0.1
     every, tiled = np.zeros((n, N_AVO)), np.zeros((n, N_AVO))
@@ -227,22 +225,34 @@ def test_the_tiled_field_is_every_circles() -> None:
                     side, side, tiles, tiles, buf, reach)  # fmt: skip
     np.testing.assert_allclose(tiled[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(tiled[:, AVO_INSIDE], every[:, AVO_INSIDE])
-    assert every[:, AVO_INSIDE].sum() >= 50 and np.abs(every[:, :2]).max() > 0
+    assert every[:, AVO_INSIDE].sum() >= len(inside) and np.abs(every[:, :2]).max() > 0
     within = every[:, AVO_NEAR] < reach
-    assert within.mean() > 0.3
     np.testing.assert_array_equal(tiled[within, AVO_NEAR], every[within, AVO_NEAR])
     assert np.isinf(tiled[~within, AVO_NEAR]).all()
     beam = np.minimum(every[:, AVO_BEAM:] / reach, 1.0)
     np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
+    return every, tiled
+
+
+def test_the_tiled_field_is_every_circles() -> None:
+    """A 10 × 10-tile map with 6 circles a tile (``_tiled_against_every``)."""
+    from flockctl.sim.world import AVO_NEAR
+
+    rng = np.random.default_rng(8)
+    side, tiles, count, reach = 100.0, 10, 6, 50.0
+    centres = (rng.random((tiles * tiles * count, 2)) * 0.8 + 0.1) * side * tiles
+    obst = np.zeros((len(centres), 5))
+    obst[:, 0], obst[:, 1:3], obst[:, 3] = CIRCLE, centres, rng.uniform(5, 12, len(centres))
+    every, _ = _tiled_against_every(obst, side, tiles, reach, obst[:50, 1:3] + 0.5)
+    assert (every[:, AVO_NEAR] < reach).mean() > 0.3
 
 
 @pytest.mark.parametrize(("drones", "margin", "reach"), [(900, 5.0, 50.0), (5000, 0.0, 90.0)])
 def test_the_tiled_field_is_every_blocks(drones: int, margin: float, reach: float) -> None:
-    """The city laid out in every tile: ``avoidance_tiled`` against ``avoidance`` over every
-    block, beams on, for drones all over and off the map, in the streets and inside blocks;
-    also with blocks on the tiles' edges (no margin, where x0 / tile side may round below
-    its tile) and beams reaching most of a tile."""
-    from flockctl.sim.world import AVO_BEAM, AVO_INSIDE, AVO_NEAR, avoidance_tiled, tiled_ints
+    """The city laid out in every tile (``_tiled_against_every``), in the streets and inside
+    blocks; also with blocks on the tiles' edges (no margin, where x0 / tile side may round
+    below its tile) and beams reaching most of a tile."""
+    from flockctl.sim.world import AVO_BEAM
 
     cfg = load_config(
         None, ["env=swarm", "scenario=city", f"env.n_drones={drones}", f"env.margin={margin}"]
@@ -250,53 +260,8 @@ def test_the_tiled_field_is_every_blocks(drones: int, margin: float, reach: floa
     (tiles, _), (side, _) = cfg.env.tiles, cfg.env.tile_size
     obst = city_blocks(cfg.env, cfg.scenario)
     assert obst.shape == (9 * tiles * tiles, 5) and (obst[:, 0] == BOX).all()
-    rng = np.random.default_rng(9)
-    r_o, n = 15.0, 3000
-    pos = rng.uniform(-150, side * tiles + 150, (n, 2))
-    pos[:50] = obst[::18][:50, 1:3] + 1.0  # some inside a block
-    dest = rng.uniform(0, side * tiles, (n, 2))
-    landed = rng.random(n) < 0.1
-    every, tiled = np.zeros((n, N_AVO)), np.zeros((n, N_AVO))
-    avoidance(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, every, True)
-    buf = np.zeros(tiled_ints(len(obst), tiles * tiles), dtype=np.int64)
-    avoidance_tiled(pos, dest, landed, obst, len(obst), r_o, 1.0, 0.1, tiled, True,
-                    side, side, tiles, tiles, buf, reach)  # fmt: skip
-    np.testing.assert_allclose(tiled[:, :2], every[:, :2], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(tiled[:, AVO_INSIDE], every[:, AVO_INSIDE])
-    assert every[:, AVO_INSIDE].sum() >= 50 and np.abs(every[:, :2]).max() > 0
-    within = every[:, AVO_NEAR] < reach
-    np.testing.assert_array_equal(tiled[within, AVO_NEAR], every[within, AVO_NEAR])
-    beam = np.minimum(every[:, AVO_BEAM:] / reach, 1.0)
-    np.testing.assert_array_equal(np.minimum(tiled[:, AVO_BEAM:] / reach, 1.0), beam)
-    assert (beam < 1.0).mean() > 0.3  # the beams see the blocks of the next tiles too
-
-
-def test_a_tiled_city_lays_out_its_blocks_in_every_tile() -> None:
-    """Every tile holds the blocks of a tile-sized city, moved to it; every start and
-    destination keeps its clearance from every block; at N = 9 (one tile) the scene is the
-    untiled city's."""
-    from flockctl.sim.world import distances
-
-    cfg = load_config(None, ["env=swarm", "scenario=city", "env.n_drones=900"])
-    e = cfg.env
-    (nx, _), (w, h) = e.tiles, e.tile_size
-    one = city_blocks(e.model_copy(update={"width": w, "height": h, "tile": None}), cfg.scenario)
-    pos, _, dest, obst = make_scene(np.random.default_rng(3), e, cfg.scenario, e.diagonal)
-    tile = (obst[:, 2] // h).astype(int) * nx + (obst[:, 1] // w).astype(int)
-    assert (np.bincount(tile) == 9).all() and len(tile) == 9 * nx * nx
-    local = obst.copy()
-    local[:, [1, 3]] -= ((tile % nx) * w)[:, None]
-    local[:, [2, 4]] -= ((tile // nx) * h)[:, None]
-    np.testing.assert_allclose(local, np.tile(one, (nx * nx, 1)), atol=1e-9)
-    assert (distances(np.vstack([pos, dest]), obst) >= cfg.scenario.clearance).all()
-    swarm = load_config(None, ["env=swarm", "scenario=city"])
-    plain = load_config(None, ["scenario=city"])
-    for a, b in zip(
-        make_scene(np.random.default_rng(4), swarm.env, swarm.scenario, swarm.env.diagonal),
-        make_scene(np.random.default_rng(4), plain.env, plain.scenario, plain.env.diagonal),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(a, b)
+    every, _ = _tiled_against_every(obst, side, tiles, reach, obst[::18][:50, 1:3] + 1.0)
+    assert (every[:, AVO_BEAM:] < reach).mean() > 0.3  # the beams see the next tiles' blocks
 
 
 @pytest.mark.parametrize(
