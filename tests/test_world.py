@@ -260,8 +260,15 @@ def test_the_tiled_field_is_every_blocks(drones: int, margin: float, reach: floa
     (tiles, _), (side, _) = cfg.env.tiles, cfg.env.tile_size
     obst = city_blocks(cfg.env, cfg.scenario)
     assert obst.shape == (9 * tiles * tiles, 5) and (obst[:, 0] == BOX).all()
-    every, _ = _tiled_against_every(obst, side, tiles, reach, obst[::18][:50, 1:3] + 1.0)
+    inside = obst[::18][:50, 1:3] + 1.0
+    every, _ = _tiled_against_every(obst, side, tiles, reach, inside)
     assert (every[:, AVO_BEAM:] < reach).mean() > 0.3  # the beams see the next tiles' blocks
+    # on the finer grid the simulator takes at the default reach (one cell per block)
+    from flockctl.sim.scene import obstacle_grid
+
+    cells, _, cell, _ = obstacle_grid(cfg.env, cfg.scenario)
+    assert cells == 3 * tiles and cfg.env.obstacle_reach == 15.0
+    _tiled_against_every(obst, cell, cells, 15.0, inside)
 
 
 @pytest.mark.parametrize(
@@ -269,7 +276,8 @@ def test_the_tiled_field_is_every_blocks(drones: int, margin: float, reach: floa
     [
         ("nofly", 900, 1, []),
         ("nofly", 100, 3, ["reward.flock_tolerance=0", "env.neighbours=sweep"]),
-        ("city", 900, 1, ["env.obs.beams=true"]),
+        ("city", 900, 1, []),  # on a grid of one cell per block (scene.obstacle_grid)
+        ("city", 900, 1, ["env.obs.beams=true"]),  # on the tiles: the beams reach farther
     ],
 )
 def test_a_tiled_sim_feels_every_obstacle(
@@ -280,6 +288,11 @@ def test_a_tiled_sim_feels_every_obstacle(
     (100 drones, all pairs): after a reset and 30 steps each flock's field is that of every
     obstacle."""
     cfg = load_config(None, ["env=swarm", f"scenario={scenario}", f"env.n_drones={n}", *extra])
+    from flockctl.sim.scene import obstacle_grid
+
+    per_axis = 3 if scenario == "city" and not cfg.env.obs.beams else 1
+    tx, ty = cfg.env.tiles
+    assert obstacle_grid(cfg.env, cfg.scenario)[:2] == (tx * per_axis, ty * per_axis)
     params = SimParams.from_config(cfg)
     sim = FlockSim(params, batch=batch)
     sim.reset([np.random.default_rng(2 + b) for b in range(batch)])

@@ -148,7 +148,7 @@ class FlockSim:
         ints = grid_ints(n) if gridded else 1
         drawn = max_obstacles(self.scenario, params.env)
         m = max(drawn, 1)
-        tiles = params.env.tiles[0] * params.env.tiles[1]
+        tiles = int(self._prm[P.TILES_X] * self._prm[P.TILES_Y])  # the obstacles' grid
         if tiles > 1 and drawn:
             ints = max(ints, tiled_ints(m, tiles))
         self._grid: IntArray = np.zeros((b, ints), dtype=np.int64)

@@ -25,6 +25,7 @@ from flockctl.config import (
 from flockctl.config.derived import reward_constants
 from flockctl.config.schema import CityScenario, CorridorScenario, CrossingScenario, NoflyScenario
 from flockctl.sim.layout import observation_columns
+from flockctl.sim.scene import obstacle_grid
 from flockctl.types import FloatArray
 
 # Slots of the packed parameter vector (see ``SimParams.pack``).
@@ -77,10 +78,10 @@ STALL_WINDOW = 45  # steps of no progress at which it reads 1
 STALL_MARGIN = 46  # least new approach to the destination that counts as progress [m]
 FLOCK_CUT = 47  # R of the cut flocking sum [m]; 0 = every pair (reward.flock_tolerance 0)
 GRID_GUIDANCE = 48  # 1 = flockmates found on a grid of r_p cells (env.neighbours), 0 = sweep
-TILES_X = 49  # tiles across the map (env.tile; 1 when untiled)
-TILES_Y = 50  # tiles up the map
-TILE_W = 51  # a tile's width [m]
-TILE_H = 52  # a tile's height [m]
+TILES_X = 49  # cells across the obstacles' grid: the map's tiles (env.tile; 1 when untiled)
+TILES_Y = 50  # or, in a tiled city, its blocks (scene.obstacle_grid); cells up the map
+TILE_W = 51  # a cell's width [m]
+TILE_H = 52  # a cell's height [m]
 OBST_REACH = 53  # how far an obstacle can matter: r_o, or the beams' range when longer [m]
 N_SLOTS = 54
 
@@ -213,8 +214,7 @@ class SimParams:
         p[K_F] = self.k_f
         p[FLOCK_CUT] = cut_radius(r.flock_tolerance, self.k_f)
         p[GRID_GUIDANCE] = float(self.grid_guidance)
-        p[TILES_X], p[TILES_Y] = e.tiles
-        p[TILE_W], p[TILE_H] = e.tile_size
+        p[TILES_X], p[TILES_Y], p[TILE_W], p[TILE_H] = obstacle_grid(e, self.scenario)
         p[K_E] = self.k_e
         p[PEN_A] = r.a
         p[K_P] = self.k_p

@@ -95,6 +95,29 @@ def city_blocks(env: EnvConfig, scenario: CityScenario) -> FloatArray:
     return (one[None] + shift).reshape(-1, N_OBST_COLS)
 
 
+def obstacle_grid(env: EnvConfig, scenario: ScenarioConfig) -> tuple[int, int, float, float]:
+    """(cells across, cells up, cell width, cell height) of the grid the tiled obstacle field
+    sorts a map's obstacles on (``world.avoidance_tiled``): the map's tiles, or on a tiled
+    city each tile cut into one cell per block where every block lies inside its cell far
+    enough that a drone within ``env.obstacle_reach`` of a block is in its cell or a
+    neighbour (reach + the blocks' spill ≤ a cell's side, the field's condition): a drone
+    in a street then checks the blocks of the cells beside it, not every block of its tile.
+    The field is the same on either grid (docs/model.md §2.8)."""
+    (tx, ty), (w, h) = env.tiles, env.tile_size
+    if (tx, ty) == (1, 1) or not isinstance(scenario, CityScenario):
+        return tx, ty, w, h
+    bx, by = scenario.blocks
+    one = city_blocks(env.model_copy(update={"width": w, "height": h, "tile": None}), scenario)
+    cw, ch = w / bx, h / by
+    centre = (one[:, [1, 2]] + one[:, [3, 4]]) / 2
+    cell = np.floor(centre / [cw, ch])
+    lo, hi = cell * [cw, ch], (cell + 1) * [cw, ch]
+    spill = max(float(np.max(lo - one[:, [1, 2]])), float(np.max(one[:, [3, 4]] - hi)))
+    if env.obstacle_reach + spill > min(cw, ch):
+        return tx, ty, w, h
+    return tx * bx, ty * by, cw, ch
+
+
 def fixed_obstacles(env: EnvConfig, scenario: ScenarioConfig) -> FloatArray:
     """(K, 5) the obstacles every episode of ``scenario`` has: its fixed circles and boxes,
     and the city's blocks."""
