@@ -192,6 +192,7 @@ def _write_field(
         out[i, AVO_BEAM + 3] = f[7]
 
 
+@nb.njit(cache=True)
 def tiled_ints(n_obstacles: int, tiles: int) -> int:
     """Length of the int64 buffer ``avoidance_tiled`` sorts a flock's obstacles in: keys and
     order (one each per obstacle) and each tile's start (one past the last tile too)."""
@@ -322,7 +323,7 @@ def distances_tiled(
     tile's side less the largest circle's radius (a box lies inside its tile), which is all
     a scene's clearance asks. O(K) for a fixed number of obstacles per tile."""
     m = obst.shape[0]
-    buf = np.zeros(2 * m + tiles_x * tiles_y + 1, dtype=np.int64)  # tiled_ints(m, tiles)
+    buf = np.zeros(tiled_ints(m, tiles_x * tiles_y), dtype=np.int64)
     _sort_by_tile(obst, m, tile_w, tile_h, tiles_x, tiles_y, buf)
     order, starts = buf[m : 2 * m], buf[2 * m :]
     out = np.full(points.shape[0], np.inf)
