@@ -78,8 +78,7 @@ def command(
         )
     counts = plan.summary(study)
     typer.echo(", ".join(f"{v} {k}" for k, v in counts.items() if v))
-    focus = study.focus
-    done_with = [(c.tune, c.notes) for c in study.cells if focus is None or c.name in focus]
+    done_with = [(c.tune, c.notes) for c in study.cells if study.in_focus(c.name)]
     done_with += [(t.run, t.notes) for t in study.focused()]
     for where, notes in done_with:  # what happened on the way, as study.json records it
         for line in notes:

@@ -144,13 +144,13 @@ def start(
         run,
         agent_arguments=model_arguments(cfg, _slots(cfg)),
         **({"against": str(against)} if against is not None else {}),
-    ):
+    ) as handle:
         model = _model(cfg, run, gains[0])
         if law is not None:
             from flockctl.learn.imitation import fit_start
 
             update_info(run, start_fit={"law": law[1], **fit_start(model, cfg, law[0]).as_dict()})
-        return _learn(cfg, run, model, None, gains, against, (live, rollouts))
+        return _learn(cfg, handle, model, None, gains, against, (live, rollouts))
 
 
 def live_batches(cfg: Config, rollouts: bool) -> dict[str, int]:
@@ -268,8 +268,10 @@ def resume(
         ]
         with running(
             run, resumes=resumes, agent_arguments=model_arguments(plan.cfg, _slots(plan.cfg))
-        ):
-            return _learn(plan.cfg, run, plan.model, plan.steps, gains, against, (live, rollouts))
+        ) as handle:
+            return _learn(
+                plan.cfg, handle, plan.model, plan.steps, gains, against, (live, rollouts)
+            )
 
 
 def restart(run: Path, overrides: Sequence[str] = (), against: Path | None = None) -> TrainOutcome:
@@ -373,7 +375,7 @@ def _selection(
 
 def _learn(
     cfg: Config,
-    run: Path,
+    handle: Run,
     model: BaseAlgorithm,
     resumed_from: int | None,
     against: tuple[tuple[float, ...], str],
@@ -382,10 +384,11 @@ def _learn(
 ) -> TrainOutcome:
     """The learning loop with its callbacks, then ``final.zip`` and the final evaluation
     beside the constant gains ``against`` (gains, where they came from) on the same seeds;
-    ``live``: the live view, if any, and whether it shows the rollouts."""
+    ``live``: the live view, if any, and whether it shows the rollouts. ``handle`` is the run
+    as ``running`` read it."""
+    run = handle.path
     logger = _logger(cfg, run)
     model.set_logger(logger)
-    handle = Run.open(run)
     meta = mcap_metadata(handle, cfg)
     history = eval_returns(run) if resumed_from is not None else ()
     view, rollouts = live

@@ -243,18 +243,16 @@ def run(
     }
     cells = sorted(study.cells, key=lambda c: -cell_cost[c.name])
 
-    def chosen(name: str) -> bool:
-        return study.focus is None or name in study.focus
-
     def submit_ready() -> None:
         for cell in cells:
-            if chosen(cell.name) and cell.status != Status.DONE and cell.tune not in submitted:
+            due = cell.status != Status.DONE and cell.tune not in submitted
+            if study.in_focus(cell.name) and due:
                 submitted.add(cell.tune)
                 cell.status = Status.PENDING
                 pending[engine.submit(Task("tune", study.path / cell.tune))] = cell
         for trial in by_cost:
             cell = study.cell(trial.cell)
-            if not chosen(cell.name):
+            if not study.in_focus(cell.name):
                 continue
             if trial.status == Status.DONE or trial.run in submitted or cell.status != Status.DONE:
                 if cell.status == Status.FAILED and trial.status != Status.DONE:

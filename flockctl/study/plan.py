@@ -140,9 +140,13 @@ class Study:
                 raise RunError(f"{path / STUDY_FILE}: trial {item.id} names no cell of the study")
         return study
 
+    def in_focus(self, cell: str) -> bool:
+        """Whether the cell called ``cell`` is one this run of the study works on."""
+        return self.focus is None or cell in self.focus
+
     def focused(self) -> list[Trial]:
         """The trials of the cells in focus (all of them without a focus)."""
-        return [t for t in self.trials if self.focus is None or t.cell in self.focus]
+        return [t for t in self.trials if self.in_focus(t.cell)]
 
     def cell(self, name: str) -> Cell:
         """The cell called ``name``."""
