@@ -11,11 +11,17 @@ setup: $(STAMP)
 
 # torch is pinned and installed first: the CPU build of 2.13.0 is available locally,
 # an unpinned torch would pull a multi-GB CUDA build.
+# --no-compile: pip would byte-compile every module of every package (two thirds of the
+# install's time, torch and ray alone thousands of files); Python compiles what is imported
+# on first import instead, and writes it beside the source for the next process, which the
+# make targets allow even where PYTHONDONTWRITEBYTECODE is set.
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e '.[dev]'
+	$(PIP) install --quiet --no-compile torch==2.13.0
+	$(PIP) install --quiet --no-compile -e '.[dev]'
 	touch $(STAMP)
 
 # The simulator's kernels, compiled in two processes (a few seconds once they are cached;

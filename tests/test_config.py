@@ -381,6 +381,28 @@ def test_saved_config_takes_group_swaps_as_a_fresh_one(tmp_path: Path) -> None:
         compose_saved(saved, ["scenario=nope"])
 
 
+def test_a_composition_made_again_reads_the_files_as_they_are_now(
+    conf_copy: Path, tmp_path: Path
+) -> None:
+    """Compositions are made once per process for the same inputs: an edit to a group file
+    (of the same length, in the same instant) or to a saved config is composed afresh."""
+    reward = conf_copy / "reward" / "delivery.yaml"
+    first = load_config(conf_copy / "smoke.yaml", ["seed=3"])
+    assert load_config(conf_copy / "smoke.yaml", ["seed=3"]) == first
+    assert load_config(conf_copy / "smoke.yaml", ["seed=4"]).seed == 4
+    text = reward.read_text()
+    assert "landing_bonus: 0.5" not in text
+    reward.write_text(text + "landing_bonus: 0.5\n")
+    assert load_config(conf_copy / "smoke.yaml", ["seed=3"]).reward.landing_bonus == 0.5
+    reward.write_text(text + "landing_bonus: 0.7\n")  # the same size
+    assert load_config(conf_copy / "smoke.yaml", ["seed=3"]).reward.landing_bonus == 0.7
+    saved = tmp_path / "config.yaml"
+    saved.write_text(to_yaml(first))
+    assert compose_saved(saved, groups_dir=conf_copy)[0] == first
+    saved.write_text(to_yaml(first).replace("seed: 3", "seed: 5"))
+    assert compose_saved(saved, groups_dir=conf_copy)[0].seed == 5
+
+
 def test_invalid_yaml_is_one_line(conf_copy: Path) -> None:
     (conf_copy / "eval" / "default.yaml").write_text("episodes: [1\n")
     with pytest.raises(ConfigError, match=r"invalid YAML in .*default\.yaml") as info:

@@ -12,6 +12,7 @@ included. Every failure becomes a one-line `ConfigError` before any work starts.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -248,8 +249,50 @@ def _not_a_mapping(config_dir: Path, exc: Exception) -> ConfigError | None:
     return None
 
 
-def _run_hydra(config_dir: Path, name: str, overrides: list[str]) -> tuple[Any, dict[str, str]]:
-    """Compose with Hydra; returns the plain config and the group choices."""
+_COMPOSED: dict[tuple[Any, ...], tuple[Any, dict[str, str]]] = {}
+"""Compositions made in this process, by everything they read (``_composition_key``)."""
+_COMPOSED_MAX = 512
+
+
+def _composition_key(
+    config_dir: Path, name: str, overrides: list[str], saved: dict[str, Any] | None
+) -> tuple[Any, ...] | None:
+    """What a composition reads: the config dir's YAML files (their bytes), the experiment,
+    the overrides and a saved config's node; None for a folder that is not a config dir (a
+    loose file's folder may hold anything, so it is not read through)."""
+    if not _is_config_dir(config_dir):
+        return None
+    files = tuple(sorted((str(p), p.read_bytes()) for p in config_dir.rglob("*.yaml")))
+    node = None if saved is None else yaml.safe_dump(saved, sort_keys=True)
+    return str(config_dir), name, tuple(overrides), node, files
+
+
+def _run_hydra(
+    config_dir: Path, name: str, overrides: list[str], saved: dict[str, Any] | None = None
+) -> tuple[Any, dict[str, str]]:
+    """Compose with Hydra (``name`` from ``config_dir``, or the ``saved`` node of a run's
+    config); returns the plain config and the group choices.
+
+    Hydra takes a tenth of a second a composition, and a report or a study composes the same
+    configs many times (each trial's for every N, the tasks' keys): a composition is made
+    once per process for the same files, overrides and node, and handed out as a copy."""
+    key = _composition_key(config_dir, name, overrides, saved)
+    if key is not None and key in _COMPOSED:
+        plain, choices = _COMPOSED[key]
+        return copy.deepcopy(plain), dict(choices)
+    plain, choices = _compose_with_hydra(config_dir, name, overrides, saved)
+    if key is not None:
+        if len(_COMPOSED) >= _COMPOSED_MAX:
+            _COMPOSED.pop(next(iter(_COMPOSED)))
+        _COMPOSED[key] = (copy.deepcopy(plain), dict(choices))
+    return plain, choices
+
+
+def _compose_with_hydra(
+    config_dir: Path, name: str, overrides: list[str], saved: dict[str, Any] | None
+) -> tuple[Any, dict[str, str]]:
+    if saved is not None:
+        ConfigStore.instance().store(name=_SAVED, node=saved)
     root = {"defaults": ["_self_", name], **skeleton(Config)}
     ConfigStore.instance().store(name=_ROOT, node=root)
     GlobalHydra.instance().clear()
@@ -341,9 +384,8 @@ def compose_saved(
     swaps = {p.group: p.option for p in parsed if p.group is not None}
     node = {k: v for k, v in saved.items() if k not in swaps}
     node["defaults"] = [{g: o} for g, o in swaps.items()] + ["_self_"]
-    ConfigStore.instance().store(name=_SAVED, node=node)
     keys = [p.hydra for p in parsed if p.group is None]
-    raw_cfg, choices = _run_hydra(groups_dir, _SAVED, keys)
+    raw_cfg, choices = _run_hydra(groups_dir, _SAVED, keys, saved=node)
     return _validate(raw_cfg, parsed, source, choices), source
 
 
