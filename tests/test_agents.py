@@ -8,6 +8,7 @@ import json
 import pickle
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -302,3 +303,41 @@ def test_ppo_steps_with_sb3s_adam_fused() -> None:
     assert isinstance(optimiser, torch.optim.Adam)
     (group,) = optimiser.param_groups
     assert group["fused"] and group["eps"] == 1e-5 and group["lr"] == cfg.agent.learning_rate
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_a_linear_learning_rate_falls_from_its_value_to_zero_at_the_cap(algo: str) -> None:
+    """``agent.lr_schedule=linear``: each update's learning rate is ``learning_rate`` times
+    the share of the budget left (PPO: after each of 4 rollouts 3/4, 2/4, 1/4, 0 of it; SAC:
+    falling at every step); ``constant`` keeps it."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Rates(BaseCallback):
+        """The learning rate in force at every step (set by the last update before it)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.seen: list[float] = []
+
+        def _on_step(self) -> bool:
+            self.seen.append(_rate(self.model))
+            return True
+
+    def _rate(model: Any) -> float:
+        opt = model.policy.optimizer if algo == "ppo" else model.actor.optimizer
+        return float(opt.param_groups[0]["lr"])
+
+    for schedule in ("linear", "constant"):
+        cfg: Any = _cfg(algo, "shared", f"agent.lr_schedule={schedule}", "agent.learning_rate=1e-3")
+        model = build_model(cfg, make_vec_env(cfg))
+        total = 4 * 128 * model.n_envs if algo == "ppo" else 40 * model.n_envs
+        rates = Rates()
+        model.learn(total, callback=rates)
+        if schedule == "constant":
+            assert set(rates.seen) == {1e-3} and _rate(model) == 1e-3
+        elif algo == "ppo":
+            assert sorted(set(rates.seen)) == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3])
+            assert _rate(model) == 0.0
+        else:
+            assert rates.seen == sorted(rates.seen, reverse=True) and rates.seen[0] == 1e-3
+            assert _rate(model) < 1e-3 * 2 / 40

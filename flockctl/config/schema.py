@@ -502,6 +502,9 @@ class AgentConfig(Strict):
     """Stable-Baselines3 algorithm."""
     learning_rate: float = Field(default=3e-4, gt=0)
     """Optimiser learning rate [-]."""
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    """``learning_rate`` throughout, or ``linear``: from ``learning_rate`` at step 0 down to 0
+    at ``train.total_timesteps`` (the cap, also when the run plateaus first or resumes)."""
     gamma: float = Field(default=0.99, gt=0, le=1)
     """Discount factor γ [-]."""
     net_arch: list[Annotated[Int, Field(ge=1)]] = Field(default_factory=lambda: [64, 64])

@@ -15,6 +15,7 @@ from stable_baselines3.common.distributions import SquashedDiagGaussianDistribut
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
@@ -237,6 +238,8 @@ def build_model(
     torch.set_num_threads(cfg.agent.torch_threads)
     args = model_arguments(cfg, env.num_envs)
     args.pop("algo")
+    if cfg.agent.lr_schedule == "linear":  # SB3's progress runs from 1 to 0 over the cap
+        args["learning_rate"] = LinearSchedule(cfg.agent.learning_rate, 0.0, 1.0)
     args["policy_kwargs"] = {
         **args["policy_kwargs"],
         "activation_fn": ACTIVATIONS[cfg.agent.activation],
