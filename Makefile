@@ -11,8 +11,8 @@ setup: $(STAMP)
 
 # torch is pinned and installed first: the CPU build of 2.13.0 is available locally,
 # an unpinned torch would pull a multi-GB CUDA build.
-# --no-compile: pip would byte-compile every module of every package (two thirds of the
-# install's time, torch and ray alone thousands of files); Python compiles what is imported
+# --no-compile: pip would byte-compile every module of every package (nearly two thirds of
+# the install's time, torch and ray alone thousands of files); Python compiles what is imported
 # on first import instead, and writes it beside the source for the next process, which the
 # make targets allow even where PYTHONDONTWRITEBYTECODE is set.
 unexport PYTHONDONTWRITEBYTECODE

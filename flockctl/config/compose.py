@@ -291,6 +291,7 @@ def _run_hydra(
 def _compose_with_hydra(
     config_dir: Path, name: str, overrides: list[str], saved: dict[str, Any] | None
 ) -> tuple[Any, dict[str, str]]:
+    """One composition by Hydra, with every failure as a one-line ``ConfigError``."""
     if saved is not None:
         ConfigStore.instance().store(name=_SAVED, node=saved)
     root = {"defaults": ["_self_", name], **skeleton(Config)}
